@@ -1,0 +1,31 @@
+"""Shared helpers for the benchmark scripts (not part of the package)."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import time
+
+import jax
+
+from jaxaffine._timing import block, machine_info, time_jitted, time_pair  # noqa: F401
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+def save_json(name: str, payload: dict) -> pathlib.Path:
+    """Write ``payload`` with machine info and a timestamp to ``results/<name>.json``."""
+    RESULTS.mkdir(exist_ok=True)
+    payload = dict(payload)
+    payload["machine"] = machine_info()
+    payload["timestamp"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(payload, indent=2, default=float))
+    return path
+
+
+def enable_x64():
+    """Benchmarks are applications: they may enable float64 (the library never does)."""
+    if os.environ.get("JAX_ENABLE_X64", "1") != "0":
+        jax.config.update("jax_enable_x64", True)

@@ -1,0 +1,42 @@
+"""jaxaffine: differentiable geometry of metric affine cameras in JAX.
+
+Orthographic, weak-perspective and paraperspective cameras: metric affine correction
+(Bartoli, Collins & Pizarro, CVIU 2015), plane-based resection (Bartoli & Collins, JMIV
+2018) and planar structure-from-motion (Collins & Bartoli, TPAMI). Every solver solves
+one problem, is jit / vmap clean and differentiable; batch with ``jax.vmap``.
+"""
+
+__version__ = "0.1.0"
+
+from . import metrics as metrics
+from . import synth as synth
+from ._cameras import AffineCamera as AffineCamera
+from ._cameras import OrthographicCamera as OrthographicCamera
+from ._cameras import ParaperspectiveCamera as ParaperspectiveCamera
+from ._cameras import PerspectiveCamera as PerspectiveCamera
+from ._cameras import WeakPerspectiveCamera as WeakPerspectiveCamera
+from ._cameras import paraperspective_direction as paraperspective_direction
+from ._linalg import eigh_sym2 as eigh_sym2
+from ._linalg import eigh_sym3 as eigh_sym3
+from ._linalg import polar2 as polar2
+from ._linalg import rank1_factor as rank1_factor
+from ._linalg import safe_div as safe_div
+from ._linalg import safe_norm as safe_norm
+from ._linalg import safe_sqrt as safe_sqrt
+from ._linalg import sqrtm_psd2 as sqrtm_psd2
+from ._linalg import svd2 as svd2
+from ._linalg import svd2x3 as svd2x3
+from ._results import RESULTS as RESULTS
+from ._results import error_if_failed as error_if_failed
+from ._results import result_name as result_name
+from ._rotations import complete_rotation as complete_rotation
+from ._rotations import complete_rotation_2x2 as complete_rotation_2x2
+from ._rotations import euler_zyx as euler_zyx
+from ._rotations import random_rotation as random_rotation
+from ._rotations import random_rotation_with_tilt as random_rotation_with_tilt
+from ._rotations import rotation_angle as rotation_angle
+from ._rotations import rotation_angle_deg as rotation_angle_deg
+from ._rotations import rotation_with_tilt as rotation_with_tilt
+from ._rotations import so3_exp as so3_exp
+from ._rotations import so3_log as so3_log
+from ._rotations import tilt_angle as tilt_angle

@@ -1,0 +1,159 @@
+"""Camera models as ``eqx.Module`` pytrees.
+
+All map model points to image points, ``R`` model-to-camera (``R ∈ SO(3)``, a 3×3
+matrix), points as rows:
+
+=====================  ==============================================  ===========
+model                  projection of a model point x (row)             parameters
+=====================  ==============================================  ===========
+orthographic           ``y = s R[:2] x + t``  (s known, default 1)        R, t, scale
+weak-perspective       ``y = γ R[:2] x + t``  (γ > 0 estimated)           R, t, scale
+paraperspective        ``y = γ [I d] R x + t`` (d ∈ R² known)             R, t, scale, d
+general affine         ``y = P x + t``                                    P, t
+perspective            ``y ~ K (R x + t)``  (t ∈ R³, homogeneous divide)  R, t, K
+=====================  ==============================================  ===========
+
+``.project(X)`` takes ``X`` of shape ``(m, 3)``, or ``(m, 2)`` for points on the plane
+``z = 0``, and returns ``(m, 2)``. ``.matrix`` is the 2×3 linear part of the affine
+models. Cameras may carry leading batch dimensions (e.g. the output of a vmapped
+solver); ``project`` then broadcasts over them.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._linalg import safe_div
+
+
+def _lift(X):
+    """(…, m, 2) points on z = 0 -> (…, m, 3)."""
+    X = jnp.asarray(X)
+    if X.shape[-1] == 3:
+        return X
+    if X.shape[-1] == 2:
+        return jnp.concatenate([X, jnp.zeros(X.shape[:-1] + (1,), X.dtype)], axis=-1)
+    raise ValueError(f"`X` must have shape (m, 3) or (m, 2), got {tuple(X.shape)}")
+
+
+def _affine_project(P, t, X):
+    X = _lift(X)
+    return jnp.einsum("...ij,...mj->...mi", P, X) + t[..., None, :]
+
+
+class _AffineBase(eqx.Module):
+    def project(self, X: Float[Array, "m 3"] | Float[Array, "m 2"]) -> Float[Array, "m 2"]:
+        """Image points ``(m, 2)`` of model points ``X`` ``(m, 3)`` or ``(m, 2)`` (z = 0)."""
+        return _affine_project(self.matrix, self.t, X)
+
+
+class OrthographicCamera(_AffineBase):
+    """Orthographic camera ``y = scale · R[:2] x + t`` with a *known* magnification
+    ``scale`` (``f / depth`` for a calibrated camera, or a telecentric lens's
+    magnification; 1 in pixel-unit experiments).
+
+    Fields: ``R`` (3, 3) in SO(3), model-to-camera; ``t`` (2,); ``scale`` ().
+    """
+
+    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+
+    @property
+    def matrix(self) -> Float[Array, "2 3"]:
+        """The 2×3 linear part ``scale · R[:2]``."""
+        return self.scale[..., None, None] * self.R[..., :2, :]
+
+
+class WeakPerspectiveCamera(_AffineBase):
+    """Weak-perspective (scaled orthographic) camera ``y = scale · R[:2] x + t``, the
+    scale ``γ > 0`` being an unknown of the problem.
+
+    Fields: ``R`` (3, 3) in SO(3); ``t`` (2,); ``scale`` () = γ.
+    """
+
+    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+
+    @property
+    def matrix(self) -> Float[Array, "2 3"]:
+        """The 2×3 linear part ``γ R[:2]``."""
+        return self.scale[..., None, None] * self.R[..., :2, :]
+
+
+class ParaperspectiveCamera(_AffineBase):
+    """Paraperspective camera ``y = scale · [I d] R x + t`` with a known direction
+    ``d ∈ R²``: the projection direction in the camera frame is ``(-d, 1)``. For a
+    perspective camera with intrinsics K looking at points whose image centroid is ``ȳ``,
+    ``d = -(c₁, c₂)`` with ``(c₁, c₂, 1) ∝ K⁻¹ (ȳ, 1)`` and ``scale = f / Z₀``
+    (see :func:`paraperspective_direction`).
+
+    Fields: ``R`` (3, 3); ``t`` (2,); ``scale`` () = γ; ``d`` (2,).
+    """
+
+    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    d: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+
+    @property
+    def matrix(self) -> Float[Array, "2 3"]:
+        """The 2×3 linear part ``γ [I d] R = γ (R[:2] + d r₃ᵀ)``."""
+        Rbar = self.R[..., :2, :] + self.d[..., :, None] * self.R[..., None, 2, :]
+        return self.scale[..., None, None] * Rbar
+
+
+class AffineCamera(_AffineBase):
+    """General affine camera ``y = P x + t``. Fields: ``P`` (2, 3); ``t`` (2,)."""
+
+    P: Float[Array, "2 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+
+    @property
+    def matrix(self) -> Float[Array, "2 3"]:
+        """The 2×3 linear part ``P``."""
+        return self.P
+
+
+class PerspectiveCamera(eqx.Module):
+    """Pinhole camera ``y ~ K (R x + t)``: ``R`` (3, 3) model-to-camera, ``t`` (3,),
+    ``K`` (3, 3) upper-triangular intrinsics (pixels). Points behind the camera are
+    projected as well (no clipping); a point on the camera plane maps to 0."""
+
+    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "3"] = eqx.field(converter=jnp.asarray)
+    K: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+
+    def to_camera(self, X):
+        """Camera-frame coordinates ``(m, 3)`` of model points ``X``."""
+        return jnp.einsum("...ij,...mj->...mi", self.R, _lift(X)) + self.t[..., None, :]
+
+    def project(self, X: Float[Array, "m 3"] | Float[Array, "m 2"]) -> Float[Array, "m 2"]:
+        """Image points ``(m, 2)`` (pixels) of model points ``X``."""
+        Xc = self.to_camera(X)
+        h = jnp.einsum("...ij,...mj->...mi", self.K, Xc)
+        return safe_div(h[..., :2], h[..., 2:3])
+
+
+def paraperspective_direction(y_centroid, K):
+    """Paraperspective direction ``d`` for image points with centroid ``y_centroid``
+    (pixels, ``(2,)``) seen by a camera of intrinsics ``K`` (3, 3) — paper 000 §2.2,
+    following Horaud et al. (1997): the sightline through the centroid.
+
+    With ``c = K⁻¹ (ȳ, 1)`` normalised to ``c₃ = 1``, ``d = -(c₁, c₂)``: the camera maps
+    the centroid's sightline ``(c₁, c₂, 1)`` to a point, i.e. ``[I d] (c₁, c₂, 1)ᵀ = 0``.
+    This sign convention is inferred (the paper gives no formula) and matches
+    ``y = γ [I d] R x + t`` as the first-order expansion of perspective projection about
+    the centroid (tested against a perspective camera). With ``Y`` in pixels,
+    ``γ = f / Z₀`` in pixels per model unit.
+    """
+    y_centroid = jnp.asarray(y_centroid)
+    K = jnp.asarray(K)
+    # K is upper triangular: back-substitution, no LAPACK.
+    c3 = 1 / K[..., 2, 2]
+    c2 = (y_centroid[..., 1] - K[..., 1, 2] * c3) / K[..., 1, 1]
+    c1 = (y_centroid[..., 0] - K[..., 0, 1] * c2 - K[..., 0, 2] * c3) / K[..., 0, 0]
+    return -jnp.stack([c1, c2], axis=-1) / c3[..., None]

@@ -1,0 +1,80 @@
+"""Trace-time argument checks: shapes and dtypes are static under ``jit``, so a wrong
+shape is reported eagerly with the argument's name instead of surfacing as a
+broadcasting error deep inside a solver."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_SUPPORTED = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def float_dtype(*arrays) -> np.dtype:
+    """The floating dtype a computation on ``arrays`` runs in.
+
+    The promoted dtype of the inputs; integer / boolean inputs give JAX's default float
+    (float64 only when ``jax_enable_x64`` is on). Only float32 and float64 are supported.
+    """
+    dtypes = [jnp.asarray(a).dtype for a in arrays if a is not None]
+    dtype = jnp.result_type(*dtypes) if dtypes else jnp.dtype(float)
+    if jnp.issubdtype(dtype, jnp.complexfloating):
+        raise TypeError(f"complex inputs are not supported (got {dtype})")
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jax.dtypes.canonicalize_dtype(np.float64)
+    dtype = np.dtype(dtype)
+    if dtype not in _SUPPORTED:
+        raise TypeError(f"only float32 and float64 are supported (got {dtype})")
+    return dtype
+
+
+def _fmt(shape) -> str:
+    return "(" + ", ".join("m" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def check_shape(x, name: str, shape: Sequence[int | None], dtype=None):
+    """Return ``x`` as an array of ``dtype``, raising ``ValueError`` unless its shape
+    matches ``shape`` (``None`` matches any size)."""
+    x = jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype=dtype)
+    ok = x.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, x.shape))
+    if not ok:
+        raise ValueError(f"`{name}` must have shape {_fmt(shape)}, got {tuple(x.shape)}")
+    return x
+
+
+def check_points(X, name: str, dims: Sequence[int], dtype, min_points: int = 0):
+    """Check an ``(m, d)`` point array with ``d`` in ``dims`` and ``m >= min_points``."""
+    X = jnp.asarray(X, dtype=dtype)
+    if X.ndim != 2 or X.shape[1] not in dims:
+        want = " or ".join(f"(m, {d})" for d in dims)
+        raise ValueError(f"`{name}` must have shape {want}, got {tuple(X.shape)}")
+    if X.shape[0] < min_points:
+        raise ValueError(
+            f"`{name}` must have at least {min_points} points (rows), got {X.shape[0]}"
+        )
+    return X
+
+
+def check_weights(weights, m: int, dtype):
+    """``None`` -> ones; otherwise an ``(m,)`` array (negative weights are clipped to 0
+    inside the solvers and flagged by their ``nonfinite_input``/degeneracy checks)."""
+    if weights is None:
+        return jnp.ones((m,), dtype)
+    return check_shape(weights, "weights", (m,), dtype)
+
+
+def all_finite(*arrays):
+    """A boolean scalar: every entry of every array is finite."""
+    ok = jnp.asarray(True)
+    for a in arrays:
+        ok = ok & jnp.all(jnp.isfinite(a))
+    return ok
+
+
+def sanitize(x):
+    """Replace non-finite entries by zero (so that a flagged problem still produces
+    finite outputs and gradients)."""
+    return jnp.where(jnp.isfinite(x), x, jnp.zeros_like(x))

@@ -1,0 +1,119 @@
+"""The ``python -m jaxaffine demo`` command: every solver of the package on batches of
+built-in synthetic problems, with accuracy against ground truth and throughput.
+
+Each section is a function ``(key, n, dtype) -> list[Row]``; later solvers add theirs
+to ``SECTIONS``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _linalg, synth
+from ._cameras import ParaperspectiveCamera
+from ._timing import time_jitted
+
+
+@dataclasses.dataclass
+class Row:
+    section: str
+    name: str
+    n: int
+    accuracy: str
+    value: float
+    compile_s: float
+    run_s: float
+
+    @property
+    def per_second(self) -> float:
+        return self.n / self.run_s if self.run_s > 0 else math.inf
+
+
+def _gen_rows(key, n, dtype):
+    rows = []
+    cases = [
+        ("resection, orthographic m=10", synth.resection_problem, dict(m=10, model="orthographic")),
+        ("resection, weak-persp. m=10", synth.resection_problem, dict(m=10, model="weak_perspective")),
+        ("resection, paraperspective m=10", synth.resection_problem, dict(m=10, model="paraperspective")),
+        ("resection, perspective m=10", synth.perspective_resection_problem, dict(m=10)),
+        ("affine camera near paraperspective", synth.affine_camera_problem, dict(model="paraperspective")),
+        ("planar SfM scene N=20 M=4", synth.planar_sfm_scene, dict(N=20, M=4, sigma_n=0.0)),
+    ]
+    keys = jax.random.split(key, n)
+    for name, gen, opts in cases:
+        fn = jax.jit(jax.vmap(lambda k, gen=gen, opts=opts: gen(k, dtype=dtype, **opts)))
+        first, med, out = time_jitted(fn, keys, repeats=3)
+        if isinstance(out, synth.CorrectionProblem):
+            Pm = jax.vmap(lambda o: ParaperspectiveCamera(o.R, o.d, o.scale, o.d).matrix)(out)
+            err = jnp.max(jnp.abs(Pm - out.P))
+            label = "|P - s [I d] R| (noise 0)"
+        elif isinstance(out, synth.SfMScene):
+            proj = out.k[..., None, None] * jnp.einsum("bmij,bnj->bmni", out.R[..., :2, :2], out.S)
+            err = jnp.max(jnp.abs(proj + out.t[..., None, :] - out.Y_clean))
+            label = "camera-equation residual (px)"
+        else:
+            err = jnp.max(jnp.abs(jax.vmap(lambda c, X: c.project(X))(out.camera, out.X) - out.Y_clean))
+            label = "camera-equation residual (px)"
+        rows.append(Row("synthetic data", name, n, label, float(err), first - med, med))
+    return rows
+
+
+def _linalg_rows(key, n, dtype):
+    rows = []
+    k1, k2, k3 = jax.random.split(key, 3)
+    A2 = jax.random.normal(k1, (n, 2, 2), dtype)
+    P = jax.random.normal(k2, (n, 2, 3), dtype)
+    B = jax.random.normal(k3, (n, 3, 3), dtype)
+    S3 = B + jnp.swapaxes(B, -1, -2)
+    cases = [
+        ("svd2 (2x2 SVD)", _linalg.svd2, A2, lambda o, x: o[1] - jnp.linalg.svd(x, compute_uv=False)),
+        ("polar2 (2x2 polar)", _linalg.polar2, A2, lambda o, x: o - _lapack_polar(x)),
+        ("svd2x3 (thin 2x3 SVD)", _linalg.svd2x3, P, lambda o, x: o[1] - jnp.linalg.svd(x, compute_uv=False)),
+        ("eigh_sym3 (3x3 symmetric)", _linalg.eigh_sym3, S3, lambda o, x: o[0] - jnp.linalg.eigvalsh(x)[..., ::-1]),
+    ]
+    for name, fn, x, check in cases:
+        first, med, out = time_jitted(jax.jit(fn), x, repeats=5)
+        err = float(jnp.max(jnp.abs(check(out, x))))
+        rows.append(Row("closed-form linalg", name, n, "max |value - LAPACK|", err, first - med, med))
+    return rows
+
+
+def _lapack_polar(x):
+    U, _, Vh = jnp.linalg.svd(x)
+    return U @ Vh
+
+
+SECTIONS = [_gen_rows, _linalg_rows]
+
+
+def run_demo(n: int = 10_000, seed: int = 0, dtypes=None, sections=None) -> list[Row]:
+    """Run every demo section and print a table; returns the rows."""
+    if dtypes is None:
+        dtypes = [jnp.float32] + ([jnp.float64] if jax.config.jax_enable_x64 else [])
+    key = jax.random.key(seed)
+    rows: list[Row] = []
+    print(f"jaxaffine demo: batch of {n} problems per line, backend {jax.default_backend()}")
+    if not jax.config.jax_enable_x64:
+        print("(float32 only: set JAX_ENABLE_X64=1 to add float64 rows)")
+    for dtype in dtypes:
+        dname = jnp.dtype(dtype).name
+        print(f"\n== {dname} ==")
+        header = f"{'section':20s} {'problem / solver':36s} {'accuracy vs ground truth':32s} {'value':>10s} {'problems/s':>12s} {'compile s':>9s}"
+        print(header)
+        print("-" * len(header))
+        for section in sections or SECTIONS:
+            for row in section(key, n, dtype):
+                rows.append(row)
+                print(
+                    f"{row.section:20s} {row.name:36s} {row.accuracy:32s} {row.value:10.2e} "
+                    f"{row.per_second:12.3e} {row.compile_s:9.2f}"
+                )
+    bad = [r for r in rows if not np.isfinite(r.value)]
+    if bad:
+        print("\nnon-finite accuracy values in: " + ", ".join(r.name for r in bad))
+    return rows

@@ -1,0 +1,558 @@
+"""Closed-form small linear algebra, written elementwise (no LAPACK).
+
+XLA's batched LAPACK kernels are slow on tiny matrices (vmapped ``eigh`` on 3×3 runs
+well under a million problems per second on two CPU cores, see
+``benchmarks/linalg.py``); the closed forms below are plain elementwise ``jnp``
+expressions that XLA fuses, so they run one to two orders of magnitude faster and
+vectorise over any leading batch dimensions.
+
+Conventions: matrices are the last two axes (``(..., n, n)``); leading axes are batch
+axes. Singular values and eigenvalues are returned in **descending** order (λ₁ ≥ λ₂,
+as in the papers; note that ``jnp.linalg.eigh`` is ascending). Thresholds derive from
+``jnp.finfo(dtype)``. Gradients are finite everywhere the value is finite; where the
+quantity is smooth at repeated singular / eigen values (polar factor, matrix square
+root, eigenvalues, the projector onto an eigen-subspace) the gradient is the correct
+one there too. Eigen- and singular *vectors* are not unique at repeated values, and
+there the returned gradient is finite but conventional.
+
+This module imports nothing from the package.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+# ----------------------------------------------------------------------------------
+# dtype-aware constants and safe scalar functions
+
+
+def eps(dtype) -> float:
+    """Machine epsilon of ``dtype``."""
+    return float(jnp.finfo(dtype).eps)
+
+
+def tiny(dtype) -> float:
+    """Smallest positive normal number of ``dtype``."""
+    return float(jnp.finfo(dtype).tiny)
+
+
+@jax.custom_jvp
+def safe_sqrt(x):
+    """``sqrt(max(x, 0))`` whose derivative is finite: ``1 / (2 sqrt(x))`` for ``x > 0``
+    and 0 for ``x <= 0`` (a one-sided convention at the kink)."""
+    return jnp.sqrt(jnp.maximum(x, 0))
+
+
+@safe_sqrt.defjvp
+def _safe_sqrt_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    y = safe_sqrt(x)
+    pos = y > 0
+    return y, jnp.where(pos, dx / (2 * jnp.where(pos, y, 1)), jnp.zeros_like(dx))
+
+
+def safe_div(a, b):
+    """``a / b``, and 0 where ``b == 0`` (value and gradient finite)."""
+    nz = b != 0
+    return jnp.where(nz, a / jnp.where(nz, b, 1), jnp.zeros_like(a / jnp.ones_like(b)))
+
+
+def dot_last(x, y):
+    """``Σ_i x[..., i] y[..., i]``, unrolled over a small static last axis: a reduction
+    would break XLA's elementwise fusion of the hot paths."""
+    if x.shape[-1] <= 8 and x.shape == y.shape:
+        total = x[..., 0] * y[..., 0]
+        for i in range(1, x.shape[-1]):
+            total = total + x[..., i] * y[..., i]
+        return total
+    return jnp.sum(x * y, axis=-1)
+
+
+def _sumsq_last(x):
+    return dot_last(x, x)
+
+
+@jax.custom_jvp
+def _norm_last(x):
+    return jnp.sqrt(_sumsq_last(x))
+
+
+@_norm_last.defjvp
+def _norm_last_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    n = _norm_last(x)
+    pos = n > 0
+    dn = jnp.where(pos, dot_last(x, dx) / jnp.where(pos, n, 1), jnp.zeros_like(n))
+    return n, dn
+
+
+@jax.custom_jvp
+def hypot(a, b):
+    """``sqrt(a² + b²)`` elementwise, with a zero (not NaN) gradient at the origin."""
+    return jnp.sqrt(a * a + b * b)
+
+
+@hypot.defjvp
+def _hypot_jvp(primals, tangents):
+    (a, b), (da, db) = primals, tangents
+    n = hypot(a, b)
+    pos = n > 0
+    return n, jnp.where(pos, (a * da + b * db) / jnp.where(pos, n, 1), jnp.zeros_like(n))
+
+
+def safe_norm(x, axis: int = -1, keepdims: bool = False):
+    """Euclidean norm along ``axis`` with a zero (not NaN) gradient at ``x = 0``."""
+    x = jnp.moveaxis(jnp.asarray(x), axis, -1)
+    n = _norm_last(x)
+    return jnp.expand_dims(n, axis) if keepdims else n
+
+
+def normalize(x, axis: int = -1):
+    """``x / ||x||`` along ``axis``; the zero vector maps to zero."""
+    n = safe_norm(x, axis=axis, keepdims=True)
+    return safe_div(x, n)
+
+
+@jax.custom_jvp
+def safe_atan2(y, x):
+    """``atan2(y, x)`` with derivative ``(x dy - y dx) / (x² + y²)``, set to 0 at the origin."""
+    return jnp.arctan2(y, x)
+
+
+@safe_atan2.defjvp
+def _safe_atan2_jvp(primals, tangents):
+    (y, x), (dy, dx) = primals, tangents
+    r2 = x * x + y * y
+    return safe_atan2(y, x), safe_div(x * dy - y * dx, r2)
+
+
+def _freeze_leaf(a):
+    a = jnp.asarray(a)
+    pair = jnp.stack([a, jnp.zeros_like(a)])
+    return jnp.any(pair, axis=0) if a.dtype == jnp.bool_ else jnp.sum(pair, axis=0)
+
+
+def frozen(x):
+    """Materialise ``x`` so that every consumer sees the same bits.
+
+    XLA duplicates cheap elementwise producers into each fused consumer and may compile
+    the copies differently (with / without FMA contraction, vector body / scalar tail),
+    so one floating-point comparison can come out differently for different consumers.
+    A decision that selects *several* outputs (the components of a vector, the entries
+    of a matrix) must therefore be frozen, or a near-tie can mix the branches and return,
+    e.g., a non-orthogonal matrix (observed on 0.8 % of numerically triple-eigenvalue
+    matrices before this guard). ``lax.optimization_barrier`` does not help: XLA:CPU
+    removes it before fusion. A reduction is never duplicated, so ``x`` is passed through
+    an exact one (``x + 0``). Works on pytrees of arrays; the value and its derivative are
+    the identity.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(x)
+    leaves = [jnp.asarray(leaf) for leaf in leaves]
+    same = len(leaves) > 1 and all(
+        leaf.shape == leaves[0].shape and leaf.dtype == leaves[0].dtype for leaf in leaves
+    )
+    if same:  # one reduction for all leaves
+        stacked = _freeze_leaf(jnp.stack(leaves))
+        leaves = [stacked[i] for i in range(len(leaves))]
+    else:
+        leaves = [_freeze_leaf(leaf) for leaf in leaves]
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def sign_nonneg(x):
+    """``+1`` for ``x >= 0`` and ``-1`` otherwise (never 0)."""
+    return jnp.where(x >= 0, jnp.ones_like(x), -jnp.ones_like(x))
+
+
+# ----------------------------------------------------------------------------------
+# vectors
+
+
+def cross(a, b):
+    """Cross product of 3-vectors along the last axis (elementwise, no ``jnp.cross``)."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+
+
+def perpendicular(v):
+    """A unit 3-vector orthogonal to the unit vector ``v`` (Hughes & Möller 1999):
+    ``(-v_y, v_x, 0)`` if ``|v_x| > |v_z|`` else ``(0, -v_z, v_y)``, normalised (the
+    chosen pair always has squared norm ≥ 1/2)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    big_x = frozen(jnp.abs(x) > jnp.abs(z))
+    zero = jnp.zeros_like(x)
+    w = jnp.stack(
+        [jnp.where(big_x, -y, zero), jnp.where(big_x, x, -z), jnp.where(big_x, zero, y)], axis=-1
+    )
+    return normalize(w)
+
+
+# ----------------------------------------------------------------------------------
+# 2×2 matrices
+
+
+def det2(A):
+    """Determinant of ``(..., 2, 2)``."""
+    return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+
+
+def cof2(A):
+    """Cofactor matrix ``det(A) A⁻ᵀ = S A Sᵀ`` (S the 90° rotation), defined for any A."""
+    return jnp.stack(
+        [
+            jnp.stack([A[..., 1, 1], -A[..., 1, 0]], axis=-1),
+            jnp.stack([-A[..., 0, 1], A[..., 0, 0]], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def inv2(A):
+    """Inverse of ``(..., 2, 2)`` by the adjugate; 0 where ``det(A) = 0``."""
+    return safe_div(jnp.swapaxes(cof2(A), -1, -2), det2(A)[..., None, None])
+
+
+def _mat2(a, b, c, d):
+    return jnp.stack([jnp.stack([a, b], axis=-1), jnp.stack([c, d], axis=-1)], axis=-2)
+
+
+def rot2(angle):
+    """The 2×2 rotation ``[[cos, -sin], [sin, cos]]`` by ``angle`` (radians)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return _mat2(c, -s, s, c)
+
+
+def _unit2(x, y):
+    """``(x, y) / hypot(x, y)``, and ``(1, 0)`` at the origin (where the gradient is 0).
+
+    The zero test is not frozen: it only fires for an exact zero pair, and callers only
+    pass pairs that cannot be exactly zero for one consumer and not for another."""
+    n2 = x * x + y * y
+    zero = n2 == 0
+    inv = jax.lax.rsqrt(jnp.where(zero, jnp.ones_like(n2), n2))
+    return jnp.where(zero, jnp.ones_like(x), x * inv), jnp.where(zero, jnp.zeros_like(y), y * inv)
+
+
+def eigh_sym2(M):
+    """Eigen-decomposition of a symmetric ``(..., 2, 2)`` matrix.
+
+    Returns ``(w, V)`` with ``w`` of shape ``(..., 2)`` **descending** and ``V``
+    ``(..., 2, 2)`` orthogonal, columns the eigenvectors: ``M = V diag(w) Vᵀ``.
+    Closed form ``λ = (a + c)/2 ± hypot((a - c)/2, b)``; the eigenvector is formed
+    without cancellation. Only the symmetric part of ``M`` is used. Absolute accuracy
+    ``O(eps ||M||)``, as LAPACK.
+    """
+    a = M[..., 0, 0]
+    c = M[..., 1, 1]
+    b = 0.5 * (M[..., 0, 1] + M[..., 1, 0])
+    p = 0.5 * (a + c)
+    q = 0.5 * (a - c)
+    r = hypot(q, b)
+    w = jnp.stack([p + r, p - r], axis=-1)
+    # Top eigenvector ∝ (r + q, b) for q >= 0 and ∝ (|b|, sign(b) (r - q)) for q < 0:
+    # no cancellation, and the two branches agree at q = 0, so the branch decision
+    # needs no freezing (a mixed evaluation at a near-tie is still consistent).
+    pos = q >= 0
+    sb = sign_nonneg(b)
+    x, y = _unit2(jnp.where(pos, r + q, jnp.abs(b)), jnp.where(pos, b, sb * (r - q)))
+    V = _mat2(x, -y, y, x)
+    return w, V
+
+
+def svd2(A):
+    """Singular value decomposition of ``(..., 2, 2)``: ``A = U diag(s) Vh``.
+
+    Returns ``(U, s, Vh)`` as ``jnp.linalg.svd`` does, ``s`` descending and ``>= 0``,
+    ``U``, ``Vh`` in O(2). Closed form: with ``E, F, G, H = (a+d)/2, (a-d)/2, (c+b)/2,
+    (c-b)/2`` and the angles ``α₁ = atan2(G, F)``, ``α₂ = atan2(H, E)``,
+    ``A = Rot(φ) diag(hypot(E, H) + hypot(F, G), hypot(E, H) - hypot(F, G)) Rot(θ)`` with
+    ``θ = (α₂ - α₁)/2``, ``φ = (α₂ + α₁)/2``. The half angles are formed algebraically
+    (no trigonometric functions).
+    """
+    a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+    E = 0.5 * (a + d)
+    F = 0.5 * (a - d)
+    G = 0.5 * (c + b)
+    H = 0.5 * (c - b)
+    Q = hypot(E, H)
+    R = hypot(F, G)
+    s2 = Q - R
+    c1, n1 = _unit2(F, G)  # (cos α₁, sin α₁)
+    c2, n2 = _unit2(E, H)  # (cos α₂, sin α₂)
+    cpsi = c2 * c1 + n2 * n1  # cos(α₂ - α₁)
+    spsi = n2 * c1 - c2 * n1  # sin(α₂ - α₁)
+    # (cos θ, sin θ) with θ = ψ / 2 ∈ (-π/2, π/2]: ∝ (1 + cos ψ, sin ψ), or for cos ψ < 0
+    # ∝ sign(sin ψ) (sin ψ, 1 - cos ψ) -- the two agree at cos ψ = 0, so this branch
+    # needs no freezing. The sign of s₂ = Q - R flips a column of U and does.
+    s2 = frozen(s2)
+    pos = cpsi >= 0
+    ss = sign_nonneg(spsi)
+    ct, st = _unit2(jnp.where(pos, 1 + cpsi, ss * spsi), jnp.where(pos, spsi, ss * (1 - cpsi)))
+    cp = ct * c1 - st * n1  # φ = θ + α₁
+    sp = st * c1 + ct * n1
+    sgn = sign_nonneg(s2)
+    U = _mat2(cp, -sp * sgn, sp, cp * sgn)
+    Vh = _mat2(ct, -st, st, ct)
+    return U, jnp.stack([Q + R, jnp.abs(s2)], axis=-1), Vh
+
+
+def polar2(A):
+    """Orthogonal polar factor of ``(..., 2, 2)``: the ``Q ∈ O(2)`` closest to ``A``.
+
+    ``Q = (A + s cof(A)) / sqrt(||A||²_F + 2 |det A|)`` with ``s = sign(det A)`` (+1 at
+    ``det A = 0``), i.e. ``Q = U Vᵀ`` for ``A = U Σ Vᵀ``. Smooth wherever ``det A != 0``,
+    including equal singular values. Rank-1 ``A`` gives the rotation member; ``A = 0``
+    gives the identity.
+    """
+    s = sign_nonneg(frozen(det2(A)))[..., None, None]
+    num = A + s * cof2(A)
+    den2 = jnp.sum(A * A, axis=(-1, -2)) + 2 * jnp.abs(det2(A))
+    den = safe_sqrt(den2)[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=A.dtype), A.shape)
+    return jnp.where(den > 0, safe_div(num, den), eye)
+
+
+def sqrtm_psd2(M, det=None):
+    """Principal square root of a symmetric positive semi-definite ``(..., 2, 2)``.
+
+    ``sqrt(M) = (M + sqrt(det M) I) / sqrt(tr M + 2 sqrt(det M))``. Pass ``det``
+    when it is known more accurately than ``M00 M11 - M01²`` (e.g. ``||p1 × p2||²``
+    for a Gram matrix ``P Pᵀ``). Smooth wherever ``M`` is positive definite, including
+    ``M ∝ I``.
+    """
+    dt = det2(M) if det is None else det
+    sd = safe_sqrt(dt)
+    den = safe_sqrt(M[..., 0, 0] + M[..., 1, 1] + 2 * sd)
+    eye = jnp.eye(2, dtype=M.dtype)
+    return safe_div(M + sd[..., None, None] * eye, den[..., None, None])
+
+
+# ----------------------------------------------------------------------------------
+# 2×3 matrices
+
+
+def svd2x3(P):
+    """Thin SVD of ``(..., 2, 3)``: ``P = U diag(s) Vh`` with ``Vh`` ``(..., 2, 3)``.
+
+    Closed form through the Gram matrix ``P Pᵀ`` (``eigh_sym2``) and Cauchy–Binet,
+    ``s₁ s₂ = ||p₁ × p₂||`` (rows p), so that the small singular value keeps full
+    relative accuracy: ``s₂ = ||p₁ × p₂|| / s₁``. The second right singular vector is
+    orthogonalised against the first; if ``P`` has rank ≤ 1 an arbitrary unit vector
+    orthogonal to it is used. The third right singular vector, when needed, is
+    ``cross(Vh[0], Vh[1])``.
+    """
+    dtype = P.dtype
+    p1, p2 = P[..., 0, :], P[..., 1, :]
+    g12 = dot_last(p1, p2)
+    w, U = eigh_sym2(_mat2(dot_last(p1, p1), g12, g12, dot_last(p2, p2)))
+    s1 = safe_sqrt(w[..., 0])
+    s12 = safe_norm(cross(p1, p2))
+    s2 = jnp.minimum(safe_div(s12, s1), s1)
+    Pt_u1 = U[..., 0:1, 0] * p1 + U[..., 1:2, 0] * p2
+    Pt_u2 = U[..., 0:1, 1] * p1 + U[..., 1:2, 1] * p2
+    e1 = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], dtype), p1.shape)
+    v1 = jnp.where((s1 > 0)[..., None], normalize(Pt_u1), e1)  # s1 = 0 only for P = 0
+    g = Pt_u2
+    for _ in range(2):
+        g = g - dot_last(v1, g)[..., None] * v1
+    gn = safe_norm(g)
+    ok = frozen(gn > (eps(dtype) ** 2) * (s1 + tiny(dtype)))
+    v2 = jnp.where(ok[..., None], safe_div(g, gn[..., None]), perpendicular(v1))
+    Vh = jnp.stack([v1, v2], axis=-2)
+    return U, jnp.stack([s1, s2], axis=-1), Vh
+
+
+# ----------------------------------------------------------------------------------
+# 3×3 symmetric eigen-decomposition (closed form + exact 2×2 deflation)
+
+def _mv3(A, x):
+    """``A x`` for ``A`` given as nested lists of arrays and ``x`` as a list."""
+    return [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] for i in range(3)]
+
+
+def _dot3(x, y):
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+
+def _cross3(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+# Chebyshev interpolants of T(s) = 2 cos(arccos(s) / 3), the largest root of
+# t³ - 3t - 2s, on s ∈ [0, 1], as power series in x = 2s - 1 (T is analytic there; its
+# nearest branch point is s = -1). Max error 2.7e-15 (degree 16) and 8e-8 (degree 8,
+# float32), checked against mpmath in tests/test_linalg.py.
+_TOP_ROOT_F64 = (
+    1.8793852415718169, 0.1316436145448893, -0.012862827975313, 0.002213309912186825,
+    -0.0004672905593530966, 0.00010982882984860116, -2.7582550949885596e-05,
+    7.2466267134404224e-06, -1.967103817071741e-06, 5.471932557578563e-07,
+    -1.5521203883666006e-07, 4.50556907391097e-08, -1.3198018744550025e-08,
+    3.5378122684984523e-09, -1.0246361441507808e-09, 5.151628290789114e-10,
+    -1.632524710788732e-10,
+)
+_TOP_ROOT_F32 = (
+    1.8793852415718169, 0.13164359124662459, -0.0128628213285929, 0.002213618630749679,
+    -0.00046737861782706935, 0.00010873601419082119, -2.727098518770643e-05,
+    8.647501053774294e-06, -2.3660484598244168e-06,
+)
+
+
+def _cubic_top_root(s):
+    """Largest root of ``t³ - 3t - 2s`` for ``s ∈ [0, 1]`` (in ``[√3, 2]``): a fixed
+    polynomial (Horner, no division), accurate to rounding."""
+    coefs = _TOP_ROOT_F64 if s.dtype == jnp.float64 else _TOP_ROOT_F32
+    x = 2 * s - 1
+    t = jnp.full_like(x, coefs[-1])
+    for c in coefs[-2::-1]:
+        t = t * x + c
+    return t
+
+
+def _normalize3(x):
+    n2 = _dot3(x, x)
+    inv = jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1))
+    return [xi * inv for xi in x]
+
+
+def _eigh_sym3_primal(A):
+    # 1. The eigenvalue best separated from the other two. The traceless B = A - q I
+    #    has eigenvalues p·t with t³ - 3t - 2r = 0, r = det(B / p) / 2 ∈ [-1, 1]
+    #    (p² = tr(B²)/6): the separated one is the largest when r >= 0, else the
+    #    smallest.
+    a00, a11, a22 = A[..., 0, 0], A[..., 1, 1], A[..., 2, 2]
+    a01 = 0.5 * (A[..., 0, 1] + A[..., 1, 0])
+    a02 = 0.5 * (A[..., 0, 2] + A[..., 2, 0])
+    a12 = 0.5 * (A[..., 1, 2] + A[..., 2, 1])
+    q = (a00 + a11 + a22) / 3
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6
+    # Work with Bn = B / p (unit scale: no under/overflow in the minors below).
+    inv_p = jnp.where(p2 > 0, jax.lax.rsqrt(jnp.where(p2 > 0, p2, 1)), 0)
+    n00, n11, n22 = b00 * inv_p, b11 * inv_p, b22 * inv_p
+    n01, n02, n12 = a01 * inv_p, a02 * inv_p, a12 * inv_p
+    detN = n00 * (n11 * n22 - n12 * n12) - n01 * (n01 * n22 - n12 * n02) + n02 * (n01 * n12 - n11 * n02)
+    r = frozen(jnp.clip(0.5 * detN, -1, 1))
+    top = r >= 0
+    t = jnp.where(top, 1, -1) * _cubic_top_root(jnp.abs(r))
+    # 2. Its eigenvector: M = Bn - t I has rank 2 and adj(M) = κ v vᵀ with κ > 0 (the
+    #    product of the other two eigenvalues of M, which have the same sign); take the
+    #    column of adj(M) with the largest diagonal entry (rank-1 factorisation).
+    m00, m11, m22 = n00 - t, n11 - t, n22 - t
+    c00 = m11 * m22 - n12 * n12
+    c11 = m00 * m22 - n02 * n02
+    c22 = m00 * m11 - n01 * n01
+    c01 = n02 * n12 - n01 * m22
+    c02 = n01 * n12 - n02 * m11
+    c12 = n01 * n02 - n12 * m00
+    d = frozen(jnp.stack([c00, c11, c22], axis=-1))
+    d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
+    j1 = d1 > d0
+    j2 = d2 > jnp.maximum(d0, d1)
+    col = [
+        jnp.where(j2, c02, jnp.where(j1, c01, c00)),
+        jnp.where(j2, c12, jnp.where(j1, c11, c01)),
+        jnp.where(j2, c22, jnp.where(j1, c12, c02)),
+    ]
+    djj = jnp.where(j2, d2, jnp.where(j1, d1, d0))
+    ok = djj > 0
+    v = _normalize3(col)
+    one, zero = jnp.ones_like(q), jnp.zeros_like(q)
+    v = [jnp.where(ok, v[0], one), jnp.where(ok, v[1], zero), jnp.where(ok, v[2], zero)]
+    # 3. An orthonormal basis (u, w) of v⊥ -- u from the column of M after j, which spans
+    #    v⊥ with the others and is large because adj(M)[j, j] is the largest minor -- and
+    #    the exact 2×2 eigen-decomposition of A projected on it: resolves the other two
+    #    (possibly clustered) eigenpairs.
+    # (j = 0 -> column 1, j = 1 -> column 2, j = 2 -> column 0)
+    mcol = [
+        jnp.where(j2, m00, jnp.where(j1, n02, n01)),
+        jnp.where(j2, n01, jnp.where(j1, n12, m11)),
+        jnp.where(j2, n02, jnp.where(j1, m22, n12)),
+    ]
+    g = _dot3(mcol, v)
+    u = _normalize3([mcol[i] - g * v[i] for i in range(3)])
+    fallback = [zero, one, zero]
+    u = [jnp.where(ok, u[i], fallback[i]) for i in range(3)]
+    w = _cross3(v, u)
+    Am = [[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]]
+    Au, Aw, Av = _mv3(Am, u), _mv3(Am, w), _mv3(Am, v)
+    m_uu, m_ww, m_uw = _dot3(u, Au), _dot3(w, Aw), _dot3(u, Aw)
+    lam_v = _dot3(v, Av)  # Rayleigh quotient
+    w2, V2 = eigh_sym2(_mat2(m_uu, m_uw, m_uw, m_ww))
+    l_a, l_b = w2[..., 0], w2[..., 1]
+    e_a = [V2[..., 0, 0] * u[i] + V2[..., 1, 0] * w[i] for i in range(3)]
+    e_b = [V2[..., 0, 1] * u[i] + V2[..., 1, 1] * w[i] for i in range(3)]
+    # 4. Assemble in descending order; at ties of a few ulps the Rayleigh quotient is
+    #    clamped so that the order holds exactly.
+    lam = [
+        jnp.where(top, jnp.maximum(lam_v, l_a), l_a),
+        jnp.where(top, l_a, l_b),
+        jnp.where(top, l_b, jnp.minimum(lam_v, l_b)),
+    ]
+    vecs = [
+        [jnp.where(top, v[i], e_a[i]) for i in range(3)],
+        [jnp.where(top, e_a[i], e_b[i]) for i in range(3)],
+        [jnp.where(top, e_b[i], v[i]) for i in range(3)],
+    ]
+    W = jnp.stack(lam, axis=-1)
+    V = jnp.stack([jnp.stack([vecs[j][i] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
+    return W, V
+
+
+@jax.custom_jvp
+def eigh_sym3(A):
+    """Eigen-decomposition of a symmetric ``(..., 3, 3)`` matrix, without LAPACK.
+
+    Returns ``(w, V)``: eigenvalues ``(..., 3)`` **descending**, eigenvectors as the
+    columns of ``V`` ``(..., 3, 3)`` (orthonormal to ``O(eps)``), ``A = V diag(w) Vᵀ``.
+
+    Method: the closed-form (trigonometric) eigenvalues locate the eigenvalue that is
+    best separated from the other two; its eigenvector is the largest cross product of
+    two rows of ``A - λI`` and its eigenvalue the Rayleigh quotient; the other two pairs
+    come from the exact 2×2 eigen-decomposition of ``A`` projected on the orthogonal
+    plane. Unlike the plain trigonometric formulas (which lose half the digits of
+    nearly repeated eigenvalues) this is accurate to ``O(eps ||A||)`` for repeated,
+    clustered, rank-deficient and zero matrices; eigenvector errors are
+    ``O(eps ||A|| / gap)`` as for LAPACK.
+
+    Derivatives (custom JVP): ``dλᵢ = vᵢᵀ dA vᵢ``, ``dV = V (F ∘ (Vᵀ dA V))`` with
+    ``Fᵢⱼ = 1 / (λⱼ - λᵢ)``, set to 0 for (numerically) equal eigenvalues: exact in
+    general position and finite everywhere; quantities invariant to rotations inside a
+    repeated eigenspace (e.g. the projector onto it) get the correct derivative.
+    """
+    return _eigh_sym3_primal(A)
+
+
+@eigh_sym3.defjvp
+def _eigh_sym3_jvp(primals, tangents):
+    (A,), (dA,) = primals, tangents
+    w, V = eigh_sym3(A)
+    dA = 0.5 * (dA + jnp.swapaxes(dA, -1, -2))
+    Vt_dA_V = jnp.einsum("...ki,...kl,...lj->...ij", V, dA, V)
+    dw = jnp.diagonal(Vt_dA_V, axis1=-2, axis2=-1)
+    gap = w[..., None, :] - w[..., :, None]  # gap[i, j] = w_j - w_i
+    scale = jnp.max(jnp.abs(w), axis=-1)[..., None, None]
+    thr = 64 * eps(A.dtype) * scale
+    F = jnp.where(jnp.abs(gap) > thr, safe_div(1.0, gap), 0.0)
+    dV = jnp.einsum("...ik,...kj->...ij", V, F * Vt_dA_V)
+    return (w, V), (dw, dV)
+
+
+# ----------------------------------------------------------------------------------
+# rank-1 factorisation
+
+
+def rank1_factor(M):
+    """A factor ``u`` of a symmetric PSD (numerically) rank-1 matrix, ``M ≈ u uᵀ``.
+
+    ``M`` has shape ``(..., n, n)``. With ``j = argmax diag(M)``,
+    ``u = M[:, j] / sqrt(M[j, j])`` (so ``u_j >= 0``; the sign of ``u`` is the two-fold
+    ambiguity of the papers). ``M = 0`` gives ``u = 0``.
+    """
+    diag = jnp.diagonal(M, axis1=-2, axis2=-1)
+    j = jnp.argmax(diag, axis=-1)
+    sel = jax.nn.one_hot(j, M.shape[-1], dtype=M.dtype)
+    col = jnp.einsum("...ij,...j->...i", M, sel)
+    mjj = jnp.sum(diag * sel, axis=-1)
+    return safe_div(col, safe_sqrt(mjj)[..., None])

@@ -1,0 +1,72 @@
+"""Result codes shared by every solver.
+
+Every solver returns an ``eqx.Module`` with a ``result`` field holding one of the
+items below. Nothing raises inside ``jit``: a bad problem in a batch gets a code and
+finite outputs, the other problems are unaffected. Use ``result == RESULTS.successful``
+(an array, vmappable) to build masks, or :func:`error_if_failed` to raise eagerly.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+
+class RESULTS(eqx.Enumeration):
+    """Enumerated outcome of a solver call (an ``eqx.Enumeration``)."""
+
+    successful = ""
+    degenerate_points = (
+        "Fewer than three effective points, or colinear / coincident model points: "
+        "the pose is not determined."
+    )
+    rank_deficient = (
+        "The input matrix is (numerically) zero or of too low rank for the quantity "
+        "to be recovered."
+    )
+    ambiguous = (
+        "The optimum is not unique (e.g. a rank-1 affine camera, whose closest metric "
+        "camera is a one-parameter SO(2) family); one member was returned."
+    )
+    nonfinite_input = "The input contains NaN or infinite values."
+    max_steps_reached = "The iterative solver reached its maximum number of steps."
+    no_solution = "The problem has no admissible solution (e.g. no positive-definite upgrade)."
+
+
+def first_failure(*pairs):
+    """Combine ``(condition, item)`` pairs into one result, the first true one winning.
+
+    ``first_failure((c1, RESULTS.nonfinite_input), (c2, RESULTS.degenerate_points))``
+    returns ``nonfinite_input`` where ``c1``, else ``degenerate_points`` where ``c2``,
+    else ``successful``. Conditions are boolean scalars (traced or not).
+    """
+    result = RESULTS.successful
+    for cond, item in reversed(pairs):
+        result = RESULTS.where(jnp.asarray(cond), item, result)
+    return result
+
+
+def error_if_failed(result, allowed=()):
+    """Eagerly raise a ``RuntimeError`` if ``result`` (possibly batched) holds a failure.
+
+    ``allowed`` lists result items that are not failures (e.g. ``RESULTS.ambiguous``).
+    This is opt-in and meant for eager (non-jit) use at the end of a pipeline.
+    """
+    values = jnp.asarray(result._value)
+    ok = values == RESULTS.successful._value
+    for item in allowed:
+        ok = ok | (values == item._value)
+    if not bool(jnp.all(ok)):
+        bad = sorted({int(v) for v in jnp.ravel(values[~ok])})
+        names = {int(item._value): name for name, item in RESULTS._name_to_item.items()}
+        lines = [f"{names[v]}: {RESULTS._index_to_message[v]}" for v in bad]
+        raise RuntimeError("solver failed: " + "; ".join(lines))
+
+
+def result_name(result) -> str:
+    """The name of a single (unbatched, concrete) result item, e.g. ``"successful"``."""
+    value = int(jnp.asarray(result._value))
+    for name, item in RESULTS._name_to_item.items():
+        if int(item._value) == value:
+            return name
+    raise ValueError(f"unknown result value {value}")  # pragma: no cover

@@ -1,0 +1,158 @@
+"""Error metrics: rotation error, 2D similarity alignment (ABSOR, reflections allowed),
+the planar-SfM errors E_S, E_R, E_T of paper 002 (eqs. 26–28), reprojection errors.
+
+All functions work on single problems and broadcast over leading batch axes where
+noted; they are jit / vmap clean.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._linalg import cof2, det2, polar2, safe_div
+from ._rotations import rotation_angle_deg
+
+
+def rotation_error_deg(R_est, R_true):
+    """Geodesic angle between rotations in degrees, ``(..., 3, 3)`` → ``(...)``.
+
+    Accurate to a few ulps relative to the exact geodesic angle of the inputs from 1e-7°
+    to 180° (see :func:`jaxaffine.rotation_angle`); no ``arccos`` of a clamped trace.
+    """
+    return rotation_angle_deg(R_est, R_true)
+
+
+class Similarity2D(eqx.Module):
+    """A 2D similarity ``x ↦ scale · Q x + t`` with ``Q ∈ O(2)`` (reflections allowed).
+
+    Fields: ``scale`` (), ``Q`` (2, 2), ``t`` (2,)."""
+
+    scale: Float[Array, ""]
+    Q: Float[Array, "2 2"]
+    t: Float[Array, "2"]
+
+    def apply(self, S):
+        """Map points ``S`` ``(N, 2)``."""
+        return self.scale * S @ self.Q.T + self.t
+
+    @property
+    def lift(self):
+        """The 3D lift ``diag(Q, det Q)`` ∈ SO(3) acting on the plane ``z = 0``."""
+        Q = self.Q
+        L = jnp.zeros((3, 3), Q.dtype).at[:2, :2].set(Q)
+        return L.at[2, 2].set(det2(Q))
+
+
+def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity2D:
+    """Least-squares similarity aligning ``S_est`` ``(N, 2)`` onto ``S_true`` ``(N, 2)``:
+    ``min_{s, Q, t} Σ_j w_j ||s Q s_est_j + t - s_true_j||²`` (Horn / Umeyama).
+
+    With ``reflection=True`` (the planar SfM gauge, paper 002 §I-C) ``Q`` ranges over
+    O(2) and is the orthogonal polar factor of the cross-covariance; otherwise SO(2).
+    """
+    S_est = jnp.asarray(S_est)
+    S_true = jnp.asarray(S_true, S_est.dtype)
+    w = jnp.ones(S_est.shape[:-1], S_est.dtype) if weights is None else jnp.asarray(weights, S_est.dtype)
+    wsum = jnp.sum(w)
+    me = safe_div(jnp.sum(w[:, None] * S_est, 0), wsum)
+    mt = safe_div(jnp.sum(w[:, None] * S_true, 0), wsum)
+    E = S_est - me
+    T = S_true - mt
+    A = jnp.einsum("n,ni,nj->ij", w, T, E)  # Σ w t eᵀ
+    if reflection:
+        Q = polar2(A)
+    else:
+        # nearest rotation: A + cof(A) is a scaled rotation; normalise it
+        C = A + cof2(A)
+        n = jnp.sqrt(jnp.sum(C * C) / 2)
+        Q = jnp.where(n > 0, safe_div(C, n), jnp.eye(2, dtype=A.dtype))
+    var = jnp.sum(w[:, None] * E * E)
+    scale = safe_div(jnp.sum(Q * A), var)
+    t = mt - scale * Q @ me
+    return Similarity2D(scale, Q, t)
+
+
+def structure_error(S_est, S_true, valid=None):
+    """E_S of paper 002 eq. (26): mean point distance after ABSOR alignment, minimised
+    over candidate structures.
+
+    ``S_est`` is ``(N, 2)`` or ``(K, N, 2)`` (K solution slots, with ``valid`` (K,)).
+    Returns ``(E_S, index, per_solution)``: the smallest error over valid slots (``inf``
+    if none is valid), its slot, and the errors of all slots.
+    """
+    S_est = jnp.asarray(S_est)
+    if S_est.ndim == 2:
+        S_est = S_est[None]
+    valid = jnp.ones(S_est.shape[0], bool) if valid is None else jnp.asarray(valid, bool)
+
+    def one(S):
+        sim = absor_2d(S, S_true)
+        return jnp.mean(jnp.linalg.norm(sim.apply(S) - S_true, axis=-1))
+
+    errs = jnp.stack([one(S_est[k]) for k in range(S_est.shape[0])])
+    masked = jnp.where(valid, errs, jnp.inf)
+    idx = jnp.argmin(masked)
+    return masked[idx], idx, errs
+
+
+def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=None):
+    """E_R and E_T of paper 002 eqs. (27)–(28) for M views.
+
+    ``R_est``: ``(M, 3, 3)`` or ``(M, 2, 3, 3)`` (both resection solutions per view),
+    ``t_est`` ``(M, 2)``, in the frame of an estimated structure ``Ŝ`` that
+    ``alignment`` (:func:`absor_2d` of ``Ŝ`` onto the true structure) maps to the true
+    frame. Estimated cameras ``y = k R̂[:2] (ŝ, 0) + t̂`` are first expressed in the true
+    frame — ``R̂ Lᵀ`` with ``L = alignment.lift`` and ``t̂ - (k / s) (R̂ Lᵀ)[:2] (t_align, 0)``
+    (the gauge step the paper leaves implicit). E_R is the mean over views of the smaller
+    rotation error of the two solutions (degrees); E_T the mean translation error of that
+    solution. Returns ``(E_R, E_T, per_view_rotation_error)``.
+    """
+    R_est = jnp.asarray(R_est)
+    if R_est.ndim == 3:
+        R_est = R_est[:, None]
+    M = R_est.shape[0]
+    k = jnp.ones((M,), R_est.dtype) if k_est is None else jnp.asarray(k_est, R_est.dtype)
+    L = alignment.lift
+    Rg = R_est @ L.T  # (M, S, 3, 3)
+    err = rotation_error_deg(Rg, R_true[:, None])  # (M, S)
+    best = jnp.argmin(err, axis=1)
+    e_rot = jnp.take_along_axis(err, best[:, None], axis=1)[:, 0]
+    Rb = jnp.take_along_axis(Rg, best[:, None, None, None], axis=1)[:, 0]
+    t3 = jnp.concatenate([alignment.t, jnp.zeros((1,), alignment.t.dtype)])
+    t_g = t_est - (k / alignment.scale)[:, None] * jnp.einsum("mij,j->mi", Rb[:, :2, :], t3)
+    e_t = jnp.linalg.norm(t_g - t_true, axis=-1)
+    return jnp.mean(e_rot), jnp.mean(e_t), e_rot
+
+
+def reprojection_residuals(camera, X, Y):
+    """Residuals ``camera.project(X) - Y`` ``(m, 2)``."""
+    return camera.project(X) - Y
+
+
+def reprojection_error(camera, X, Y, weights=None):
+    """Weighted sum of squared reprojection residuals
+    ``Σ_j w_j ||camera.project(x_j) - y_j||²`` (px²), the cost of paper 000 eq. (1)."""
+    r = reprojection_residuals(camera, X, Y)
+    w = jnp.ones(r.shape[:-1], r.dtype) if weights is None else jnp.asarray(weights, r.dtype)
+    return jnp.sum(w * jnp.sum(r * r, axis=-1))
+
+
+def rms_reprojection_error(camera, X, Y, weights=None):
+    """Root-mean-square reprojection error (px) over the weighted points."""
+    w = jnp.ones(jnp.shape(Y)[:-1], jnp.result_type(Y)) if weights is None else jnp.asarray(weights)
+    return jnp.sqrt(safe_div(reprojection_error(camera, X, Y, w), jnp.sum(w)))
+
+
+def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
+    """Paper 002 eq. (6): ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²`` for planar
+    structure ``S`` (N, 2), rotations ``R`` (M, 3, 3), ``t`` (M, 2), ``Y`` (M, N, 2),
+    ``visible`` (M, N), magnifications ``k`` (M,) (default 1: orthographic)."""
+    R = jnp.asarray(R)
+    M, N = Y.shape[0], Y.shape[1]
+    k = jnp.ones((M,), R.dtype) if k is None else jnp.asarray(k, R.dtype)
+    V = jnp.ones((M, N), R.dtype) if visible is None else jnp.asarray(visible, R.dtype)
+    proj = k[:, None, None] * jnp.einsum("mij,nj->mni", R[:, :2, :2], S) + t[:, None, :]
+    r = proj - Y
+    return jnp.sum(V * jnp.sum(r * r, axis=-1))

@@ -1,0 +1,381 @@
+"""Seeded synthetic problems following the papers' experimental protocols.
+
+Every generator takes a ``jax.random`` key (plus static sizes and options) and returns
+an ``eqx.Module`` of ground truth and observations; it is deterministic given the key
+and jit / vmap clean. Batches come from key splitting: :func:`batch` (or
+``jax.vmap(partial(gen, **options))(jax.random.split(key, n))``). With zero noise the
+observations satisfy the camera equations exactly (to rounding).
+
+Generators
+----------
+:func:`resection_problem`
+    Planar resection for the orthographic, weak-perspective and paraperspective models
+    (paper 000 §6.2.1).
+:func:`perspective_resection_problem`
+    The same point sets seen by a long-focal perspective camera (paper 000 §6.2.3).
+:func:`affine_camera_problem`
+    General affine cameras near metric ones (paper 001 §6).
+:func:`planar_sfm_scene`
+    Planar multi-view scenes (paper 002 §IV-C, Table III).
+
+Point distribution of the resection generators (paper 000 §6.2.1)
+------------------------------------------------------------------
+The paper only says the points "have an average distance to their centroid of
+50√2 ≈ 70.7 px" and reports the square root of the convex hull's area of the *imaged*
+point set as ≈ 54.7 px (std 11.4 px), without saying for which m or how points are
+drawn. Our reading: m points i.i.d. uniform in a disk, then each set is centred and
+rescaled so that its mean distance to the centroid is exactly 50√2 px. The square root of
+the hull area this gives (``tests/test_synth.py`` checks these numbers):
+
+====  =====================  ===============================================
+m     model plane (px)       image, orthographic, tilt uniform in [0°, 80°]
+====  =====================  ===============================================
+3     57.8 ± 18.3            47.6 ± 18.1
+4     81.4 ± 14.6            67.1 ± 18.1
+5     96.2 ± 12.7            79.3 ± 19.0
+10    129.3 ± 10.5           106.3 ± 23.3
+20    150.4 ± 9.3            123.9 ± 26.1
+====  =====================  ===============================================
+
+(``benchmarks/synth_statistics.py``, 10,000 sets per m.) The paper calls 54.7 px "the
+size of the imaged point set" (§6.2.2); it lies between our m = 3 and m = 4 image values
+(47.6, 67.1) and is closest to our m = 3 model-plane value (57.8). No reading we
+tried (Gaussian or uniform in a square or disk, normalised by mean or RMS distance, model
+or image plane) reproduces its standard deviation of 11.4 px at any single m, so the
+statistic was probably pooled over the experiment's m ∈ {3, 5, 20} or measured on a
+different distribution. The tilt is drawn uniformly in degrees by default
+(``tilt_distribution="haar"`` gives the density ∝ sin(tilt) of a uniform rotation
+restricted to the tilt range, under which near-frontal views are rare).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from ._cameras import (
+    OrthographicCamera,
+    ParaperspectiveCamera,
+    PerspectiveCamera,
+    WeakPerspectiveCamera,
+    paraperspective_direction,
+)
+from ._rotations import euler_zyx, random_rotation, random_rotation_with_tilt
+
+MEAN_CENTROID_DISTANCE = 50.0 * math.sqrt(2.0)
+"""Mean distance of the resection model points to their centroid (px), paper 000 §6.2.1."""
+
+_MODELS = ("orthographic", "weak_perspective", "paraperspective")
+
+
+def _dtype(dtype):
+    return jnp.dtype(float) if dtype is None else jnp.dtype(dtype)
+
+
+def batch(generator, key, n: int, **options):
+    """``n`` problems from ``generator`` with keys ``jax.random.split(key, n)``, vmapped
+    and jit-compiled; every leaf gains a leading axis of size ``n``. ``options`` are the
+    generator's static keyword arguments."""
+    keys = jax.random.split(key, n)
+    return _batched(generator, tuple(sorted(options.items())))(keys)
+
+
+@functools.lru_cache(maxsize=64)
+def _batched(generator, options):
+    return jax.jit(jax.vmap(functools.partial(generator, **dict(options))))
+
+
+# ----------------------------------------------------------------------------------
+# planar points
+
+
+def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None):
+    """``m`` points ``(m, 2)`` i.i.d. uniform in a disk, centred on their centroid and
+    rescaled so that their mean distance to it is exactly ``mean_distance``."""
+    dtype = _dtype(dtype)
+    k1, k2 = jax.random.split(key)
+    r = jnp.sqrt(jax.random.uniform(k1, (m,), dtype))
+    th = jax.random.uniform(k2, (m,), dtype, 0, 2 * jnp.pi)
+    P = jnp.stack([r * jnp.cos(th), r * jnp.sin(th)], axis=-1)
+    P = P - jnp.mean(P, axis=0)
+    dist = jnp.mean(jnp.sqrt(jnp.sum(P * P, axis=-1)))
+    return P * (mean_distance / dist)
+
+
+def _place_on_plane(key, S2, general_plane: bool):
+    """Lift (m, 2) plane points to (m, 3); with ``general_plane`` apply a random rigid
+    motion ``x = G (s, 0) + g``. Returns ``(X, G, g)``."""
+    m = S2.shape[0]
+    dtype = S2.dtype
+    X0 = jnp.concatenate([S2, jnp.zeros((m, 1), dtype)], axis=-1)
+    if not general_plane:
+        return X0, jnp.eye(3, dtype=dtype), jnp.zeros((3,), dtype)
+    k1, k2 = jax.random.split(key)
+    G = random_rotation(k1, dtype=dtype)
+    g = 100.0 * jax.random.normal(k2, (3,), dtype)
+    return X0 @ G.T + g, G, g
+
+
+# ----------------------------------------------------------------------------------
+# resection (paper 000)
+
+
+class ResectionProblem(eqx.Module):
+    """A planar resection problem with its ground truth.
+
+    Fields: ``X`` (m, 3) coplanar model points (on ``z = 0`` unless generated with
+    ``general_plane=True``); ``Y`` (m, 2) noisy image points; ``Y_clean`` (m, 2)
+    noise-free images; ``camera`` the ground-truth camera (``Y_clean =
+    camera.project(X)``); ``tilt`` () the angle between the model plane's normal and the
+    optical axis (radians); ``sigma`` () the image noise standard deviation (px).
+    """
+
+    X: Float[Array, "m 3"]
+    Y: Float[Array, "m 2"]
+    Y_clean: Float[Array, "m 2"]
+    camera: eqx.Module
+    tilt: Float[Array, ""]
+    sigma: Float[Array, ""]
+
+
+def resection_problem(
+    key,
+    m: int = 10,
+    model: str = "orthographic",
+    sigma=0.0,
+    max_tilt_deg=80.0,
+    min_tilt_deg=0.0,
+    tilt_distribution: str = "uniform",
+    scale=None,
+    d_sigma=0.3,
+    translation_sigma=0.0,
+    general_plane: bool = False,
+    dtype=None,
+) -> ResectionProblem:
+    """A planar resection problem as in paper 000 §6.2.1.
+
+    ``m`` points from :func:`planar_points` (pixel units), a rotation with tilt in
+    ``[min_tilt_deg, max_tilt_deg]`` (``tilt_distribution`` "uniform" or "haar"),
+    translation ``N(0, translation_sigma²)`` (0 in the paper), i.i.d. Gaussian image
+    noise of std ``sigma`` px. ``model``: "orthographic" (``scale`` defaults to 1, the
+    known magnification), "weak_perspective" or "paraperspective" (``scale`` defaults to
+    U[0.3, 2]; paraperspective ``d ~ N(0, d_sigma² I)``).
+    """
+    if model not in _MODELS:
+        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
+    if m < 1:
+        raise ValueError(f"`m` must be positive, got {m}")
+    dtype = _dtype(dtype)
+    kp, kr, ks, kd, kt, kn, kg = jax.random.split(key, 7)
+    S2 = planar_points(kp, m, dtype=dtype)
+    R, tilt = random_rotation_with_tilt(
+        kr, max_tilt_deg, dtype=dtype, distribution=tilt_distribution, min_tilt_deg=min_tilt_deg
+    )
+    if scale is None:
+        s = jnp.ones((), dtype) if model == "orthographic" else jax.random.uniform(ks, (), dtype, 0.3, 2.0)
+    else:
+        s = jnp.asarray(scale, dtype)
+    t = translation_sigma * jax.random.normal(kt, (2,), dtype)
+    X, G, g = _place_on_plane(kg, S2, general_plane)
+    Rw = R @ G.T  # model (world) -> camera, for points x = G (s, 0) + g
+    if model == "paraperspective":
+        d = d_sigma * jax.random.normal(kd, (2,), dtype)
+        cam0 = ParaperspectiveCamera(Rw, jnp.zeros(2, dtype), s, d)
+        camera = ParaperspectiveCamera(Rw, t - cam0.matrix @ g, s, d)
+    else:
+        cls = OrthographicCamera if model == "orthographic" else WeakPerspectiveCamera
+        cam0 = cls(Rw, jnp.zeros(2, dtype), s)
+        camera = cls(Rw, t - cam0.matrix @ g, s)
+    Y_clean = camera.project(X)
+    sigma = jnp.asarray(sigma, dtype)
+    Y = Y_clean + sigma * jax.random.normal(kn, Y_clean.shape, dtype)
+    return ResectionProblem(X, Y, Y_clean, camera, tilt, sigma)
+
+
+class PerspectiveResectionProblem(eqx.Module):
+    """A planar resection problem seen by a perspective camera (paper 000 §6.2.3).
+
+    Fields as :class:`ResectionProblem` (``camera`` a :class:`PerspectiveCamera`), plus
+    ``d`` (2,), the paraperspective direction of the image centroid
+    (:func:`paraperspective_direction`), and ``scale`` () = f / Z₀, the affine
+    magnification at the depth Z₀ of the model centroid.
+    """
+
+    X: Float[Array, "m 3"]
+    Y: Float[Array, "m 2"]
+    Y_clean: Float[Array, "m 2"]
+    camera: PerspectiveCamera
+    tilt: Float[Array, ""]
+    sigma: Float[Array, ""]
+    d: Float[Array, "2"]
+    scale: Float[Array, ""]
+
+
+def perspective_resection_problem(
+    key,
+    m: int = 10,
+    sigma=0.0,
+    focal=4000.0,
+    image_size=500.0,
+    depth_factor=2.0,
+    max_tilt_deg=80.0,
+    min_tilt_deg=0.0,
+    tilt_distribution: str = "uniform",
+    off_axis: bool = True,
+    dtype=None,
+) -> PerspectiveResectionProblem:
+    """Paper 000 §6.2.3: the §6.2.1 point sets (pixel units) seen by a perspective camera
+    of focal length ``focal`` px and a square image of ``image_size`` px (principal point
+    at its centre), the model centroid at depth ``depth_factor · focal``. With
+    ``off_axis`` the centroid projects to a uniform position in the central half of the
+    image (the paper does not say; on the optical axis paraperspective equals
+    weak-perspective), else onto the principal point."""
+    dtype = _dtype(dtype)
+    kp, kr, kc, kn = jax.random.split(key, 4)
+    S2 = planar_points(kp, m, dtype=dtype)
+    X = jnp.concatenate([S2, jnp.zeros((m, 1), dtype)], axis=-1)
+    R, tilt = random_rotation_with_tilt(
+        kr, max_tilt_deg, dtype=dtype, distribution=tilt_distribution, min_tilt_deg=min_tilt_deg
+    )
+    f = jnp.asarray(focal, dtype)
+    c = jnp.asarray(image_size, dtype) / 2
+    o, z = jnp.ones((), dtype), jnp.zeros((), dtype)
+    K = jnp.stack([jnp.stack([f, z, c]), jnp.stack([z, f, c]), jnp.stack([z, z, o])])
+    Z0 = depth_factor * f
+    if off_axis:
+        uv = c + 0.5 * c * jax.random.uniform(kc, (2,), dtype, -1.0, 1.0)
+    else:
+        uv = jnp.stack([c, c])
+    t = Z0 * jnp.concatenate([(uv - c) / f, jnp.ones((1,), dtype)])
+    camera = PerspectiveCamera(R, t, K)
+    Y_clean = camera.project(X)
+    sigma = jnp.asarray(sigma, dtype)
+    Y = Y_clean + sigma * jax.random.normal(kn, Y_clean.shape, dtype)
+    d = paraperspective_direction(jnp.mean(Y, axis=0), K)
+    return PerspectiveResectionProblem(X, Y, Y_clean, camera, tilt, sigma, d, f / Z0)
+
+
+# ----------------------------------------------------------------------------------
+# affine correction (paper 001)
+
+
+class CorrectionProblem(eqx.Module):
+    """A general affine camera near a metric one (paper 001 §6).
+
+    Fields: ``P`` (2, 3) the noisy affine camera; ``P_clean`` (2, 3) the exact metric
+    camera ``scale · [I d] R``; ``R`` (3, 3); ``scale`` (); ``d`` (2,) (zero except for
+    paraperspective); ``noise`` () the relative noise strength.
+    """
+
+    P: Float[Array, "2 3"]
+    P_clean: Float[Array, "2 3"]
+    R: Float[Array, "3 3"]
+    scale: Float[Array, ""]
+    d: Float[Array, "2"]
+    noise: Float[Array, ""]
+
+
+def affine_camera_problem(
+    key,
+    model: str = "weak_perspective",
+    noise=0.0,
+    log10_scale_range=(-1.0, 1.0),
+    d_sigma=1.0,
+    dtype=None,
+) -> CorrectionProblem:
+    """A random metric camera perturbed into a general affine one (paper 001 §6).
+
+    ``R`` uniform on SO(3); ``scale`` log-uniform over ``10**log10_scale_range`` (1 for
+    "orthographic"); ``d ~ N(0, d_sigma² I)`` for "paraperspective" (else 0); then
+    ``P = P_clean + noise · ||P_clean||_F · N / ||N||_F`` with ``N`` Gaussian: ``noise``
+    is the paper's "strength", a fraction (0 … 1) of the camera matrix' norm.
+    """
+    if model not in _MODELS:
+        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
+    dtype = _dtype(dtype)
+    kr, ks, kd, kn = jax.random.split(key, 4)
+    R = random_rotation(kr, dtype=dtype)
+    lo, hi = log10_scale_range
+    if model == "orthographic":
+        scale = jnp.ones((), dtype)
+    else:
+        scale = 10.0 ** jax.random.uniform(ks, (), dtype, lo, hi)
+    if model == "paraperspective":
+        d = d_sigma * jax.random.normal(kd, (2,), dtype)
+    else:
+        d = jnp.zeros((2,), dtype)
+    P_clean = ParaperspectiveCamera(R, jnp.zeros(2, dtype), scale, d).matrix
+    N = jax.random.normal(kn, (2, 3), dtype)
+    noise = jnp.asarray(noise, dtype)
+    P = P_clean + noise * jnp.linalg.norm(P_clean) * N / jnp.linalg.norm(N)
+    return CorrectionProblem(P, P_clean, R, scale, d, noise)
+
+
+# ----------------------------------------------------------------------------------
+# planar structure-from-motion (paper 002)
+
+
+class SfMScene(eqx.Module):
+    """A planar multi-view scene (paper 002 §IV-C).
+
+    Fields: ``S`` (N, 2) structure on the plane ``z = 0`` (centred, mean distance 100
+    to the origin); ``R`` (M, 3, 3) view rotations (plane to camera); ``t`` (M, 2);
+    ``k`` (M,) magnifications; ``Y`` (M, N, 2) noisy image points (also at missing
+    entries, which carry no information); ``Y_clean`` (M, N, 2) with
+    ``Y_clean[i, j] = k_i R_i[:2, :2] S_j + t_i``; ``visible`` (M, N) bool.
+    """
+
+    S: Float[Array, "N 2"]
+    R: Float[Array, "M 3 3"]
+    t: Float[Array, "M 2"]
+    k: Float[Array, "M"]
+    Y: Float[Array, "M N 2"]
+    Y_clean: Float[Array, "M N 2"]
+    visible: Bool[Array, "M N"]
+
+
+def planar_sfm_scene(
+    key,
+    N: int = 20,
+    M: int = 4,
+    sigma_n=2.0,
+    sigma_k=0.0,
+    missing=0.0,
+    max_angle_deg=80.0,
+    dtype=None,
+) -> SfMScene:
+    """A planar SfM scene as in paper 002 §IV-C / Table III.
+
+    ``N`` points uniform in a square centred at the origin, re-centred and scaled so the
+    mean distance to the origin is 100; ``M`` rotations ``euler_zyx`` with each angle
+    uniform in ``[-max_angle_deg, max_angle_deg]``; ``t_i = 0``;
+    ``k_i ~ N(1, (sigma_k / 100)²)`` (``sigma_k`` in percent); orthographic projection
+    with ``k_i`` plus i.i.d. ``N(0, sigma_n²)`` noise. ``missing`` (γ, a fraction in
+    [0, 1)) removes ``round(γ N)`` correspondences uniformly at random in each view. The
+    paper resamples until the affine structure stays recoverable (Algorithm F); this
+    generator does not (it is jit-clean and cannot loop on the host): reject or resample
+    scenes with the planar-SfM module's recoverability test.
+    """
+    dtype = _dtype(dtype)
+    ks, ka, kk, kn, km = jax.random.split(key, 5)
+    S = jax.random.uniform(ks, (N, 2), dtype, -1.0, 1.0)
+    S = S - jnp.mean(S, axis=0)
+    S = S * (100.0 / jnp.mean(jnp.sqrt(jnp.sum(S * S, axis=-1))))
+    lim = jnp.deg2rad(jnp.asarray(max_angle_deg, dtype))
+    ang = jax.random.uniform(ka, (M, 3), dtype, -1.0, 1.0) * lim
+    R = euler_zyx(ang[:, 0], ang[:, 1], ang[:, 2])
+    k = 1.0 + (jnp.asarray(sigma_k, dtype) / 100.0) * jax.random.normal(kk, (M,), dtype)
+    t = jnp.zeros((M, 2), dtype)
+    Y_clean = k[:, None, None] * jnp.einsum("mij,nj->mni", R[:, :2, :2], S) + t[:, None, :]
+    Y = Y_clean + jnp.asarray(sigma_n, dtype) * jax.random.normal(kn, Y_clean.shape, dtype)
+    n_missing = int(round(float(missing) * N))
+    if not 0 <= n_missing < N:
+        raise ValueError(f"`missing` must be in [0, 1), got {missing}")
+    ranks = jnp.argsort(jnp.argsort(jax.random.uniform(km, (M, N)), axis=1), axis=1)
+    visible = ranks >= n_missing
+    return SfMScene(S, R, t, k, Y, Y_clean, visible)
