@@ -40,3 +40,8 @@ from ._rotations import rotation_with_tilt as rotation_with_tilt
 from ._rotations import so3_exp as so3_exp
 from ._rotations import so3_log as so3_log
 from ._rotations import tilt_angle as tilt_angle
+from ._correction import CorrectionResult as CorrectionResult
+from ._correction import correct_orthographic as correct_orthographic
+from ._correction import correct_paraperspective as correct_paraperspective
+from ._correction import correct_weak_perspective as correct_weak_perspective
+from ._correction import correction_family as correction_family

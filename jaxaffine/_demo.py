@@ -83,12 +83,31 @@ def _linalg_rows(key, n, dtype):
     return rows
 
 
+def _correction_rows(key, n, dtype):
+    from ._correction import correct_orthographic, correct_paraperspective, correct_weak_perspective
+    from ._rotations import rotation_angle_deg
+
+    rows = []
+    for model, fn in [
+        ("orthographic", lambda pb: correct_orthographic(pb.P)),
+        ("weak_perspective", lambda pb: correct_weak_perspective(pb.P)),
+        ("paraperspective", lambda pb: correct_paraperspective(pb.P, pb.d)),
+    ]:
+        gen = jax.jit(jax.vmap(lambda k, model=model: synth.affine_camera_problem(k, model=model, dtype=dtype)))
+        pb = gen(jax.random.split(jax.random.fold_in(key, 3), n))
+        solve = jax.jit(jax.vmap(fn))
+        first, med, res = time_jitted(solve, pb, repeats=5)
+        err = float(jnp.max(rotation_angle_deg(res.R, pb.R)))
+        rows.append(Row("affine correction", f"correct_{model} (exact cameras)", n, "max rotation error (deg)", err, first - med, med))
+    return rows
+
+
 def _lapack_polar(x):
     U, _, Vh = jnp.linalg.svd(x)
     return U @ Vh
 
 
-SECTIONS = [_gen_rows, _linalg_rows]
+SECTIONS = [_gen_rows, _linalg_rows, _correction_rows]
 
 
 def run_demo(n: int = 10_000, seed: int = 0, dtypes=None, sections=None) -> list[Row]:

@@ -73,6 +73,25 @@ def _sumsq_last(x):
     return dot_last(x, x)
 
 
+def mm(A, B):
+    """``A @ B`` for small static shapes, unrolled over the inner dimension into
+    broadcast multiply-adds (XLA fuses these; a batched ``dot_general`` on tiny matrices
+    is a slow separate kernel)."""
+    out = A[..., :, 0:1] * B[..., 0:1, :]
+    for k in range(1, A.shape[-1]):
+        out = out + A[..., :, k : k + 1] * B[..., k : k + 1, :]
+    return out
+
+
+def frob2(A):
+    """Squared Frobenius norm over the last two (small, static) axes, unrolled."""
+    total = None
+    for i in range(A.shape[-2]):
+        row = dot_last(A[..., i, :], A[..., i, :])
+        total = row if total is None else total + row
+    return total
+
+
 @jax.custom_jvp
 def _norm_last(x):
     return jnp.sqrt(_sumsq_last(x))
@@ -235,6 +254,21 @@ def _unit2(x, y):
     return jnp.where(zero, jnp.ones_like(x), x * inv), jnp.where(zero, jnp.zeros_like(y), y * inv)
 
 
+def _eigh_sym2_parts(a, b, c):
+    """Scalar-form core of :func:`eigh_sym2` for ``[[a, b], [b, c]]``: returns
+    ``(λ₁, λ₂, x, y)`` with the top eigenvector ``(x, y)``."""
+    p = 0.5 * (a + c)
+    q = 0.5 * (a - c)
+    r = hypot(q, b)
+    # Top eigenvector ∝ (r + q, b) for q >= 0 and ∝ (|b|, sign(b) (r - q)) for q < 0:
+    # no cancellation, and the two branches agree at q = 0, so the branch decision
+    # needs no freezing (a mixed evaluation at a near-tie is still consistent).
+    pos = q >= 0
+    sb = sign_nonneg(b)
+    x, y = _unit2(jnp.where(pos, r + q, jnp.abs(b)), jnp.where(pos, b, sb * (r - q)))
+    return p + r, p - r, x, y
+
+
 def eigh_sym2(M):
     """Eigen-decomposition of a symmetric ``(..., 2, 2)`` matrix.
 
@@ -244,21 +278,8 @@ def eigh_sym2(M):
     without cancellation. Only the symmetric part of ``M`` is used. Absolute accuracy
     ``O(eps ||M||)``, as LAPACK.
     """
-    a = M[..., 0, 0]
-    c = M[..., 1, 1]
-    b = 0.5 * (M[..., 0, 1] + M[..., 1, 0])
-    p = 0.5 * (a + c)
-    q = 0.5 * (a - c)
-    r = hypot(q, b)
-    w = jnp.stack([p + r, p - r], axis=-1)
-    # Top eigenvector ∝ (r + q, b) for q >= 0 and ∝ (|b|, sign(b) (r - q)) for q < 0:
-    # no cancellation, and the two branches agree at q = 0, so the branch decision
-    # needs no freezing (a mixed evaluation at a near-tie is still consistent).
-    pos = q >= 0
-    sb = sign_nonneg(b)
-    x, y = _unit2(jnp.where(pos, r + q, jnp.abs(b)), jnp.where(pos, b, sb * (r - q)))
-    V = _mat2(x, -y, y, x)
-    return w, V
+    l1, l2, x, y = _eigh_sym2_parts(M[..., 0, 0], 0.5 * (M[..., 0, 1] + M[..., 1, 0]), M[..., 1, 1])
+    return jnp.stack([l1, l2], axis=-1), _mat2(x, -y, y, x)
 
 
 def svd2(A):
@@ -308,7 +329,7 @@ def polar2(A):
     """
     s = sign_nonneg(frozen(det2(A)))[..., None, None]
     num = A + s * cof2(A)
-    den2 = jnp.sum(A * A, axis=(-1, -2)) + 2 * jnp.abs(det2(A))
+    den2 = frob2(A) + 2 * jnp.abs(det2(A))
     den = safe_sqrt(den2)[..., None, None]
     eye = jnp.broadcast_to(jnp.eye(2, dtype=A.dtype), A.shape)
     return jnp.where(den > 0, safe_div(num, den), eye)
@@ -333,34 +354,59 @@ def sqrtm_psd2(M, det=None):
 # 2×3 matrices
 
 
+def _svd2x3_parts(p1, p2):
+    """Scalar-form core of :func:`svd2x3` for the rows ``p1``, ``p2`` (lists of three
+    arrays): returns ``(cu, su, s1, s2, v1, v2)`` with ``U = [[cu, -su], [su, cu]]`` and
+    ``v1``, ``v2`` lists of three arrays.
+
+    Written on separate arrays (no stacking) and with few expensive operations (XLA:CPU
+    materialises every square root / division that has several consumers as a kernel of
+    its own): ``1/s₁`` is shared by ``s₁``, ``s₂ = ||p₁ × p₂|| / s₁`` and
+    ``v₁ = Pᵀu₁ / s₁``; ``v₂`` is ``Pᵀu₂`` orthogonalised against ``v₁`` and normalised,
+    with a perpendicular of relative size ``eps²`` added first so that exactly rank-1
+    inputs still give a unit vector (for any rank-2 input with ``σ₂ / σ₁ > eps`` this
+    changes ``v₂`` by less than ``eps``) -- no branch to freeze.
+    """
+    dtype = p1[0].dtype
+    a, b, c = _dot3(p1, p1), _dot3(p1, p2), _dot3(p2, p2)
+    l1, _, cu, su = _eigh_sym2_parts(a, b, c)
+    pos = l1 > 0  # False only for P = 0 (exact)
+    rs = jax.lax.rsqrt(jnp.where(pos, l1, 1))
+    s1 = jnp.where(pos, l1 * rs, 0)
+    n = _cross3(p1, p2)
+    s12 = safe_sqrt(_dot3(n, n))
+    s2 = jnp.where(pos, jnp.minimum(s12 * rs, s1), 0)
+    one, zero = jnp.ones_like(s1), jnp.zeros_like(s1)
+    t1 = [cu * x + su * y for x, y in zip(p1, p2)]  # Pᵀ u₁, norm s₁
+    v1 = [jnp.where(pos, t * rs, e) for t, e in zip(t1, (one, zero, zero))]
+    g = [cu * y - su * x for x, y in zip(p1, p2)]  # Pᵀ u₂, norm s₂
+    big_x = jnp.abs(v1[0]) > jnp.abs(v1[2])
+    w = [jnp.where(big_x, -v1[1], zero), jnp.where(big_x, v1[0], -v1[2]), jnp.where(big_x, zero, v1[1])]
+    tau = (eps(dtype) ** 2) * jnp.where(pos, s1, one)
+    g = [gi + tau * wi for gi, wi in zip(g, w)]
+    for _ in range(2):
+        h = _dot3(v1, g)
+        g = [gi - h * vi for gi, vi in zip(g, v1)]
+    ginv = jax.lax.rsqrt(_dot3(g, g))
+    v2 = [gi * ginv for gi in g]
+    return cu, su, s1, s2, v1, v2
+
+
 def svd2x3(P):
     """Thin SVD of ``(..., 2, 3)``: ``P = U diag(s) Vh`` with ``Vh`` ``(..., 2, 3)``.
 
     Closed form through the Gram matrix ``P Pᵀ`` (``eigh_sym2``) and Cauchy–Binet,
     ``s₁ s₂ = ||p₁ × p₂||`` (rows p), so that the small singular value keeps full
     relative accuracy: ``s₂ = ||p₁ × p₂|| / s₁``. The second right singular vector is
-    orthogonalised against the first; if ``P`` has rank ≤ 1 an arbitrary unit vector
-    orthogonal to it is used. The third right singular vector, when needed, is
-    ``cross(Vh[0], Vh[1])``.
+    orthogonalised against the first; if ``P`` has rank ≤ 1 it is an arbitrary unit
+    vector orthogonal to the first. ``U`` is a rotation. The third right singular vector, when
+    needed, is ``cross(Vh[0], Vh[1])``.
     """
-    dtype = P.dtype
-    p1, p2 = P[..., 0, :], P[..., 1, :]
-    g12 = dot_last(p1, p2)
-    w, U = eigh_sym2(_mat2(dot_last(p1, p1), g12, g12, dot_last(p2, p2)))
-    s1 = safe_sqrt(w[..., 0])
-    s12 = safe_norm(cross(p1, p2))
-    s2 = jnp.minimum(safe_div(s12, s1), s1)
-    Pt_u1 = U[..., 0:1, 0] * p1 + U[..., 1:2, 0] * p2
-    Pt_u2 = U[..., 0:1, 1] * p1 + U[..., 1:2, 1] * p2
-    e1 = jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], dtype), p1.shape)
-    v1 = jnp.where((s1 > 0)[..., None], normalize(Pt_u1), e1)  # s1 = 0 only for P = 0
-    g = Pt_u2
-    for _ in range(2):
-        g = g - dot_last(v1, g)[..., None] * v1
-    gn = safe_norm(g)
-    ok = frozen(gn > (eps(dtype) ** 2) * (s1 + tiny(dtype)))
-    v2 = jnp.where(ok[..., None], safe_div(g, gn[..., None]), perpendicular(v1))
-    Vh = jnp.stack([v1, v2], axis=-2)
+    p1 = [P[..., 0, k] for k in range(3)]
+    p2 = [P[..., 1, k] for k in range(3)]
+    cu, su, s1, s2, v1, v2 = _svd2x3_parts(p1, p2)
+    U = _mat2(cu, -su, su, cu)
+    Vh = jnp.stack([jnp.stack(v1, axis=-1), jnp.stack(v2, axis=-1)], axis=-2)
     return U, jnp.stack([s1, s2], axis=-1), Vh
 
 

@@ -1,0 +1,278 @@
+"""Metric affine correction (paper 001: Bartoli, Collins & Pizarro, CVIU 2015).
+
+Given a general affine camera ``P ∈ R^{2×3}`` (the linear part; translation plays no
+role), find the Frobenius-closest
+
+* orthographic camera  ``min_R ||P - R[:2]||²_F`` (§3, Table 3, ORAC),
+* weak-perspective camera  ``min_{α≥0, R} ||P - α R[:2]||²_F`` (§4, Table 4, WPAC),
+* paraperspective camera  ``min_{α≥0, R} ||P - α [I d] R||²_F`` (§5, Table 5 / §5.3, PPAC),
+
+with ``R ∈ SO(3)``. One formulation covers all three: with ``D = [I d]`` (``d = 0`` for
+weak-perspective) and ``||D R||_F = ||D||_F`` the cost is
+``||P||² - 2α <DᵀP, R> + α² ||D||²``, so ``R`` maximises ``<A, R>`` over SO(3) for
+``A = DᵀP`` (``A = [P; 0]`` for orthographic) and ``α = <A, R> / ||D||²``. ``A`` has
+rank ≤ 2, so the maximiser is the special-orthogonal polar factor of ``A`` and
+``<A, R> = ||A||_*`` (nuclear norm). Following the paper's §5.1 / the study notes' SVD-free
+form, ``A = O_dᵀ G O_p`` with the polar factors ``O_p = S_p⁻¹ P``, ``O_d = S_d⁻¹ D``
+(``S = sqrt(· ·ᵀ)``) and ``G = S_d S_p``; then ``R = Q + cof(Q)``, ``Q = O_dᵀ polar(G) O_p``,
+``α = ||G||_* / ||D||²``. For ``d = 0`` this is exactly ORAC / WPAC
+(``R = [U V̄ᵀ; det(U) v₁ × v₂]``, ``α = (σ₁ + σ₂) / 2``); in general it equals the paper's
+PPAC (``R = V_d Z V_pᵀ``, ``α = η / δ``), which the tests check against brute force.
+
+Implementation: the value is computed with the closed-form thin SVDs of ``_linalg``
+(robust at rank 1 and 0, where the rotation is a family); derivatives (``custom_jvp``)
+come from the SVD-free closed form above, which is smooth wherever ``rank(P) = 2`` —
+including ``σ₁ = σ₂`` (exact weak-perspective cameras) and ``d = 0``, where the SVD's own
+derivative is NaN. Near rank 1 the rotation is ill-conditioned and its derivative grows
+like ``1 / σ₂`` (an inherent property, not a bug).
+
+Uniqueness (paper Table 1): the scale is always unique; the rotation is unique for
+``rank(P) = 2``, a one-parameter SO(2) family for ``rank(P) = 1`` (``result`` is
+``ambiguous``; enumerate it with :func:`correction_family`), and unrecoverable for
+``P = 0`` (``rank_deficient``).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from ._check import check_shape, float_dtype, sanitize
+from ._linalg import (
+    _cross3,
+    _svd2x3_parts,
+    cross,
+    dot_last,
+    eps,
+    frob2,
+    inv2,
+    mm,
+    safe_sqrt,
+    sqrtm_psd2,
+)
+from ._results import RESULTS, first_failure
+from ._rotations import so3_exp
+
+
+class CorrectionResult(eqx.Module):
+    """Closest metric camera to a general affine camera.
+
+    Fields:
+        R: (3, 3) rotation (model to camera) — for rank-1 ``P`` one member of the optimal
+            SO(2) family (see :func:`correction_family`), for ``P = 0`` arbitrary.
+        scale: () the scale α (exactly 1 for orthographic).
+        cost: () ``||P - scale · [I d] R[:, :]||²_F`` over the 2×3 part (``d = 0`` for
+            orthographic and weak-perspective), evaluated at the returned solution.
+        rank: () int32, the numerical rank of ``P`` (numpy's ``matrix_rank`` tolerance
+            ``3 eps σ₁``; 0 only for ``P = 0``).
+        axis: (3,) model-frame axis ``v₁`` of the SO(2) family when ``rank == 1``
+            (the top right singular vector of ``P``), zeros when ``rank == 2``.
+        d: (2,) the paraperspective direction (zeros for the other models).
+        singular_values: (2,) of ``P``, descending.
+        result: ``RESULTS.successful`` (rank 2), ``ambiguous`` (rank 1),
+            ``rank_deficient`` (``P = 0``), ``nonfinite_input``.
+    """
+
+    R: Float[Array, "3 3"]
+    scale: Float[Array, ""]
+    cost: Float[Array, ""]
+    rank: Int[Array, ""]
+    axis: Float[Array, "3"]
+    d: Float[Array, "2"]
+    singular_values: Float[Array, "2"]
+    result: RESULTS
+
+    @property
+    def matrix(self) -> Float[Array, "2 3"]:
+        """The corrected camera's 2×3 matrix ``scale · [I d] R``."""
+        Rbar = self.R[..., :2, :] + self.d[..., :, None] * self.R[..., None, 2, :]
+        return self.scale[..., None, None] * Rbar
+
+
+def _rotation_rows(od1, od2, w1, w2):
+    """Rows of ``R = od₁ w₁ᵀ + od₂ w₂ᵀ + (od₁ × od₂)(w₁ × w₂)ᵀ`` (lists of arrays): the
+    rotation completing the rank-2 partial isometry ``Q = O_dᵀ W`` (``Q + cof(Q)``)."""
+    n_d = _cross3(od1, od2)
+    n_w = _cross3(w1, w2)
+    return [[od1[i] * w1[j] + od2[i] * w2[j] + n_d[i] * n_w[j] for j in range(3)] for i in range(3)]
+
+
+def _from_polar(r1, r2, sp, d, paraperspective: bool):
+    """Rows of ``R`` and ``α`` from the polar decomposition ``P = S_p O_p``: ``r1``, ``r2``
+    the rows of ``O_p``, ``sp = (S00, S01, S11)``; ``d = (d0, d1)``."""
+    if not paraperspective:
+        # d = 0: O_d = [I 0], G = S_p, polar(G) = I, ||G||_* = tr S_p = σ₁ + σ₂
+        return [r1, r2, _cross3(r1, r2)], 0.5 * (sp[0] + sp[2])
+    d0, d1 = d
+    # S_d = sqrt(D Dᵀ) = I + d dᵀ / (1 + c), S_d⁻¹ = I - d dᵀ / (c (1 + c)),
+    # c = sqrt(1 + |d|²): smooth at d = 0.
+    dd = d0 * d0 + d1 * d1
+    c = jnp.sqrt(1 + dd)
+    a = 1 / (1 + c)
+    b = a / c
+    sd00, sd01, sd11 = 1 + a * d0 * d0, a * d0 * d1, 1 + a * d1 * d1
+    i00, i01, i11 = 1 - b * d0 * d0, -b * d0 * d1, 1 - b * d1 * d1
+    od1 = [i00, i01, i00 * d0 + i01 * d1]  # rows of O_d = S_d⁻¹ [I d]
+    od2 = [i01, i11, i01 * d0 + i11 * d1]
+    # G = S_d S_p (det G >= 0: its polar factor is the rotation (G + cof G) / ||G||_*)
+    g00 = sd00 * sp[0] + sd01 * sp[1]
+    g01 = sd00 * sp[1] + sd01 * sp[2]
+    g10 = sd01 * sp[0] + sd11 * sp[1]
+    g11 = sd01 * sp[1] + sd11 * sp[2]
+    nuc = safe_sqrt(g00 * g00 + g01 * g01 + g10 * g10 + g11 * g11 + 2 * jnp.abs(g00 * g11 - g01 * g10))
+    zero = nuc == 0  # P = 0 exactly
+    inv = 1 / jnp.where(zero, 1, nuc)
+    y00 = jnp.where(zero, 1, (g00 + g11) * inv)
+    y01 = jnp.where(zero, 0, (g01 - g10) * inv)
+    w1 = [y00 * x + y01 * y for x, y in zip(r1, r2)]  # W = Y O_p, Y = [[y00, y01], [-y01, y00]]
+    w2 = [y00 * y - y01 * x for x, y in zip(r1, r2)]
+    return _rotation_rows(od1, od2, w1, w2), nuc / (2 + dd)
+
+
+def _stack3(rows):
+    flat = jnp.stack([x for r in rows for x in r], axis=-1)  # one kernel, not four
+    return flat.reshape(flat.shape[:-1] + (3, 3))
+
+
+def _rows(A):
+    return [[A[..., i, j] for j in range(A.shape[-1])] for i in range(A.shape[-2])]
+
+
+def _solve_svd(P, d, paraperspective):
+    """Value: closed-form thin SVD (robust at every rank), in scalar form."""
+    p1, p2 = _rows(P)
+    cu, su, s1, s2, v1, v2 = _svd2x3_parts(p1, p2)
+    r1 = [cu * x - su * y for x, y in zip(v1, v2)]  # O_p = U V̄ᵀ
+    r2 = [su * x + cu * y for x, y in zip(v1, v2)]
+    sp = (cu * cu * s1 + su * su * s2, cu * su * (s1 - s2), su * su * s1 + cu * cu * s2)
+    dd = None if d is None else (d[..., 0], d[..., 1])
+    rows, alpha = _from_polar(r1, r2, sp, dd, paraperspective)
+    return _stack3(rows), alpha, jnp.stack([s1, s2], axis=-1), jnp.stack(v1, axis=-1)
+
+
+def _solve_closed(P, d, paraperspective):
+    """The SVD-free closed form (smooth wherever rank(P) = 2): used for derivatives.
+    ``O_p = S_p⁻¹ P`` with ``S_p = sqrt(P Pᵀ)`` in closed form."""
+    M = mm(P, jnp.swapaxes(P, -1, -2))
+    n = cross(P[..., 0, :], P[..., 1, :])
+    Sp = sqrtm_psd2(M, det=dot_last(n, n))
+    r1, r2 = _rows(mm(inv2(Sp), P))
+    sp = (Sp[..., 0, 0], Sp[..., 0, 1], Sp[..., 1, 1])
+    dd = None if d is None else (d[..., 0], d[..., 1])
+    rows, alpha = _from_polar(r1, r2, sp, dd, paraperspective)
+    return _stack3(rows), alpha
+
+
+@jax.custom_jvp
+def _procrustes_dp(P, d):
+    return _solve_svd(P, d, True)
+
+
+@_procrustes_dp.defjvp
+def _procrustes_dp_jvp(primals, tangents):
+    P, d = primals
+    dP, dd = tangents
+    R, alpha, s, v1 = _procrustes_dp(P, d)
+    _, (dR, dalpha) = jax.jvp(lambda P, d: _solve_closed(P, d, True), (P, d), (dP, dd))
+    # singular values and axis carry no derivative (they only feed the rank test and the
+    # family axis); _correct stops their gradient explicitly.
+    return (R, alpha, s, v1), (dR, dalpha, jnp.zeros_like(s), jnp.zeros_like(v1))
+
+
+@jax.custom_jvp
+def _procrustes_p(P):
+    return _solve_svd(P, None, False)
+
+
+@_procrustes_p.defjvp
+def _procrustes_p_jvp(primals, tangents):
+    (P,), (dP,) = primals, tangents
+    R, alpha, s, v1 = _procrustes_p(P)
+    _, (dR, dalpha) = jax.jvp(lambda P: _solve_closed(P, None, False), (P,), (dP,))
+    return (R, alpha, s, v1), (dR, dalpha, jnp.zeros_like(s), jnp.zeros_like(v1))
+
+
+def _correct(P, d, model: str) -> CorrectionResult:
+    para = model == "paraperspective"
+    dtype = float_dtype(P, d) if para else float_dtype(P)
+    P = check_shape(P, "P", (2, 3), dtype)
+    # P * 0 is NaN exactly at non-finite entries: an elementwise test (no reduction)
+    nan_probe = frob2(P * 0)
+    if para:
+        d = check_shape(d, "d", (2,), dtype)
+        nan_probe = nan_probe + d[0] * 0 + d[1] * 0
+    finite = jnp.isfinite(nan_probe)
+    P = sanitize(P)
+    if para:
+        d = sanitize(d)
+        R, alpha, s, v1 = _procrustes_dp(P, d)
+    else:
+        R, alpha, s, v1 = _procrustes_p(P)
+    s, v1 = jax.lax.stop_gradient((s, v1))
+    if model == "orthographic":
+        alpha = jnp.ones((), dtype)
+    tol = 3 * eps(dtype) * s[0]
+    rank = jnp.where(s[1] > tol, 2, jnp.where(s[0] > 0, 1, 0)).astype(jnp.int32)
+    axis = jnp.where(rank == 2, jnp.zeros_like(v1), v1)
+    Rbar = R[:2, :] + d[:, None] * R[None, 2, :] if para else R[:2, :]
+    cost = frob2(P - alpha * Rbar)
+    result = first_failure(
+        (~finite, RESULTS.nonfinite_input),
+        (rank == 0, RESULTS.rank_deficient),
+        (rank == 1, RESULTS.ambiguous),
+    )
+    d_out = d if para else jnp.zeros((2,), dtype)
+    return CorrectionResult(R, alpha, cost, rank, axis, d_out, s, result)
+
+
+def correct_orthographic(P) -> CorrectionResult:
+    """Closest orthographic camera to the affine camera ``P`` (2, 3) — paper 001 §3.
+
+    Solves ``min_{R ∈ SO(3)} ||P - R[:2]||²_F`` (eq. 3) by ORAC (Table 3):
+    ``R[:2] = U V̄ᵀ`` for ``P = U Σ Vᵀ``, third row ``r₁ × r₂``. Optimal cost
+    ``(σ₁ - 1)² + (σ₂ - 1)²``. Returns a :class:`CorrectionResult` with ``scale = 1``.
+    """
+    return _correct(jnp.asarray(P), None, "orthographic")
+
+
+def correct_weak_perspective(P) -> CorrectionResult:
+    """Closest weak-perspective camera to ``P`` (2, 3) — paper 001 §4.
+
+    Solves ``min_{α ≥ 0, R} ||P - α R[:2]||²_F`` (eq. 4) by WPAC (Table 4): ``R`` as for
+    orthographic, ``α = (σ₁ + σ₂) / 2``. Optimal cost ``(σ₁ - σ₂)² / 2``; zero exactly for
+    weak-perspective inputs (``σ₁ = σ₂``).
+    """
+    return _correct(jnp.asarray(P), None, "weak_perspective")
+
+
+def correct_paraperspective(P, d) -> CorrectionResult:
+    """Closest paraperspective camera with known direction ``d`` (2,) to ``P`` (2, 3) —
+    paper 001 §5.
+
+    Solves ``min_{α ≥ 0, R} ||P - α [I d] R||²_F`` (eq. 5). Closed form (§5.3, fully
+    algebraic, no polynomial root): ``α = ||[I d]ᵀ P||_* / (2 + ||d||²)``, ``R`` the
+    special-orthogonal polar factor of ``[I d]ᵀ P`` (module docstring). Optimal cost
+    ``||P||² - α² (2 + ||d||²)``. ``d = 0`` reproduces :func:`correct_weak_perspective`.
+    """
+    P = jnp.asarray(P)
+    d = jnp.asarray(d)
+    return _correct(P, d, "paraperspective")
+
+
+def correction_family(result: CorrectionResult, angle) -> Float[Array, "3 3"]:
+    """Members of the set of equally optimal rotations (paper 001 Table 1, §3.2, §4.2,
+    appendix A).
+
+    For ``rank(P) = 1`` the optimal rotations are ``R(θ) = R · Rot(v₁, θ)``, a free
+    rotation (angle ``θ`` radians) about the model-frame axis ``v₁ = result.axis``, the
+    top right singular vector of ``P``: the image of ``v₁`` and hence the cost are
+    unchanged. For ``rank(P) = 2`` the optimum is unique and ``result.R`` is returned for
+    every ``θ``. For ``P = 0`` every rotation is optimal; this returns the rotations about
+    ``v₁`` (pass any other rotation you like). ``angle`` may be batched: ``(...,)`` gives
+    ``(..., 3, 3)``.
+    """
+    angle = jnp.asarray(angle, result.R.dtype)
+    w = angle[..., None] * result.axis
+    return result.R @ so3_exp(w)
