@@ -30,6 +30,7 @@ class RESULTS(eqx.Enumeration):
     )
     nonfinite_input = "The input contains NaN or infinite values."
     max_steps_reached = "The iterative solver reached its maximum number of steps."
+    solver_failed = "The iterative solver diverged or produced non-finite values."
     no_solution = "The problem has no admissible solution (e.g. no positive-definite upgrade)."
 
 
