@@ -1,0 +1,305 @@
+"""Plane-based resection of the orthographic camera (paper 000 §4, Tables 2–3).
+
+``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` with a known magnification
+``s``. After PrepareData (dividing the image by ``s``) the problem is
+``min_{B ∈ SS(2,2)} ||B W - Z||²_F`` over the leading 2×2 blocks of 2×3 Stiefel matrices
+(eqs. 6–7, 11), whose KKT system (§4.3) has three kinds of solutions:
+
+* case 2.x.x: ``B ∈ O(2)`` (closed form, appendix I, one solution);
+* case 1.2.2 (general): the Lagrange multiplier matrix is ``M = β q qᵀ``; ``β`` is a
+  real root of the sextic ``p₃`` (§4.5.6–4.5.7) and ``q`` an intersection of a centred
+  ellipse with the unit circle (appendix F);
+* case 0.2.2: ``β = 0`` (a root of ``p₃`` as well).
+
+Every candidate is evaluated (fixed shapes, masked argmin) and the best is kept.
+
+Numerics (study notes §5.6): the sextic's coefficients are formed from the invariants
+``u = ||b₁||² - 1``, ``v = ||b₂||² - 1``, ``k = b₁·b₂`` of ``B₀ = Z W⁻¹`` and
+``D = σ₂²/σ₁²`` (the "stable form"): near fronto-parallel views four roots crowd within
+~tilt² of 0 and the paper's expanded monomials lose every digit there (the printed
+procedure then misses the global minimum on ~17 % of problems with tilt below 2°). The
+roots are found by real-root isolation (``_poly.real_roots``; no companion-matrix
+eigenvalues) in ``β ∈ [-1, ∞)`` — a second-order necessary condition of the minimum
+(``β ≥ -(σ₁² n₁² + σ₂² n₂²) ≥ -σ₁²`` for the plane normal ``n``) rules out the rest —
+after the compactifying change of variable ``β = 4x / (1 - 2x)``, which maps a vanishing
+leading coefficient (e.g. a square seen frontally) to a root at the end of the interval.
+Besides the roots, the critical points of the sextic are tried (they approximate the
+real parts of nearly real complex pairs, which the paper also tries). The chosen
+candidate is finally polished by a few safeguarded Newton steps on the exact cost over
+the rotation (three parameters), which makes noise-free near-frontal problems recover
+the rotation to high accuracy and never increases the cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._linalg import _eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
+from ._poly import real_roots
+from ._resection import (
+    ResectionResult,
+    _attach_implicit_jvp,
+    _finish,
+    _inputs,
+    _translation,
+    prepare_data,
+)
+from ._rotations import FLIP, complete_rotation, hat, so3_exp
+
+ROOT_ITERATIONS = 24
+POLISH_STEPS = 3
+
+# ----------------------------------------------------------------------------------
+# the sextic (study notes §5.6.3, re-derived from paper eqs. 28–30)
+
+
+def sextic_coefficients(u, v, K, D):
+    """Ascending coefficients ``c₀ … c₆`` of ``p₃(β)`` (β in units of σ₁²) from the
+    invariants of ``B₀ = Z W⁻¹``: ``u = ||b₀₁||² - 1``, ``v = ||b₀₂||² - 1``,
+    ``K = (b₀₁·b₀₂)²``, ``D = σ₂²/σ₁²``. Stable near fronto-parallel views, where
+    ``u, v, K → 0`` and ``c₀ … c₃`` vanish to fourth … first order."""
+    c0 = D**4 * (u * v - K) * (4 * K + (u - v) ** 2)
+    c1 = D**3 * (
+        D * (-4 * K**2 + 6 * K * u * v + 2 * K * u - 2 * K * v**2 - 10 * K * v - 2 * u**2 * v**2
+             - 4 * u**2 * v + 2 * u * v**3 + 6 * u * v**2 - 2 * v**3)
+        + (-4 * K**2 - 2 * K * u**2 + 6 * K * u * v - 10 * K * u + 2 * K * v + 2 * u**3 * v - 2 * u**3
+           - 2 * u**2 * v**2 + 6 * u**2 * v - 4 * u * v**2)
+    )
+    c2 = D**2 * (
+        D**2 * (-(K**2) + K * u * v + K * u - K * v**2 - 13 * K * v - u**2 * v + u * v**3 + 8 * u * v**2
+                + 5 * u * v - 5 * v**3 - 4 * v**2)
+        + D * (-2 * K**2 + 4 * K * u * v - 8 * K * u - 8 * K * v + 16 * K - 2 * u**2 * v**2 - 2 * u**2 * v
+               + 8 * u**2 - 2 * u * v**2 - 18 * u * v + 8 * v**2)
+        + (-(K**2) - K * u**2 + K * u * v - 13 * K * u + K * v + u**3 * v - 5 * u**3 + 8 * u**2 * v
+           - 4 * u**2 - u * v**2 + 5 * u * v)
+    )
+    c3 = D * (
+        D**3 * (-4 * K * v + 2 * u * v**2 + 2 * u * v - 4 * v**3 - 6 * v**2 - 2 * v)
+        + D**2 * (-12 * K * v + 24 * K - 2 * u**2 * v + 2 * u**2 + 4 * u * v**2 - 14 * u * v - 10 * u
+                  + 16 * v**2 + 12 * v)
+        + D * (-12 * K * u + 24 * K + 4 * u**2 * v + 16 * u**2 - 2 * u * v**2 - 14 * u * v + 12 * u
+               + 2 * v**2 - 10 * v)
+        + (-4 * K * u - 4 * u**3 + 2 * u**2 * v - 6 * u**2 + 2 * u * v - 2 * u)
+    )
+    c4 = (
+        D**4 * (-(v**3) - 2 * v**2 - v)
+        + D**3 * (-4 * K * v + 8 * K + 2 * u * v**2 - 2 * u * v - 4 * u + 10 * v**2 + 14 * v + 4)
+        + D**2 * (36 * K - u**2 * v + 5 * u**2 - u * v**2 - 22 * u * v - 9 * u + 5 * v**2 - 9 * v - 8)
+        + D * (-4 * K * u + 8 * K + 2 * u**2 * v + 10 * u**2 - 2 * u * v + 14 * u - 4 * v + 4)
+        + (-(u**3) - 2 * u**2 - u)
+    )
+    c5 = (
+        D**3 * (2 * v**2 + 4 * v + 2)
+        + D**2 * (12 * K - 6 * u * v - 6 * u + 4 * v**2 + 2 * v - 2)
+        + D * (12 * K + 4 * u**2 - 6 * u * v + 2 * u - 6 * v - 2)
+        + (2 * u**2 + 4 * u + 2)
+    )
+    c6 = ((1 + u) - D * (1 + v)) ** 2 + 4 * D * K
+    return jnp.stack([c0, c1, c2, c3, c4, c5, c6], axis=-1)
+
+
+def _compactify_matrix():
+    """``T`` with ``P(x) = Σ_j (T c)_j x^j = (1 - 2x)⁶ p(4x / (1 - 2x))``."""
+    T = np.zeros((7, 7))
+    for k in range(7):
+        for j in range(k, 7):
+            T[j, k] = 4.0**k * math.comb(6 - k, j - k) * (-2.0) ** (j - k)
+    return T
+
+
+_T = _compactify_matrix()
+
+
+def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
+    """Real roots (and critical points) of the sextic in ``β ∈ [-1, ∞)``: returns
+    ``(betas (..., 11), valid (..., 11))`` — 6 root slots, then 5 critical points."""
+    # (constant, lower-triangular T: written out elementwise, no tiny matmul kernel)
+    Pc = jnp.stack(
+        [sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1
+    )
+    # normalise (the overall scale is arbitrary; keeps the iterates in range)
+    Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), jnp.finfo(c.dtype).tiny)
+    lo = -0.5 - 1e-7
+    hi = 0.5 * (1 - 1e-12)
+    r, v, cr, cv = real_roots(Pc, lo, hi, iters)
+    x = jnp.concatenate([r, cr], axis=-1)
+    valid = jnp.concatenate([v, cv], axis=-1)
+    beta = 4 * x / (1 - 2 * x)
+    return beta, valid
+
+
+# ----------------------------------------------------------------------------------
+# candidates
+
+
+def _o2_candidate(Zn, sn):
+    """Case 2.x.x (appendix I): the best ``B ∈ O(2)``: ``B = [[s a, -b], [s b, a]]``,
+    ``s = sign(det Z)``, ``(a, b) ∝ (s Z₁₁ + σ₂ Z₂₂, s Z₂₁ - σ₂ Z₁₂)`` (normalised units)."""
+    det = Zn[0, 0] * Zn[1, 1] - Zn[0, 1] * Zn[1, 0]
+    s = sign_nonneg(det)
+    a = s * Zn[0, 0] + sn * Zn[1, 1]
+    b = s * Zn[1, 0] - sn * Zn[0, 1]
+    n = hypot(a, b)
+    ok = n > 0
+    a = jnp.where(ok, a / jnp.where(ok, n, 1), 1)
+    b = jnp.where(ok, b / jnp.where(ok, n, 1), 0)
+    return jnp.stack([jnp.stack([s * a, -b]), jnp.stack([s * b, a])])
+
+
+def _project_ss22(B):
+    """``B / μ₊(B)`` (paper Table 3: a projection onto SS(2,2), deliberately not the
+    optimal one)."""
+    # μ₊ = (|z₊| + |z₋|) / 2 with z± the conformal / anti-conformal parts: no
+    # cancellation when B is nearly a similarity (near-frontal views)
+    b00, b01, b10, b11 = B[..., 0, 0], B[..., 0, 1], B[..., 1, 0], B[..., 1, 1]
+    mu = 0.5 * (hypot(b00 + b11, b10 - b01) + hypot(b00 - b11, b10 + b01))
+    ok = mu > 0
+    return B / jnp.where(ok, mu, 1)[..., None, None], ok
+
+
+def _beta_candidates(Zn, sn, beta, valid):
+    """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centred
+    ellipse ``qᵀ Ē q = 1`` ∩ unit circle (robust eigen form, appendix F), ``M = β q qᵀ``,
+    ``b_j = σ_j (M + σ_j² I)⁻¹ z_j`` (Sherman–Morrison), projected onto SS(2,2).
+    Returns ``(B (..., 2k, 2, 2), valid (..., 2k))``."""
+    s = jnp.stack([jnp.ones_like(sn), sn])  # σ₁ = 1, σ₂ = sn (normalised units)
+    den = s[:, None] ** 2 + beta[None, :]  # (2, k)
+    tiny = jnp.finfo(beta.dtype).eps * 16
+    ok_den = jnp.all(jnp.abs(den) > tiny, axis=0)
+    dj = s[:, None] / jnp.where(jnp.abs(den) > tiny, den, 1)  # σ_j / (σ_j² + β)
+    # Ē = Zn diag(d₁², d₂²) Znᵀ
+    z = Zn  # columns z_j = Zn[:, j]
+    e00 = (z[0, 0] * dj[0]) ** 2 + (z[0, 1] * dj[1]) ** 2
+    e11 = (z[1, 0] * dj[0]) ** 2 + (z[1, 1] * dj[1]) ** 2
+    e01 = z[0, 0] * z[1, 0] * dj[0] ** 2 + z[0, 1] * z[1, 1] * dj[1] ** 2
+    lhi, llo, hx, hy = _eigh_sym2_parts(e00 - 1, e01, e11 - 1)
+    lx, ly = -hy, hx  # eigenvector of the lower eigenvalue
+    span = lhi - llo
+    cross_ok = (llo <= 0) & (lhi >= 0) & (span > 0)
+    ca = safe_sqrt(jnp.where(cross_ok, lhi / jnp.where(span > 0, span, 1), 0))
+    cb = safe_sqrt(jnp.where(cross_ok, -llo / jnp.where(span > 0, span, 1), 0))
+    # no real intersection: the eigenvector whose eigenvalue is closest to 0
+    use_hi = jnp.abs(lhi) < jnp.abs(llo)
+    fx = jnp.where(use_hi, hx, lx)
+    fy = jnp.where(use_hi, hy, ly)
+    Bs, vs = [], []
+    for sgn in (1.0, -1.0):
+        qx = jnp.where(cross_ok, ca * lx + sgn * cb * hx, fx)
+        qy = jnp.where(cross_ok, ca * ly + sgn * cb * hy, fy)
+        cols = []
+        for j in range(2):
+            zx, zy = z[0, j], z[1, j]
+            qz = qx * zx + qy * zy
+            f = beta / jnp.where(jnp.abs(den[j]) > tiny, den[j], 1)
+            cols.append(jnp.stack([(zx - f * qz * qx), (zy - f * qz * qy)], axis=-1) / s[j])
+        B = jnp.stack(cols, axis=-1)  # (k, 2, 2)
+        B, ok = _project_ss22(B)
+        Bs.append(B)
+        vs.append(valid & ok_den & ok & jnp.all(jnp.isfinite(B), axis=(-1, -2)))
+    return jnp.concatenate(Bs, axis=0), jnp.concatenate(vs, axis=0)
+
+
+def _cost_B(B, Zn, sn):
+    W = jnp.stack([jnp.ones_like(sn), sn])
+    r = B * W[None, :] - Zn
+    return jnp.sum(r * r, axis=(-1, -2))
+
+
+def _complete(B):
+    """A rotation with leading block ``B ∈ SS(2,2)``: third column ``±sqrt(1 - μ₋²) u₂``
+    (``u₂`` the second left singular vector, in the closed-form SVD's convention)."""
+    UB, mu, _ = svd2(B)
+    lo = jnp.minimum(mu[1], 1)
+    mag = safe_sqrt((1 - lo) * (1 + lo))
+    return complete_rotation(jnp.concatenate([B, (mag * UB[:, 1])[:, None]], axis=1))
+
+
+def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
+    """Safeguarded Newton steps on ``J(ω) = ||[Q exp([ω]×)]₂ₓ₂ W - Z||²`` (exact
+    gradient and Hessian); a step is kept only if it lowers the cost."""
+    W = jnp.stack([jnp.ones_like(sn), sn])
+
+    def J(w, Q):
+        B = (Q @ so3_exp(w))[:2, :2]
+        r = B * W[None, :] - Zn
+        return jnp.sum(r * r)
+
+    grad = jax.grad(J)
+    hess = jax.jacfwd(grad)
+    zero = jnp.zeros((3,), Zn.dtype)
+    for _ in range(steps):
+        g = grad(zero, Q)
+        H = hess(zero, Q)
+        H = 0.5 * (H + H.T)
+        # solve H w = -g by the adjugate (H is 3×3); only for a positive definite H
+        adj = jnp.stack([jnp.cross(H[1], H[2]), jnp.cross(H[2], H[0]), jnp.cross(H[0], H[1])])
+        det = jnp.dot(H[0], adj[0])
+        pd = (H[0, 0] > 0) & (H[0, 0] * H[1, 1] - H[0, 1] ** 2 > 0) & (det > 0)
+        step = -jnp.where(pd, adj.T @ g / jnp.where(pd, det, 1), 0)
+        Qn = Q @ so3_exp(step)
+        better = J(zero, Qn) < J(zero, Q)
+        Q = jnp.where(better, Qn, Q)
+    return Q
+
+
+def _solve_or(X, Y, w, d, s):
+    inv_s = 1 / jnp.where(s != 0, s, 1)
+    pd = prepare_data(X, Y * inv_s, w)
+    dtype = Y.dtype
+    sig = jnp.where(pd.degenerate, jnp.ones_like(pd.sigma), pd.sigma)
+    sn = sig[1] / sig[0]
+    # Z = det(U) Zraw diag(σ)⁻¹, in units of σ₁: Zn = Z / σ₁
+    Zn = pd.detU * pd.Zraw / (sig[None, :] * sig[0])
+    # stable sextic
+    b1 = Zn[:, 0]
+    b2 = Zn[:, 1] / sn
+    u = b1[0] * b1[0] + b1[1] * b1[1] - 1
+    v = b2[0] * b2[0] + b2[1] * b2[1] - 1
+    k = b1[0] * b2[0] + b1[1] * b2[1]
+    c = sextic_coefficients(u, v, k * k, sn * sn)
+    beta, valid = sextic_real_roots(c)
+    Bc, vc = _beta_candidates(Zn, sn, beta, valid)
+    B2 = _o2_candidate(Zn, sn)
+    B_all = jnp.concatenate([B2[None], Bc], axis=0)
+    v_all = jnp.concatenate([jnp.ones((1,), bool), vc], axis=0)
+    costs = jnp.where(v_all, _cost_B(B_all, Zn, sn), jnp.inf)
+    i = jnp.argmin(costs)
+    B = B_all[i]
+    single = i == 0
+    # O(2) winner: Q = diag(B, det B) (one solution); else complete and polish
+    detB = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+    Q_o2 = jnp.zeros((3, 3), dtype).at[:2, :2].set(B).at[2, 2].set(sign_nonneg(detB))
+    Q = jnp.where(single, Q_o2, _complete(B))
+    Q = _polish(Q, Zn, sn)
+    Qs = jnp.stack([Q, Q * FLIP.astype(dtype)])
+    R = pd.detU * jnp.einsum("kij,lj->kil", Qs, pd.U)
+    gamma = jnp.ones((), dtype)
+    t = jnp.stack([_translation(R[j], gamma, jnp.zeros(2, dtype), pd.x_mean, pd.y_mean) for j in range(2)]) * s
+    return R, t, jnp.stack([s, s]), (pd.degenerate, pd.finite)
+
+
+_solve_or_jvp = _attach_implicit_jvp(_solve_or, "orthographic")
+
+
+def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
+    """Globally optimal planar resection of the orthographic camera — paper 000 §4,
+    Table 3 (ALGOR) with the stable sextic of the study notes.
+
+    Solves ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` for a *known*
+    magnification ``s = scale`` (f / depth for a calibrated camera, or a telecentric
+    lens's magnification; 1 for images in model units). Every KKT candidate (the O(2)
+    case, every real root of the sextic in the admissible range and its critical points
+    with both ellipse / unit-circle intersections, case 0.2.2) is evaluated and the best
+    is polished; ``result.scale`` holds ``s``.
+
+    Args, returns: as :func:`jaxaffine.resect_weak_perspective`. Derivatives: implicit
+    differentiation of each branch's optimality conditions (w.r.t. ``X``, ``Y``,
+    ``weights`` and ``scale``); finite at frontal views.
+    """
+    X, Y, w, d, s, finite = _inputs(X, Y, weights, None, scale, False)
+    R, t, gamma, aux = _solve_or_jvp(X, Y, w, d, s)
+    return _finish(X, Y, w, d, R, t, gamma, aux, finite, "orthographic", s=s)
