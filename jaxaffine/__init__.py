@@ -45,3 +45,11 @@ from ._correction import correct_orthographic as correct_orthographic
 from ._correction import correct_paraperspective as correct_paraperspective
 from ._correction import correct_weak_perspective as correct_weak_perspective
 from ._correction import correction_family as correction_family
+from ._resection import ResectionResult as ResectionResult
+from ._resection import resect_paraperspective as resect_paraperspective
+from ._resection import resect_weak_perspective as resect_weak_perspective
+from ._resection_or import resect_orthographic as resect_orthographic
+from ._refine import BundleResult as BundleResult
+from ._refine import RefineResult as RefineResult
+from ._refine import bundle_adjust as bundle_adjust
+from ._refine import refine_resection as refine_resection

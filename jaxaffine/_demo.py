@@ -102,12 +102,53 @@ def _correction_rows(key, n, dtype):
     return rows
 
 
+def _resection_rows(key, n, dtype):
+    from ._resection import resect_paraperspective, resect_weak_perspective
+    from ._resection_or import resect_orthographic
+    from ._rotations import rotation_angle_deg
+
+    rows = []
+    cases = [
+        ("orthographic", lambda pb: resect_orthographic(pb.X[:, :2], pb.Y)),
+        ("weak_perspective", lambda pb: resect_weak_perspective(pb.X[:, :2], pb.Y)),
+        ("paraperspective", lambda pb: resect_paraperspective(pb.X[:, :2], pb.Y, pb.camera.d)),
+    ]
+    for model, fn in cases:
+        gen = jax.jit(jax.vmap(lambda k, model=model: synth.resection_problem(
+            k, m=10, model=model, min_tilt_deg=5.0, dtype=dtype)))
+        pb = gen(jax.random.split(jax.random.fold_in(key, 4), n))
+        solve = jax.jit(jax.vmap(fn))
+        first, med, res = time_jitted(solve, pb, repeats=5)
+        err = jnp.minimum(rotation_angle_deg(res.R[:, 0], pb.camera.R), rotation_angle_deg(res.R[:, 1], pb.camera.R))
+        rows.append(Row("planar resection", f"resect_{model} m=10 (noise-free)", n, "max rotation error (deg)",
+                        float(jnp.max(err)), first - med, med))
+    return rows
+
+
+def _refine_rows(key, n, dtype):
+    """LM refinement (optimistix) from the closed-form orthographic solution on noisy
+    data: the closed form is already optimal, so the refinement must not lower the cost."""
+    from ._refine import refine_resection
+    from ._resection_or import resect_orthographic
+
+    n = min(n, 2000)  # LM is ~1000× slower per problem than the closed forms
+    gen = jax.jit(jax.vmap(lambda k: synth.resection_problem(k, m=10, model="orthographic", sigma=1.0,
+                                                             min_tilt_deg=5.0, dtype=dtype)))
+    pb = gen(jax.random.split(jax.random.fold_in(key, 5), n))
+    alg = jax.jit(jax.vmap(lambda X, Y: resect_orthographic(X, Y)))(pb.X, pb.Y)
+    solve = jax.jit(jax.vmap(lambda c, X, Y: refine_resection(c, X, Y)))
+    first, med, res = time_jitted(solve, alg.camera(0), pb.X, pb.Y, repeats=2)
+    gap = jnp.max((alg.cost[:, 0] - res.cost) / jnp.maximum(res.cost, jnp.finfo(dtype).tiny))
+    return [Row("LM refinement", "refine_resection from ALG_OR m=10", n, "max rel. cost decrease (≤ eps)",
+                float(gap), first - med, med)]
+
+
 def _lapack_polar(x):
     U, _, Vh = jnp.linalg.svd(x)
     return U @ Vh
 
 
-SECTIONS = [_gen_rows, _linalg_rows, _correction_rows]
+SECTIONS = [_gen_rows, _linalg_rows, _correction_rows, _resection_rows, _refine_rows]
 
 
 def run_demo(n: int = 10_000, seed: int = 0, dtypes=None, sections=None) -> list[Row]:
