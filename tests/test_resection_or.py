@@ -30,10 +30,11 @@ def _groups():
 
 def test_reference_covers_the_required_cases():
     assert len(OR["m"]) >= 2000
-    assert set(np.unique(OR["m"])) >= {3, 4, 5, 10, 50}
+    assert set(np.unique(OR["m"])) >= {3, 4, 5, 10, 20, 50}
     for g in ("tilt_0_80", "tilt_0_2", "frontal", "frontal_square"):
         assert np.sum(OR["group"] == g) >= 50, g
-    assert np.max(OR["noise"]) == 2.0
+    assert np.max(OR["noise"]) == 2.5
+    assert np.max(OR["tilt"]) > np.deg2rad(79) and np.sum(OR["tilt"] < np.deg2rad(2)) >= 500
 
 
 def test_cost_is_the_brute_force_global_minimum_in_every_case():

@@ -1,6 +1,6 @@
 """Brute-force global minima for the planar resection tests (paper 000).
 
-    python tests/data/make_resection_reference.py      # writes resection_reference.npz
+    python tests/data/make_resection_reference.py [--fresh]   # writes resection_reference.npz
 
 Independent of jaxaffine (numpy + scipy only). Problems follow paper 000 §6.2.1: m
 points uniform in a disk, rescaled to a mean centroid distance of 50√2 px, a random
@@ -12,13 +12,15 @@ in closed form for a fixed rotation — at 3,000 random rotations, (ii) running 
 Levenberg–Marquardt (``least_squares``, tolerances 1e-15) on the full parameters
 (rotation vector, t, log γ) from the 12 best samples and 8 random ones, (iii) polishing
 the best once more from a re-centred rotation parameterisation; the lowest cost is
-stored. Deterministic (seeded); about 15 minutes on 2 cores.
+stored. Deterministic (seeded); about 15 minutes on 2 cores from scratch (``--fresh``);
+otherwise the stored minima of unchanged problems are reused.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import pathlib
+import sys
 import time
 
 import numpy as np
@@ -131,12 +133,27 @@ def problems():
     return out, rng
 
 
+def extra_problems():
+    """Orthographic supplement (own seed, so the problems above are unchanged): m = 20 and
+    noise up to 2.5 px (the orthographic issue's range), tilt U[0°, 80°] and U[0°, 2°]."""
+    rng = np.random.default_rng(20261214)
+    out = []
+    ms, noises = (3, 4, 5, 10, 20, 50), (0.0, 0.5, 1.5, 2.5)
+    for k in range(300):
+        m = ms[k % len(ms)]
+        noise = noises[(k // len(ms)) % len(noises)]
+        hi, group = (80, "tilt_0_80") if k < 200 else (2, "tilt_0_2")
+        out.append(("orthographic", m, noise, np.deg2rad(rng.uniform(0, hi)), group, False))
+    return out, rng
+
+
 def main():
     spec, rng = problems()
+    extra, rng_extra = extra_problems()
     Xs, Ys, ds, ws, models, groups, ms, noises, tilts, gts, Rgt = [], [], [], [], [], [], [], [], [], [], []
     jobs = []
-    for i, (model, m, noise, tilt, group, square) in enumerate(spec):
-        X, Y, d, g, R = make_problem(rng, model, m, noise, tilt, square)
+    for i, (model, m, noise, tilt, group, square) in enumerate(spec + extra):
+        X, Y, d, g, R = make_problem(rng if i < len(spec) else rng_extra, model, m, noise, tilt, square)
         mm = len(X)
         Xp = np.zeros((M_MAX, 3))
         Yp = np.zeros((M_MAX, 2))
@@ -146,13 +163,23 @@ def main():
         ms.append(mm), noises.append(noise), tilts.append(tilt), gts.append(g), Rgt.append(R)
         jobs.append((i + 1, X, Y, d, model))
     t0 = time.time()
-    with mp.Pool(2) as pool:
-        costs = []
-        for k, c in enumerate(pool.imap(brute_force, jobs, chunksize=8)):
-            costs.append(c)
-            if k % 500 == 0:
-                print(f"{k}/{len(jobs)} ({time.time() - t0:.0f} s)", flush=True)
     out = pathlib.Path(__file__).with_name("resection_reference.npz")
+    # reuse stored minima of identical problems (``--fresh`` recomputes everything)
+    known = {}
+    if out.exists() and "--fresh" not in sys.argv:
+        old = np.load(out)
+        for X, Y, c in zip(old["X"], old["Y"], old["cost_bf"]):
+            known[(X.tobytes(), Y.tobytes())] = float(c)
+    keys = [(Xp.tobytes(), Yp.tobytes()) for Xp, Yp in zip(Xs, Ys)]
+    todo = [j for j, k in zip(jobs, keys) if k not in known]
+    print(f"{len(jobs) - len(todo)} stored minima reused, {len(todo)} to compute", flush=True)
+    with mp.Pool(2) as pool:
+        new = {}
+        for k, (job, c) in enumerate(zip(todo, pool.imap(brute_force, todo, chunksize=8))):
+            new[job[0]] = c
+            if k % 500 == 0:
+                print(f"{k}/{len(todo)} ({time.time() - t0:.0f} s)", flush=True)
+    costs = [known[k] if k in known else new[j[0]] for j, k in zip(jobs, keys)]
     np.savez_compressed(out, X=np.asarray(Xs), Y=np.asarray(Ys), d=np.asarray(ds), w=np.asarray(ws),
                         model=np.asarray(models), group=np.asarray(groups), m=np.asarray(ms),
                         noise=np.asarray(noises), tilt=np.asarray(tilts), scale_true=np.asarray(gts),
