@@ -29,3 +29,22 @@ def enable_x64():
     """Benchmarks are applications: they may enable float64 (the library never does)."""
     if os.environ.get("JAX_ENABLE_X64", "1") != "0":
         jax.config.update("jax_enable_x64", True)
+
+
+def pyplot():
+    """matplotlib's pyplot on the non-interactive Agg backend (the bench extra)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, axes, path, legend_size=8):
+    """Grid and legend on every axis, tight layout, write ``path`` (PNG, 120 dpi)."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=legend_size)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

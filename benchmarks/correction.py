@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_pair
+from _common import RESULTS, enable_x64, save_json, time_pair, pyplot, save_figure
 
 enable_x64()
 
@@ -194,10 +194,7 @@ def section6(levels, trials, starts):
 
 
 def plot(rows6, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for model in MODELS:
@@ -210,11 +207,7 @@ def plot(rows6, path):
     axes[0].set(xlabel="noise (% of ||P||)", ylabel="mean sqrt(cost)", title="correction residual")
     axes[1].set(xlabel="noise (% of ||P||)", ylabel="deg", title="rotation: ALG vs multi-start LM")
     axes[2].set(xlabel="noise (% of ||P||)", ylabel="|Δscale|", title="scale: ALG vs multi-start LM")
-    for a in axes:
-        a.legend(fontsize=7)
-        a.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, axes, path, legend_size=7)
 
 
 def main():

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_jitted
+from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
 
 enable_x64()
 
@@ -168,10 +168,7 @@ def table5(trials, ms=(3, 4, 5, 10, 20)):
 
 
 def plot(sp, t5, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     names = [k for k in ("closed_form", "optimistix_lm", "jaxopt_lm", "scipy_lm") if sp.get(k)]
@@ -185,9 +182,7 @@ def plot(sp, t5, path):
     ax[1].set_xlabel("m")
     ax[1].set_ylabel("mean |reprojection error - best| (px)")
     ax[1].set_title("Table 5 analogue")
-    ax[1].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, ax[1:], path)
 
 
 def main():

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_jitted
+from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
 
 enable_x64()
 
@@ -101,10 +101,7 @@ def figure1(trials, levels, ms):
 
 
 def plot(rows, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for m in sorted({r["m"] for r in rows}):
@@ -113,10 +110,7 @@ def plot(rows, path):
         (line,) = ax.plot(x, [r["or_mean"] for r in rs], "o-", label=f"ALGOR m={m}")
         ax.plot(x, [r["wp_mean"] for r in rs], "x--", color=line.get_color(), label=f"ALGWP m={m}")
     ax.set(xlabel="noise σ (px)", ylabel="mean rotation error (deg)", title="paper 000 Figure 1 (reproduction)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, [ax], path)
 
 
 def main():

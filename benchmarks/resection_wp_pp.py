@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_jitted
+from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
 
 enable_x64()
 
@@ -175,10 +175,7 @@ def peak_memory():
 
 
 def plot(acc, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     ms = sorted({r["m"] for r in acc})
     fig, axes = plt.subplots(1, len(ms), figsize=(4.5 * len(ms), 3.8), squeeze=False)
@@ -188,10 +185,7 @@ def plot(acc, path):
         for key, label in [("wp_mean", "ALGWP"), ("pp_mean", "ALGPP-CAL"), ("ippe_mean", "IPPE"), ("lm_mean", "perspective LM")]:
             ax.plot(x, [r[key] for r in rs], "o-", label=label)
         ax.set(title=f"perspective scenes, m = {m}", xlabel="noise σ (px)", ylabel="mean rotation error (deg)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, axes[0], path)
 
 
 def main():
