@@ -29,6 +29,27 @@ cells = [
     ("md", "## Closed-form small linear algebra\n\nElementwise closed forms instead of batched LAPACK."),
     ("code", "P = jax.random.normal(key, (N, 2, 3))\nU, s, Vh = jax.jit(ja.svd2x3)(P)\n"
      "print(\"max singular-value error vs LAPACK:\", float(jnp.abs(s - jnp.linalg.svd(P, compute_uv=False)).max()))"),
+    ("md", "## Metric affine correction (paper 1)\n\nThe closest weak-perspective camera to a general "
+     "2×3 affine camera, batched."),
+    ("code", "cp = synth.batch(synth.affine_camera_problem, key, N, model=\"weak_perspective\", noise=0.05)\n"
+     "cor = jax.jit(jax.vmap(ja.correct_weak_perspective))(cp.P)\n"
+     "print(\"mean rotation error (deg):\", float(metrics.rotation_error_deg(cor.R, cp.R).mean()))"),
+    ("md", "## Plane-based resection (paper 2)\n\nBoth solutions of the two-fold ambiguity are returned, "
+     "sorted by cost. Gradients of the pose with respect to the image points come from implicit "
+     "differentiation."),
+    ("code", "po = synth.batch(synth.resection_problem, key, N, m=10, model=\"orthographic\", sigma=1.0, min_tilt_deg=5.0)\n"
+     "res = jax.jit(jax.vmap(lambda X, Y: ja.resect_orthographic(X, Y)))(po.X, po.Y)\n"
+     "err = jnp.minimum(metrics.rotation_error_deg(res.R[:, 0], po.camera.R), metrics.rotation_error_deg(res.R[:, 1], po.camera.R))\n"
+     "print(\"costs of the two solutions equal:\", bool(jnp.allclose(res.cost[:, 0], res.cost[:, 1])))\n"
+     "print(\"median rotation error of the closer solution (deg):\", float(jnp.median(err)))\n"
+     "# d(first rotation row) / d(image points) for one problem\n"
+     "J = jax.jacfwd(lambda Y: ja.resect_orthographic(po.X[0], Y).R[0, 0])(po.Y[0])\n"
+     "print(\"Jacobian shape\", J.shape, \"finite:\", bool(jnp.all(jnp.isfinite(J))))"),
+    ("md", "## Levenberg–Marquardt refinement (optimistix)\n\nRefining the closed-form optimum gains nothing "
+     "(paper 2, Table 5)."),
+    ("code", "n = min(N, 256)\nsub = jax.tree.map(lambda a: a[:n], (res.camera(0), po.X, po.Y))\n"
+     "ref = jax.jit(jax.vmap(lambda c, X, Y: ja.refine_resection(c, X, Y)))(*sub)\n"
+     "print(\"max relative cost change:\", float(jnp.max(jnp.abs(ref.cost - res.cost[:n, 0]) / res.cost[:n, 0])))"),
 ]
 
 nb = nbf.v4.new_notebook()
