@@ -218,31 +218,60 @@ def _complete(B):
     return complete_rotation(jnp.concatenate([B, (mag * UB[:, 1])[:, None]], axis=1))
 
 
+def _polish_terms(Q, Zn, W):
+    """Cost, gradient and Hessian at ``ω = 0`` of ``J(ω) = ||[Q exp([ω]×)]₂ₓ₂ W - Z||²``
+    in closed form: ``∂A/∂ω_l = Q E_l`` and ``∂²A/∂ω_l∂ω_m = ½ Q (E_l E_m + E_m E_l)`` with
+    ``E_l = [e_l]×`` and ``E_l E_m = e_m e_lᵀ - δ_lm I`` (elementwise; no autodiff of the
+    exponential, no tiny matmuls)."""
+
+    def d1(l, i, j):  # (Q E_l)_ij = Σ_k Q_ik (E_l)_kj, (E_l)_kj = -ε_lkj
+        a, b = (l + 1) % 3, (l + 2) % 3  # E_l e_a = e_b, E_l e_b = -e_a
+        return Q[i, b] if j == a else (-Q[i, a] if j == b else None)
+
+    r = [[Q[i, j] * W[j] - Zn[i, j] for j in range(2)] for i in range(2)]
+    J = sum(r[i][j] * r[i][j] for i in range(2) for j in range(2))
+    D1 = [[[d1(l, i, j) for j in range(2)] for i in range(2)] for l in range(3)]
+    g = []
+    for l in range(3):
+        terms = [r[i][j] * W[j] * D1[l][i][j] for i in range(2) for j in range(2) if D1[l][i][j] is not None]
+        g.append(2 * sum(terms))
+    H = [[None] * 3 for _ in range(3)]
+    for l in range(3):
+        for m in range(l, 3):
+            acc = 0.0
+            for i in range(2):
+                for j in range(2):
+                    if D1[l][i][j] is not None and D1[m][i][j] is not None:
+                        acc = acc + W[j] * W[j] * D1[l][i][j] * D1[m][i][j]
+                    # ½ (Q_im δ_lj + Q_il δ_mj) - δ_lm Q_ij
+                    d2 = 0.0
+                    if j == l:
+                        d2 = d2 + 0.5 * Q[i, m]
+                    if j == m:
+                        d2 = d2 + 0.5 * Q[i, l]
+                    if l == m:
+                        d2 = d2 - Q[i, j]
+                    acc = acc + r[i][j] * W[j] * d2
+            H[l][m] = H[m][l] = 2 * acc
+    return J, jnp.stack(g), jnp.stack([jnp.stack(row) for row in H])
+
+
 def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     """Safeguarded Newton steps on ``J(ω) = ||[Q exp([ω]×)]₂ₓ₂ W - Z||²`` (exact
-    gradient and Hessian); a step is kept only if it lowers the cost."""
-    W = jnp.stack([jnp.ones_like(sn), sn])
-
-    def J(w, Q):
-        B = (Q @ so3_exp(w))[:2, :2]
-        r = B * W[None, :] - Zn
-        return jnp.sum(r * r)
-
-    grad = jax.grad(J)
-    hess = jax.jacfwd(grad)
-    zero = jnp.zeros((3,), Zn.dtype)
+    gradient and Hessian in closed form); a step is kept only if it lowers the cost."""
+    W = (jnp.ones_like(sn), sn)
+    J, g, H = _polish_terms(Q, Zn, W)
     for _ in range(steps):
-        g = grad(zero, Q)
-        H = hess(zero, Q)
-        H = 0.5 * (H + H.T)
         # solve H w = -g by the adjugate (H is 3×3); only for a positive definite H
         adj = jnp.stack([jnp.cross(H[1], H[2]), jnp.cross(H[2], H[0]), jnp.cross(H[0], H[1])])
         det = jnp.dot(H[0], adj[0])
         pd = (H[0, 0] > 0) & (H[0, 0] * H[1, 1] - H[0, 1] ** 2 > 0) & (det > 0)
-        step = -jnp.where(pd, adj.T @ g / jnp.where(pd, det, 1), 0)
+        step = -jnp.where(pd, (adj[0] * g[0] + adj[1] * g[1] + adj[2] * g[2]) / jnp.where(pd, det, 1), 0)
         Qn = Q @ so3_exp(step)
-        better = J(zero, Qn) < J(zero, Q)
+        Jn, gn, Hn = _polish_terms(Qn, Zn, W)
+        better = Jn < J
         Q = jnp.where(better, Qn, Q)
+        J, g, H = (jnp.where(better, a, b) for a, b in ((Jn, J), (gn, g), (Hn, H)))
     return Q
 
 
