@@ -50,7 +50,7 @@ from ._resection import (
 )
 from ._rotations import FLIP, complete_rotation, hat, so3_exp
 
-ROOT_ITERATIONS = 24
+ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
 
 # ----------------------------------------------------------------------------------
