@@ -48,3 +48,17 @@ def save_figure(fig, axes, path, legend_size=8):
         ax.legend(fontsize=legend_size)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+
+
+def ippe_seconds_per_call(X, Y, K, n_calls=None):
+    """OpenCV ``solvePnPGeneric(..., SOLVEPNP_IPPE)`` timed per call in a Python loop on
+    the first ``n_calls`` problems of batched ``X`` (B, m, 3), ``Y`` (B, m, 2), ``K``
+    (B, 3, 3). Returns seconds per call."""
+    import cv2
+    import numpy as np
+
+    X, Y, K = (np.asarray(a)[:n_calls] for a in (X, Y, K))
+    t0 = time.perf_counter()
+    for i in range(len(X)):
+        cv2.solvePnPGeneric(X[i], Y[i], K[i], None, flags=cv2.SOLVEPNP_IPPE)
+    return (time.perf_counter() - t0) / len(X)

@@ -19,17 +19,14 @@ Writes results/resection_or.json and results/resection_or.png.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
+from _common import RESULTS, enable_x64, ippe_seconds_per_call, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()
-
-import cv2  # noqa: E402
 
 import jaxaffine as ja  # noqa: E402
 from jaxaffine import synth  # noqa: E402
@@ -37,11 +34,7 @@ from jaxaffine import synth  # noqa: E402
 
 def ippe_time(m, calls):
     pb = synth.batch(synth.perspective_resection_problem, jax.random.key(1), calls, m=m, sigma=1.0)
-    X, Y, K = (np.asarray(a) for a in (pb.X, pb.Y, pb.camera.K))
-    t0 = time.perf_counter()
-    for i in range(calls):
-        cv2.solvePnPGeneric(X[i], Y[i], K[i], None, flags=cv2.SOLVEPNP_IPPE)
-    return (time.perf_counter() - t0) / calls
+    return ippe_seconds_per_call(pb.X, pb.Y, pb.camera.K)
 
 
 def flops_per_problem(m, dtype):

@@ -24,13 +24,12 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
+from _common import RESULTS, enable_x64, ippe_seconds_per_call, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()
 
@@ -48,13 +47,7 @@ def solvers():
 
 
 def ippe_time(pb, n_calls):
-    X = np.asarray(pb.X)[:n_calls]
-    Y = np.asarray(pb.Y)[:n_calls]
-    K = np.asarray(pb.camera.K)[:n_calls]
-    t0 = time.perf_counter()
-    for i in range(len(X)):
-        cv2.solvePnPGeneric(X[i], Y[i], K[i], None, flags=cv2.SOLVEPNP_IPPE)
-    return (time.perf_counter() - t0) / len(X)
+    return ippe_seconds_per_call(pb.X, pb.Y, pb.camera.K, n_calls)
 
 
 def throughput(batches, ms, quick):

@@ -1,5 +1,6 @@
 """Levenberg–Marquardt refinement and bundle adjustment (optimistix)."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,17 +24,11 @@ def _closed_form(model, pb):
 def _perturb(cam, key, deg=3.0):
     k1, k2 = jax.random.split(key)
     w = jnp.deg2rad(deg) * jax.random.normal(k1, (3,)) / jnp.sqrt(3.0)
-    cam = eqx_tree_at(lambda c: c.R, cam, cam.R @ ja.so3_exp(w))
-    cam = eqx_tree_at(lambda c: c.t, cam, cam.t + jax.random.normal(k2, cam.t.shape))
+    cam = eqx.tree_at(lambda c: c.R, cam, cam.R @ ja.so3_exp(w))
+    cam = eqx.tree_at(lambda c: c.t, cam, cam.t + jax.random.normal(k2, cam.t.shape))
     if isinstance(cam, (ja.WeakPerspectiveCamera, ja.ParaperspectiveCamera)):
-        cam = eqx_tree_at(lambda c: c.scale, cam, cam.scale * 1.05)
+        cam = eqx.tree_at(lambda c: c.scale, cam, cam.scale * 1.05)
     return cam
-
-
-def eqx_tree_at(where, tree, value):
-    import equinox as eqx
-
-    return eqx.tree_at(where, tree, value)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -131,7 +126,7 @@ def _ba_start(sc, key, perturb):
     cams = jax.vmap(lambda R, t: ja.OrthographicCamera(R, t, jnp.ones(())))(sc.R, sc.t)
     if perturb:
         ws = jnp.deg2rad(1.0) * jax.random.normal(k1, (M, 3))
-        cams = eqx_tree_at(lambda c: c.R, cams, jnp.einsum("mij,mjk->mik", cams.R, jax.vmap(ja.so3_exp)(ws)))
+        cams = eqx.tree_at(lambda c: c.R, cams, jnp.einsum("mij,mjk->mik", cams.R, jax.vmap(ja.so3_exp)(ws)))
         S0 = sc.S + 1.0 * jax.random.normal(k2, sc.S.shape)
     else:
         S0 = sc.S
