@@ -143,12 +143,39 @@ def _refine_rows(key, n, dtype):
                 float(gap), first - med, med)]
 
 
+def _psfm_rows(key, n, dtype):
+    """Planar SfM (paper 002) on noise-free scenes: the ground-truth structure is among
+    the returned solutions (E_S, mean point distance after similarity alignment)."""
+    from . import metrics
+    from ._psfm import psfm_orthographic
+
+    rows = []
+    n = min(n, 1000)
+    for M, method, missing in ((3, "exact", 0.0), (4, "approximate", 0.0), (8, "approximate", 0.3)):
+        gen = jax.jit(jax.vmap(lambda k, M=M, missing=missing: synth.planar_sfm_scene(
+            k, N=20, M=M, sigma_n=0.0, missing=missing, dtype=dtype)))
+        scs = gen(jax.random.split(jax.random.fold_in(key, 6 + M), n if missing == 0 else min(n, 200)))
+        if missing:
+            solve = jax.jit(jax.vmap(lambda Y, V: psfm_orthographic(Y, V)))
+            args = (scs.Y, scs.visible)
+        else:
+            solve = jax.jit(jax.vmap(lambda Y, method=method: psfm_orthographic(Y, method=method)))
+            args = (scs.Y,)
+        first, med, res = time_jitted(solve, *args, repeats=2)
+        es = jax.vmap(lambda S, v, S0: metrics.structure_error(S, S0, v)[0])(res.S, res.valid, scs.S)
+        ok = jnp.isfinite(es)  # exact: degenerate-looking draws may have no solution
+        label = f"median E_S ({100 * float(jnp.mean(ok)):.0f}% solved)"
+        name = f"psfm_orthographic {method} M={M} N=20" + (" 30% missing" if missing else "")
+        rows.append(Row("planar SfM", name, args[0].shape[0], label, float(jnp.median(es)), first - med, med))
+    return rows
+
+
 def _lapack_polar(x):
     U, _, Vh = jnp.linalg.svd(x)
     return U @ Vh
 
 
-SECTIONS = [_gen_rows, _linalg_rows, _correction_rows, _resection_rows, _refine_rows]
+SECTIONS = [_gen_rows, _linalg_rows, _correction_rows, _resection_rows, _refine_rows, _psfm_rows]
 
 
 def run_demo(n: int = 10_000, seed: int = 0, dtypes=None, sections=None) -> list[Row]:

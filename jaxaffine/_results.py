@@ -32,6 +32,15 @@ class RESULTS(eqx.Enumeration):
     max_steps_reached = "The iterative solver reached its maximum number of steps."
     solver_failed = "The iterative solver diverged or produced non-finite values."
     no_solution = "The problem has no admissible solution (e.g. no positive-definite upgrade)."
+    degenerate_motion = (
+        "Critical motion: fewer than three distinct viewing directions, or all projection "
+        "directions in one vertical plane (paper 002 Theorem 1); the metric upgrade is "
+        "not determined."
+    )
+    incomplete_data = (
+        "The visibility pattern cannot be completed to one affine reconstruction (a view "
+        "or point is not connected to the rest; paper 002 Type 2, Theorem 3)."
+    )
 
 
 def first_failure(*pairs):

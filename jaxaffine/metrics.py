@@ -156,3 +156,28 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
     proj = k[:, None, None] * jnp.einsum("mij,nj->mni", R[:, :2, :2], S) + t[:, None, :]
     r = proj - Y
     return jnp.sum(V * jnp.sum(r * r, axis=-1))
+
+
+def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
+    """E_S, E_R, E_T of paper 002 §IV-B for a solver's slots.
+
+    ``S_est`` (K, N, 2), ``valid`` (K,), ``R_est`` (K, M, 2, 3, 3) (both poses per view),
+    ``t_est`` (K, M, 2) (e.g. the fields of a ``PSfMResult``); true ``S_true`` (N, 2),
+    ``R_true`` (M, 3, 3), ``t_true`` (M, 2). The structure slot closest to the truth after
+    ABSOR alignment (eq. 26) is selected; E_R (eq. 27) and E_T (eq. 28) are then
+    computed for its poses in the aligned frame (:func:`pose_errors`). Returns
+    ``(E_S, E_R, E_T, slot)``; all ``inf`` when no slot is valid (the paper then uses
+    MOVA's errors — pass its result instead).
+    """
+    es, idx, _ = structure_error(S_est, S_true, valid)
+    al = absor_2d(S_est[idx], S_true)
+    k = None if k_est is None else k_est[idx]
+    er, et, _ = pose_errors(R_est[idx], t_est[idx], R_true, t_true, al, k)
+    ok = jnp.any(jnp.asarray(valid, bool))
+    return es, jnp.where(ok, er, jnp.inf), jnp.where(ok, et, jnp.inf), idx
+
+
+def success_rate(valid):
+    """Percentage of problems with at least one valid solution (paper 002 §IV-B);
+    ``valid`` (T, K) over T trials."""
+    return 100.0 * jnp.mean(jnp.any(jnp.asarray(valid, bool), axis=-1))

@@ -50,6 +50,14 @@ cells = [
     ("code", "n = min(N, 256)\nsub = jax.tree.map(lambda a: a[:n], (res.camera(0), po.X, po.Y))\n"
      "ref = jax.jit(jax.vmap(lambda c, X, Y: ja.refine_resection(c, X, Y)))(*sub)\n"
      "print(\"max relative cost change:\", float(jnp.max(jnp.abs(ref.cost - res.cost[:n, 0]) / res.cost[:n, 0])))"),
+    ("md", "## Planar structure-from-motion (paper 3)\n\nApproximate PSfM-O on noisy 4-view scenes: "
+     "up to 4 structure slots sorted by reprojection error (slot 0 is the LRE choice), both poses of "
+     "every view, and the E_S / E_R errors of §IV-B."),
+    ("code", "ns = min(N, 64)\nscs = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=20, M=4, sigma_n=2.0))(jax.random.split(key, ns))\n"
+     "sfm = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y)))(scs.Y)\n"
+     "E_S, E_R, E_T, slot = jax.vmap(metrics.sfm_errors)(sfm.S, sfm.valid, sfm.R, sfm.t, scs.S, scs.R, scs.t)\n"
+     "print(\"success rate (%):\", float(metrics.success_rate(sfm.valid)))\n"
+     "print(\"median E_S (scene scale 100):\", float(jnp.median(E_S)), \" median E_R (deg):\", float(jnp.median(E_R)))"),
 ]
 
 nb = nbf.v4.new_notebook()

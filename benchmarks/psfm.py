@@ -1,0 +1,235 @@
+"""Planar SfM (paper 002): the eight simulation experiments of Table III and throughput.
+
+    python benchmarks/psfm.py [--trials 100] [--quick]
+
+Protocol (§IV-C): scenes from ``synth.planar_sfm_scene`` (N points, mean distance 100;
+ZYX Euler angles in ±80°; k_i ~ N(1, σ_k/100); noise σ_n = 2 px; γ missing per view).
+Missing patterns are resampled until Algorithm 6 recovers every point and view. A scene
+is kept only if orthographic BA started at the ground truth converges with E_S ≤ 10 (the
+paper's conditioning filter; its Jacobian-condition test is not applied). ``--trials``
+accepted scenes per parameter value (the paper: 1,000); fewer N values than the paper
+(N ∈ {3, 10, 40}) to bound compile time.
+
+Methods: Exact PSfM-O (M = 3), Approximate PSfM-O (E_S over all its slots, as the
+paper), Approximate (LRE) (slot 0), TK-Factor (complete data only: it needs the full
+rank-3 measurement matrix), MOVA, Best+OBA (the lowest-E_S structure over the other
+methods, resected, then ``bundle_adjust``). A method without a solution uses MOVA's
+errors (§IV-B); the success rate counts scenes with ≥ 1 solution.
+
+Also: scenes per second of the batched solvers (``jit(vmap)``, float64).
+Writes results/psfm.json and results/psfm.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from _common import RESULTS, enable_x64, pyplot, save_json, time_jitted
+
+enable_x64()
+
+import jaxaffine as ja  # noqa: E402
+from jaxaffine import metrics, synth  # noqa: E402
+
+EXPERIMENTS = {
+    1: dict(vary="N", values=(3, 10, 40), M=3, sigma_k=0.0, missing=0.0),
+    2: dict(vary="N", values=(3, 10, 40), M=4, sigma_k=0.0, missing=0.0),
+    3: dict(vary="N", values=(3, 10, 40), M=8, sigma_k=0.0, missing=0.0),
+    4: dict(vary="N", values=(3, 10, 40), M=12, sigma_k=0.0, missing=0.0),
+    5: dict(vary="sigma_k", values=(0.0, 2.0, 4.0, 6.0, 8.0, 10.0), M=4, N=3, missing=0.0),
+    6: dict(vary="sigma_k", values=(0.0, 2.0, 4.0, 6.0, 8.0, 10.0), M=8, N=3, missing=0.0),
+    7: dict(vary="missing", values=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7), M=3, N=50, sigma_k=5.0),
+    8: dict(vary="missing", values=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7), M=8, N=50, sigma_k=5.0),
+}
+PAPER_SUCCESS = {
+    "exact": "82 % (N = 3) rising to 94 % (N = 40), Exp. 1",
+    "approximate": "≈ 99.8 % in Exps. 1–4 for all N; 99.1 % at σ_k = 10 (Exp. 6)",
+    "tk_factor": "0 % for N = 3; ≈ 65 % (M = 4) to 95 % (M = 12) for N > 3",
+}
+SIGMA_N = 2.0
+METHODS = ("exact", "approximate", "approximate_lre", "tk_factor", "mova", "best_oba")
+
+
+def _errs(res, sc):
+    """(E_S, E_R, E_T, slot) per scene."""
+    return jax.vmap(metrics.sfm_errors)(res.S, res.valid, res.R, res.t, sc.S, sc.R, sc.t)
+
+
+def _ba(S, R, t, Y, V):
+    M = R.shape[0]
+    cams = ja.OrthographicCamera(R, t, jnp.ones((M,), S.dtype))
+    return ja.bundle_adjust(S, cams, Y, V, max_steps=200)
+
+
+BA = jax.jit(jax.vmap(_ba))
+
+
+def make_scenes(seed, n, M, N, sigma_k, missing):
+    """``n`` scenes, missing patterns resampled until Algorithm 6 uses every view/point."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    gen = jax.jit(jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=SIGMA_N, sigma_k=sigma_k,
+                                                            missing=missing)))
+    scs = gen(keys)
+    if missing == 0:
+        return scs
+    fac = jax.jit(jax.vmap(ja.affine_factorization))
+    for attempt in range(50):
+        f = fac(scs.Y, scs.visible)
+        bad = ~np.asarray((f.result == ja.RESULTS.successful) & f.view_used.all(1) & f.point_used.all(1))
+        if not bad.any():
+            break
+        newkeys = jax.random.split(jax.random.PRNGKey(seed + 7919 * (attempt + 1)), n)
+        fresh = gen(newkeys)
+        scs = jax.tree.map(lambda a, b: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (a.ndim - 1)), b, a), scs, fresh)
+    return scs
+
+
+def run_value(seed, trials, M, N, sigma_k, missing):
+    """One parameter value: 1.5 × trials scenes, filtered, first ``trials`` kept."""
+    scs = make_scenes(seed, int(trials * 1.5) + 4, M, N, sigma_k, missing)
+    vis = None if missing == 0 else scs.visible
+    V = jnp.ones(scs.Y.shape[:2], bool) if vis is None else vis
+    gt = BA(scs.S, scs.R, scs.t, scs.Y, V)
+    es_gt = jax.vmap(lambda S, S0: metrics.structure_error(S, S0)[0])(gt.S, scs.S)
+    keep = np.where(np.asarray(es_gt <= 10.0))[0][:trials]
+    scs = jax.tree.map(lambda a: a[keep], scs)
+    V = V[keep]
+    vis = None if vis is None else V
+    out = {"kept": int(len(keep)), "filtered_out": int(len(es_gt) - int(np.sum(np.asarray(es_gt) <= 10.0)))}
+    res = {}
+    if vis is None:
+        res["approximate"] = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y)))(scs.Y)
+        res["mova"] = jax.jit(jax.vmap(lambda Y: ja.psfm_mova(Y)))(scs.Y)
+        res["tk_factor"] = jax.jit(jax.vmap(ja.psfm_tk_factor))(scs.Y)
+        if M == 3:
+            res["exact"] = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method="exact")))(scs.Y)
+    else:
+        res["approximate"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V)))(scs.Y, vis)
+        res["mova"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_mova(Y, V)))(scs.Y, vis)
+        if M == 3:
+            res["exact"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V, method="exact")))(scs.Y, vis)
+    res["approximate_lre"] = jax.vmap(ja.select_lowest_reprojection)(res["approximate"])
+    mova_err = _errs(res["mova"], scs)
+    errs, best_S, best_es = {}, None, None
+    for name, r in res.items():
+        e = _errs(r, scs)
+        ok = np.asarray(r.valid.any(1))
+        S_sel = jnp.take_along_axis(r.S, e[3][:, None, None, None], axis=1)[:, 0]
+        e = tuple(np.where(ok, np.asarray(a), np.asarray(b)) for a, b in zip(e[:3], mova_err[:3]))
+        reproj = np.where(ok, np.asarray(r.cost[:, 0]), np.asarray(res["mova"].cost[:, 0]))
+        errs[name] = (ok, e, reproj)
+        # Best + OBA starts from the lowest-E_S structure over the methods
+        if best_S is None:
+            best_S, best_es = S_sel, e[0]
+        else:
+            better = e[0] < best_es
+            best_S = jnp.where(jnp.asarray(better)[:, None, None], S_sel, best_S)
+            best_es = np.where(better, e[0], best_es)
+    S0 = best_S
+    fresh = jax.jit(jax.vmap(lambda S, Y, V: jax.vmap(lambda y, v: ja.resect_orthographic(S, y, v))(Y, V)))(
+        S0, scs.Y, V.astype(scs.Y.dtype))
+    oba = BA(S0, fresh.R[:, :, 0], fresh.t[:, :, 0], scs.Y, V)
+    R_oba = jnp.stack([oba.cameras.R, oba.cameras.R], axis=2)[:, None]
+    e = jax.vmap(lambda S, R, t, S0_, R0, t0: metrics.sfm_errors(S[None], jnp.ones((1,), bool), R, t[None], S0_, R0, t0)[:3])(
+        oba.S, R_oba, oba.cameras.t, scs.S, scs.R, scs.t)
+    errs["best_oba"] = (np.ones(len(keep), bool), tuple(np.asarray(a) for a in e), np.asarray(oba.cost))
+    n_obs = np.asarray(V.sum((1, 2)))
+    for name, (ok, (es, er, et), rep) in errs.items():
+        out[name] = {
+            "success_rate": float(100 * ok.mean()),
+            "E_S_mean": float(np.mean(es)), "E_S_median": float(np.median(es)),
+            "E_R_mean": float(np.mean(er)), "E_R_median": float(np.median(er)),
+            "E_T_mean": float(np.mean(et)),
+            "reprojection_rms_mean": float(np.mean(np.sqrt(rep / n_obs))),
+        }
+    out["approximate"]["solutions_histogram"] = np.bincount(np.asarray(res["approximate"].valid.sum(1)), minlength=5).tolist()
+    return out
+
+
+def throughput(quick):
+    rows = []
+    for M, N, method in ((3, 10, "exact"), (3, 10, "approximate"), (8, 20, "approximate"), (8, 20, "missing")):
+        n = 200 if quick else 2000
+        scs = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=2.0, missing=0.3 if method == "missing" else 0.0))(
+            jax.random.split(jax.random.PRNGKey(M + N), n))
+        if method == "missing":
+            f = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V)))
+            args = (scs.Y, scs.visible)
+        else:
+            f = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method=method)))
+            args = (scs.Y,)
+        first, med, _ = time_jitted(f, *args, repeats=3)
+        rows.append({"M": M, "N": N, "method": method, "batch": n, "compile_s": first - med,
+                     "scenes_per_s": n / med})
+        print(f"  throughput M={M} N={N} {method:12s}: {n / med:9.0f} scenes/s (compile {first - med:.1f} s)")
+    return rows
+
+
+def plot(results, path):
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 8, figsize=(28, 6.5))
+    colours = {"exact": "C0", "approximate": "C1", "approximate_lre": "C2", "tk_factor": "C3", "mova": "C4", "best_oba": "C5"}
+    for j, (exp, spec) in enumerate(EXPERIMENTS.items()):
+        data = results["experiments"][str(exp)]
+        xs = spec["values"]
+        xs_plot = [100 * x if spec["vary"] == "missing" else x for x in xs]
+        for name in METHODS:
+            if name not in data["values"][0]:
+                continue
+            sr = [v[name]["success_rate"] for v in data["values"]]
+            es = [v[name]["E_S_mean"] for v in data["values"]]
+            if name not in ("mova", "best_oba", "approximate_lre"):
+                axes[0, j].plot(xs_plot, sr, "o-", color=colours[name], label=name)
+            axes[1, j].plot(xs_plot, es, "o-", color=colours[name], label=name)
+        axes[0, j].set_title(f"Exp. {exp}: M={spec['M']}" + (f", N={spec['N']}" if "N" in spec else ""))
+        axes[0, j].set_ylabel("success rate (%)")
+        axes[1, j].set_ylabel("mean E_S")
+        axes[1, j].set_yscale("log")
+        lab = {"N": "N (points)", "sigma_k": "σ_k (%)", "missing": "missing γ (%)"}[spec["vary"]]
+        axes[1, j].set_xlabel(lab)
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--quick", action="store_true", help="10 trials, experiments 1, 3, 7")
+    ap.add_argument("--only", type=int, nargs="*", default=None)
+    args = ap.parse_args()
+    trials = 10 if args.quick else args.trials
+    exps = args.only or ([1, 3, 7] if args.quick else list(EXPERIMENTS))
+    results = {"trials_per_value": trials, "sigma_n": SIGMA_N, "paper_success": PAPER_SUCCESS, "experiments": {}}
+    t0 = time.time()
+    for exp in exps:
+        spec = EXPERIMENTS[exp]
+        vals = []
+        for k, x in enumerate(spec["values"]):
+            cfg = {key: spec[key] for key in ("M", "N", "sigma_k", "missing") if key in spec}
+            cfg[spec["vary"]] = x
+            t1 = time.time()
+            r = run_value(1000 * exp + 17 * k, trials, cfg["M"], cfg["N"], cfg["sigma_k"], cfg["missing"])
+            r["param"] = x
+            vals.append(r)
+            summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)
+            print(f"Exp {exp} {spec['vary']}={x}: kept {r['kept']} ({time.time() - t1:.0f} s) — success/E_S: {summary}")
+        results["experiments"][str(exp)] = {"spec": {k: v for k, v in spec.items()}, "values": vals}
+    results["throughput"] = throughput(args.quick)
+    results["total_s"] = time.time() - t0
+    name = "psfm_quick" if args.quick else "psfm"
+    path = save_json(name, results)
+    if len(exps) == len(EXPERIMENTS):
+        plot(results, RESULTS / f"{name}.png")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

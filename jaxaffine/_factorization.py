@@ -1,0 +1,368 @@
+"""Affine factorisation of planar multi-view measurements (paper 002 §III-A, Appendix F).
+
+The image of a planar point ``s_j`` (on ``z = 0``) in an affine camera is
+``y_ij = P_i s_j + t_i`` with ``P_i`` a 2×2 matrix: the centred measurement matrix
+``Q̂`` (2M × N, rows ``2i, 2i+1`` = view ``i``) has rank 2, and its best rank-2
+approximation ``Q̂ ≈ M^A S^A`` is the optimal affine reconstruction (min of eq. 6 over
+affine cameras), defined up to an invertible 2×2 ``T``: ``M^A → M^A T``,
+``S^A → T⁻¹ S^A``.
+
+* Complete data: a truncated SVD (with a custom JVP that is finite when the discarded
+  singular values are repeated — they are all 0 without noise).
+* Missing data: Algorithm 6 (Appendix F), entirely jit / vmap clean: the view graph
+  (edge weight = condition number of the least-squares affine transfer between two
+  views), its largest connected component, the root view with the smallest sum of
+  shortest-path lengths, chained transfers along shortest paths (Bellman–Ford with a
+  fixed number of sweeps), coordinate-wise medians of the transferred points, per-view
+  least-squares affine fits and a joint Levenberg–Marquardt refinement (optimistix) of
+  the masked affine reprojection error with the 6-dof affine gauge of the plane removed.
+
+Padding: a view with no visible point or a point seen in no view is padding (ignored,
+not an error), so problems of different sizes can share one compiled shape.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from ._check import check_shape, float_dtype, sanitize
+from ._linalg import eigh_sym3, eps, safe_div
+from ._refine import _least_squares, _tolerances
+from ._results import RESULTS, first_failure
+
+
+class AffineFactorization(eqx.Module):
+    """An affine reconstruction of planar points seen in M views.
+
+    Fields:
+        MA: (M, 2, 2) the 2×2 blocks ``M^A_i`` (the affine cameras' linear parts).
+        SA: (N, 2) the affine structure, centred on the used points (rows are points).
+        t: (M, 2) translations: ``y_ij ≈ MA_i @ SA_j + t_i``.
+        residual: () the masked affine reprojection error ``Σ V_ij ||MA_i SA_j + t_i - y_ij||²``
+            (with complete data the sum of the discarded squared singular values).
+        singular_values: (2,) the two largest singular values of the centred
+            measurement matrix (complete data) or of the reconstructed one (missing data).
+        view_used: (M,) bool, the views in the reconstruction (the largest connected
+            component of the view graph; padding views are False).
+        point_used: (N,) bool, the points seen in a used view.
+        visible: (M, N) bool, the visibility actually used.
+        result: ``successful``, ``nonfinite_input``, ``degenerate_points`` (the points
+            are collinear or fewer than 3), ``incomplete_data`` (Type 2 pattern: some
+            observed view or point cannot be connected to the rest, Theorem 3),
+            ``max_steps_reached`` / ``solver_failed`` (the missing-data refinement).
+
+    Gauge: ``MA`` is normalised so that ``mean_i ||MA_i||_F² = 1`` (any 2×2 re-gauge
+    leaves every planar-SfM upgrade invariant up to the plane's O(2)).
+    """
+
+    MA: Float[Array, "M 2 2"]
+    SA: Float[Array, "N 2"]
+    t: Float[Array, "M 2"]
+    residual: Float[Array, ""]
+    singular_values: Float[Array, "2"]
+    view_used: Bool[Array, " M"]
+    point_used: Bool[Array, " N"]
+    visible: Bool[Array, "M N"]
+    result: RESULTS
+
+    def predict(self):
+        """``(M, N, 2)``: ``MA_i SA_j + t_i``."""
+        return jnp.einsum("mab,nb->mna", self.MA, self.SA) + self.t[:, None, :]
+
+
+# ----------------------------------------------------------------------------------
+# truncated SVD with a JVP that stays finite for repeated discarded singular values
+
+
+def _full_svd(A):
+    U, s, Vt = jnp.linalg.svd(A, full_matrices=True)
+    r = s.shape[0]
+    c = jnp.linspace(1.0, 2.0, A.shape[1], dtype=A.dtype)
+    sg = jnp.where(Vt[:r] @ c < 0, -1.0, 1.0).astype(A.dtype)
+    U = U.at[:, :r].multiply(sg[None, :])
+    Vt = Vt.at[:r].multiply(sg[:, None])
+    return U, s, Vt
+
+
+def top_svd(A, k: int = 2):
+    """The ``k`` leading singular triplets ``(U_k (m, k), s_k (k,), V_k (n, k))`` of
+    ``A`` (m, n), signs fixed by ``V_kᵀ c > 0`` for a fixed positive ``c``.
+
+    Derivative (custom JVP): with ``P = Uᵀ dA V`` over the full bases,
+    ``(Uᵀ dU)_ji = (σ_i P_ji + σ_j P_ij) / (σ_i² - σ_j²)``,
+    ``(Vᵀ dV)_ji = (σ_j P_ji + σ_i P_ij) / (σ_i² - σ_j²)``, ``dσ_i = P_ii`` — only the
+    gaps between a kept and another singular value appear, so repeated *discarded*
+    singular values (all zero for noise-free data) are harmless; a zero gap gives 0.
+    """
+    U, s, Vt = _full_svd(A)
+    return U[:, :k], s[:k], Vt[:k].T
+
+
+def _top_svd_jvp(k, primals, tangents):
+    (A,), (dA,) = primals, tangents
+    m, n = A.shape
+    U, s, Vt = _full_svd(A)
+    V = Vt.T
+    P = U.T @ dA @ V  # (m, n)
+    r = s.shape[0]
+    sU = jnp.zeros((m,), A.dtype).at[:r].set(s)
+    sV = jnp.zeros((n,), A.dtype).at[:r].set(s)
+    dUs, dVs = [], []
+    for i in range(k):
+        si = s[i]
+        Pji_u = P[:, i]  # (m,)
+        Pij_u = jnp.zeros((m,), A.dtype).at[: min(m, n)].set(P[i, : min(m, n)])
+        a = safe_div(si * Pji_u + sU * Pij_u, si * si - sU * sU)
+        a = a.at[i].set(0.0)
+        Pij_v = P[i, :]  # (n,)
+        Pji_v = jnp.zeros((n,), A.dtype).at[: min(m, n)].set(P[: min(m, n), i])
+        b = safe_div(sV * Pji_v + si * Pij_v, si * si - sV * sV)
+        b = b.at[i].set(0.0)
+        dUs.append(U @ a)
+        dVs.append(V @ b)
+    ds = jnp.diagonal(P)[:k]
+    return (U[:, :k], s[:k], V[:, :k]), (jnp.stack(dUs, 1), ds, jnp.stack(dVs, 1))
+
+
+top_svd = jax.custom_jvp(top_svd, nondiff_argnums=(1,))
+top_svd.defjvp(_top_svd_jvp)
+
+
+# ----------------------------------------------------------------------------------
+# input handling
+
+
+def _inputs(Y, visible):
+    dtype = float_dtype(Y)
+    Y = jnp.asarray(Y, dtype)
+    if Y.ndim != 3 or Y.shape[-1] != 2:
+        raise ValueError(f"`Y` must have shape (M, N, 2) (views, points, xy), got {tuple(Y.shape)}")
+    M, N = Y.shape[:2]
+    if M < 2:
+        raise ValueError(f"`Y` must hold at least 2 views, got {M}")
+    if N < 3:
+        raise ValueError(f"`Y` must hold at least 3 points, got {N}")
+    if visible is None:
+        V = jnp.ones((M, N), bool)
+    else:
+        V = check_shape(visible, "visible", (M, N))
+        if V.dtype != jnp.bool_:
+            raise TypeError(f"`visible` must be boolean, got {V.dtype}")
+    finite = jnp.all(jnp.where(V[..., None], jnp.isfinite(Y), True))
+    Y = jnp.where(V[..., None], sanitize(Y), 0)
+    return Y, V, finite, dtype
+
+
+def _degenerate_sv(sv, dtype):
+    return sv[1] <= 1e3 * eps(dtype) * sv[0]
+
+
+def _normalise(MA, SA, view_used):
+    n = jnp.sum(view_used)
+    scale = jnp.sqrt(safe_div(jnp.sum(jnp.where(view_used[:, None, None], MA * MA, 0)), n))
+    scale = jnp.where(scale > 0, scale, 1)
+    return MA / scale, SA * scale
+
+
+def _complete(Y, finite, dtype):
+    M, N = Y.shape[:2]
+    t = jnp.mean(Y, axis=1)
+    Qc = Y - t[:, None, :]
+    Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
+    U, s, V = top_svd(Q, 2)
+    rs = jnp.sqrt(s)
+    MA = (U * rs[None, :]).reshape(M, 2, 2)
+    SA = V * rs[None, :]
+    resid = Q - (U * s[None, :]) @ V.T
+    residual = jnp.sum(resid * resid)
+    ones_v = jnp.ones((M,), bool)
+    MA, SA = _normalise(MA, SA, ones_v)
+    result = first_failure((~finite, RESULTS.nonfinite_input), (_degenerate_sv(s, dtype), RESULTS.degenerate_points))
+    V_ = jnp.ones((M, N), bool)
+    return AffineFactorization(MA, SA, t, residual, s, ones_v, jnp.ones((N,), bool), V_, result)
+
+
+# ----------------------------------------------------------------------------------
+# missing data: Algorithm 6
+
+
+def _inv3(A):
+    c0 = jnp.cross(A[1], A[2])
+    c1 = jnp.cross(A[2], A[0])
+    c2 = jnp.cross(A[0], A[1])
+    det = jnp.dot(A[0], c0)
+    return jnp.stack([c0, c1, c2], axis=1) / jnp.where(det != 0, det, 1), det
+
+
+def _ls_affine(X, Yt, w):
+    """Weighted LS affine ``Yt ≈ F [X; 1]`` (F 2×3) and the condition number of the
+    (weighted) design, from ``X`` (N, 2), ``Yt`` (N, 2), ``w`` (N,)."""
+    D = jnp.concatenate([X, jnp.ones_like(X[:, :1])], axis=1)  # (N, 3)
+    Nm = jnp.einsum("n,ni,nj->ij", w, D, D)
+    lam, _ = eigh_sym3(jax.lax.stop_gradient(Nm))
+    inv, _ = _inv3(Nm)
+    F = jnp.einsum("n,ni,nj->ij", w, Yt, D) @ inv
+    cond = jnp.sqrt(safe_div(lam[0], jnp.maximum(lam[2], 0)))
+    ok = (lam[2] > 1e4 * eps(X.dtype) * lam[0]) & (jnp.sum(w > 0) >= 3)
+    return F, jnp.where(ok, cond, jnp.inf), ok
+
+
+def _view_normalisation(Y, V):
+    w = V.astype(Y.dtype)
+    cnt = jnp.sum(w, axis=1)
+    c = safe_div(jnp.einsum("mn,mnk->mk", w, Y), cnt[:, None])
+    d = (Y - c[:, None, :]) * w[..., None]
+    s = jnp.sqrt(safe_div(jnp.sum(d * d, axis=(1, 2)), 2 * cnt))
+    s = jnp.where(s > 0, s, 1)
+    return (Y - c[:, None, :]) / s[:, None, None], c, s
+
+
+def _compose(F1, F2):
+    """``F1 ∘ F2`` for 2×3 affine maps."""
+    return jnp.concatenate([F1[:, :2] @ F2[:, :2], (F1[:, :2] @ F2[:, 2] + F1[:, 2])[:, None]], axis=1)
+
+
+def _masked_median(vals, mask):
+    """Coordinate-wise median over axis 0 of ``vals`` (M, N) where ``mask``."""
+    big = jnp.where(mask, vals, jnp.inf)
+    srt = jnp.sort(big, axis=0)
+    cnt = jnp.sum(mask, axis=0)
+    lo = jnp.clip((cnt - 1) // 2, 0, vals.shape[0] - 1)
+    hi = jnp.clip(cnt // 2, 0, vals.shape[0] - 1)
+    a = jnp.take_along_axis(srt, lo[None], axis=0)[0]
+    b = jnp.take_along_axis(srt, hi[None], axis=0)[0]
+    return jnp.where(cnt > 0, 0.5 * (a + b), 0.0)
+
+
+def _affine_gauge_complement(S0, wpt):
+    """Orthonormal basis (2N, 2N - 6) of structure updates orthogonal to the affine
+    motions of the plane at ``S0`` (restricted to the used points ``wpt``)."""
+    N = S0.shape[0]
+    x, y = S0[:, 0] * wpt, S0[:, 1] * wpt
+    one, zero = wpt, jnp.zeros_like(wpt)
+    dirs = [(x, zero), (y, zero), (one, zero), (zero, x), (zero, y), (zero, one)]
+    G = jnp.stack([jnp.stack(d, -1).reshape(-1) for d in dirs], axis=1)  # (2N, 6)
+    Qf, _ = jnp.linalg.qr(G, mode="complete")
+    return Qf[:, 6:]
+
+
+def _missing_residuals(params, args):
+    S0, basis, Y, sw = args
+    S = S0 + (basis @ params["c"]).reshape(S0.shape)
+    F = params["F"]
+    proj = jnp.einsum("mab,nb->mna", F[:, :, :2], S) + F[:, None, :, 2]
+    return (sw[..., None] * (proj - Y)).reshape(-1)
+
+
+def _missing(Y, V, finite, dtype, max_steps):
+    M, N = Y.shape[:2]
+    view_obs = jnp.any(V, axis=1)
+    point_obs = jnp.any(V, axis=0)
+    Yn, _, _ = _view_normalisation(Y, V)
+    Yn = jax.lax.stop_gradient(Yn)
+    # 1. the view graph: T[j, k] maps view j to view k, weight = condition number
+    shared = V[:, None, :] & V[None, :, :]  # (M, M, N)
+    fit = jax.vmap(jax.vmap(_ls_affine, in_axes=(None, 0, 0)), in_axes=(0, None, 0))
+    T, cond, ok = fit(Yn, Yn, shared.astype(dtype))
+    ok = ok & ok.T & ~jnp.eye(M, dtype=bool)
+    Wt = jnp.where(ok, cond, jnp.inf)
+    # 2.–3. all-pairs shortest paths (Floyd–Warshall), largest component, root view
+    D = jnp.where(jnp.eye(M, dtype=bool), 0.0, Wt).astype(dtype)
+
+    for k in range(M):  # M is small and static
+        D = jnp.minimum(D, D[:, k : k + 1] + D[k : k + 1, :])
+    reach = jnp.isfinite(D) & view_obs[:, None] & view_obs[None, :]
+    size = jnp.sum(reach, axis=1)
+    seed = jnp.argmax(size)
+    comp = reach[seed]
+    total = jnp.where(comp, jnp.sum(jnp.where(reach, D, 0), axis=1), jnp.inf)
+    root = jnp.argmin(total)
+    # 4. transfers into the root view along shortest paths (Bellman–Ford on distances)
+    eye = jnp.eye(2, 3, dtype=dtype)
+    dist = jnp.where(jnp.arange(M) == root, 0.0, jnp.inf).astype(dtype)
+    Fi = jnp.broadcast_to(eye, (M, 2, 3))
+
+    def sweep(_, state):
+        dist, Fi = state
+        cand = Wt + dist[None, :]  # i -> k then k -> root
+        kbest = jnp.argmin(cand, axis=1)
+        cbest = jnp.min(cand, axis=1)
+        better = cbest < dist
+        Tk = T[jnp.arange(M), kbest]  # (M, 2, 3): i -> kbest
+        Fn = jax.vmap(_compose)(Fi[kbest], Tk)
+        return jnp.where(better, cbest, dist), jnp.where(better[:, None, None], Fn, Fi)
+
+    dist, Fi = jax.lax.fori_loop(0, max(M - 1, 1), sweep, (dist, Fi))
+    view_used = comp & jnp.isfinite(dist)
+    # 5.–6. median of the transferred points
+    Vu = V & view_used[:, None]
+    P = jnp.einsum("mab,mnb->mna", Fi[:, :, :2], Yn) + Fi[:, None, :, 2]
+    S0 = jnp.stack([_masked_median(P[..., a], Vu) for a in range(2)], axis=-1)
+    point_used = jnp.any(Vu, axis=0)
+    S0 = jnp.where(point_used[:, None], S0, 0.0)
+    wpt = point_used.astype(dtype)
+    c0 = safe_div(jnp.sum(S0 * wpt[:, None], 0), jnp.sum(wpt))
+    S0 = (S0 - c0) * wpt[:, None]
+    # 7. per-view LS affine fits
+    F0, _, fit_ok = jax.vmap(_ls_affine, in_axes=(None, 0, 0))(S0, Y, Vu.astype(dtype))
+    F0 = jnp.where(view_used[:, None, None], F0, eye)
+    # 8. joint LM refinement (the affine gauge of the plane is removed)
+    basis = _affine_gauge_complement(S0, wpt)
+    sw = Vu.astype(dtype)
+    params0 = {"F": F0, "c": jnp.zeros((2 * N - 6,), dtype)}
+    args = (jax.lax.stop_gradient(S0), jax.lax.stop_gradient(basis), Y, sw)
+    rtol, atol = _tolerances(dtype, None, None)
+    params, _, lm_result = _least_squares(_missing_residuals, params0, args, rtol, atol, max_steps)
+    r = _missing_residuals(params, args)
+    F = params["F"]
+    SA = (S0 + (basis @ params["c"]).reshape(S0.shape)) * wpt[:, None]
+    MA = F[:, :, :2]
+    t = F[:, :, 2]
+    # re-centre on the used points
+    c = safe_div(jnp.sum(SA * wpt[:, None], 0), jnp.sum(wpt))
+    t = t + jnp.einsum("mab,b->ma", MA, c)
+    SA = (SA - c) * wpt[:, None]
+    MA = jnp.where(view_used[:, None, None], MA, 0.0)
+    MA, SA = _normalise(MA, SA, view_used)
+    Q = jnp.einsum("mab,nb->man", MA, SA).reshape(2 * M, N)
+    sv = jnp.linalg.svd(jax.lax.stop_gradient(Q), compute_uv=False)[:2]
+    lost = jnp.any(view_obs & ~view_used) | jnp.any(point_obs & ~point_used)
+    few = (jnp.sum(point_used) < 3) | (jnp.sum(view_used) < 2)
+    bad_fit = jnp.any(view_used & ~fit_ok)
+    result = first_failure(
+        (~finite, RESULTS.nonfinite_input),
+        (few | _degenerate_sv(sv, dtype) | bad_fit, RESULTS.degenerate_points),
+        (lost, RESULTS.incomplete_data),
+        (lm_result != RESULTS.successful, lm_result),
+    )
+    return AffineFactorization(MA, SA, t, jnp.sum(r * r), sv, view_used, point_used, Vu, result)
+
+
+def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFactorization:
+    """Affine reconstruction of N planar points in M views — paper 002 §III-A
+    (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).
+
+    Args:
+        Y: (M, N, 2) image points ``y_ij`` (any units; entries at missing
+            correspondences are ignored and may hold anything, NaN included).
+        visible: (M, N) bool, ``V_ij`` (default: all visible). With ``visible`` given the
+            missing-data algorithm runs (also when every entry is True; it then reaches
+            the same optimum as the SVD). All-False rows / columns are padding.
+        max_steps: Levenberg–Marquardt steps of the missing-data refinement (static).
+
+    Returns: an :class:`AffineFactorization` minimising (complete data) or locally
+    minimising (missing data; Algorithm 6 is not globally optimal) the affine
+    reprojection error ``Σ_ij V_ij ||M^A_i s^A_j + t_i - y_ij||²``.
+
+    Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free
+    data, exact when the two leading singular values are distinct and the second
+    exceeds the third); missing data — optimistix's implicit adjoint of the refinement.
+    """
+    Y, V, finite, dtype = _inputs(Y, visible)
+    if visible is None:
+        return _complete(Y, finite, dtype)
+    return _missing(Y, V, finite, dtype, max_steps)
