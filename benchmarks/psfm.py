@@ -93,7 +93,7 @@ def run_value(seed, trials, M, N, sigma_k, missing):
     """One parameter value: 1.5 × trials scenes, filtered, first ``trials`` kept."""
     scs = make_scenes(seed, int(trials * 1.5) + 4, M, N, sigma_k, missing)
     vis = None if missing == 0 else scs.visible
-    V = jnp.ones(scs.Y.shape[:2], bool) if vis is None else vis
+    V = jnp.ones(scs.Y.shape[:3], bool) if vis is None else vis
     gt = BA(scs.S, scs.R, scs.t, scs.Y, V)
     es_gt = jax.vmap(lambda S, S0: metrics.structure_error(S, S0)[0])(gt.S, scs.S)
     keep = np.where(np.asarray(es_gt <= 10.0))[0][:trials]

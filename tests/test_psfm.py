@@ -253,10 +253,10 @@ def test_exact_solutions_reach_the_affine_residual_theorem6():
 @pytest.mark.parametrize("M", [4, 8])
 def test_approximate_against_bundle_adjustment_from_ground_truth(M):
     """Best slot's reprojection error vs the stored orthographic BA from ground truth
-    (scipy LM). Measured (100 scenes each): the mean excess is 1.4 % (M = 4) and 0.5 %
-    (M = 8); Approximate minimises an algebraic cost, and on a few scenes (M = 4: 5 of
-    100) its reprojection error exceeds BA's by more than 5 % — up to 65 % in a 200-scene
-    run; BA started from it then reaches the same minimum. On one M = 4 scene BA from the
+    (scipy LM). Measured (100 scenes each): median excess 0.1 % (M = 4) and 0.3 % (M = 8);
+    within 5 % on 94 and 99 scenes; mean 0.7 % for M = 8 and, without its worst scene,
+    2.3 % for M = 4. Approximate minimises an algebraic cost; BA started from it reaches
+    the same minimum as BA from the truth. On one M = 4 scene BA from the
     truth ends 0.12 % above Approximate (another local minimum). On one M = 4 scene (BA's
     gauge-fixed Jacobian has reciprocal condition 1.2e-6, above the paper's 1e-7 filter)
     C(w) has a single positive-definite minimum (confirmed by 3,000-start Newton) whose
