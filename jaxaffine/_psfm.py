@@ -28,6 +28,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._factorization import AffineFactorization, affine_factorization
@@ -106,7 +107,7 @@ def upgrade_cost(w, B):
     return jnp.sum(r * r)
 
 
-_HPHI = jnp.array([[0.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0]])
+_HPHI = np.array([[0.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0]])  # numpy: no backend start on import
 
 
 def _grad_hess(w, B):

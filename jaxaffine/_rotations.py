@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._linalg import cross, eigh_sym2, safe_atan2, safe_div, safe_norm, safe_sqrt, sign_nonneg
 
@@ -153,7 +154,9 @@ def complete_rotation(Rbar):
     return jnp.concatenate([Rbar, r3[..., None, :]], axis=-2)
 
 
-FLIP = jnp.asarray([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+# numpy, not jnp: a module-level jax array would start the backend on import, before a
+# user (or ``avoid_cpu_scheduler_deadlock``) can set XLA_FLAGS or the platform
+FLIP = np.array([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 
 def complete_rotation_2x2(C):

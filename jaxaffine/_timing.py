@@ -3,18 +3,43 @@ run time, median of repeats, ``block_until_ready``)."""
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
 import time
 
 import jax
 
+CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
+def avoid_cpu_scheduler_deadlock() -> None:
+    """Append ``CPU_SCHEDULER_FLAG`` to ``XLA_FLAGS`` (unless the user set that flag).
+
+    With jaxlib 0.10.2 on the CPU backend, large batched programs (measured:
+    ``jit(vmap(psfm_orthographic))`` on 2,000 scenes) deadlock intermittently. The wait
+    for the outputs never returns. gdb shows jaxlib's batched LAPACK SVD kernel
+    (``SingularValueDecompositionKernel`` / ``dgesdd``, which splits the batch over the
+    intra-op pool) blocked in ``tsl::BlockUntilReady``, while every Eigen pool worker
+    idles in ``WaitForWork``. Default flags hung within 2–6 calls in each of 6 runs;
+    with this flag, 240 calls completed in 4 runs (``--xla_cpu_multi_thread_eigen=false``
+    and ``--xla_cpu_use_xnnpack=false`` still hung). XLA reads the variable when the
+    backend starts (the first computation; importing jaxaffine does not start it), so
+    call this before then. The demo, the benchmarks and the test suite call it; the
+    library itself does not change process-wide settings.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_enable_concurrency_optimized_scheduler" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()
+
 
 def block(tree):
-    """Block until every array leaf of ``tree`` is computed."""
-    return jax.tree_util.tree_map(
-        lambda x: x.block_until_ready() if hasattr(x, "block_until_ready") else x, tree
-    )
+    """Block until every array leaf of ``tree`` is computed (``jax.block_until_ready``).
+
+    Not a per-leaf ``x.block_until_ready()`` loop: on the CPU backend (jax 0.10.2, 2
+    cores) that loop deadlocked on the third call of a second large executable
+    (``jit(vmap(psfm_orthographic))`` on 2,000 scenes), reproducibly."""
+    return jax.block_until_ready(tree)
 
 
 def time_jitted(fn, *args, repeats: int = 5, min_time: float = 0.0):

@@ -3,6 +3,9 @@ float32 tests set their dtypes explicitly."""
 
 import jax
 
+from jaxaffine._timing import avoid_cpu_scheduler_deadlock
+
+avoid_cpu_scheduler_deadlock()  # before the first computation (see its docstring)
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
