@@ -8,7 +8,10 @@ Missing patterns are resampled until Algorithm 6 recovers every point and view. 
 is kept only if orthographic BA started at the ground truth converges with E_S ≤ 10 (the
 paper's conditioning filter; its Jacobian-condition test is not applied). ``--trials``
 accepted scenes per parameter value (the paper: 1,000); fewer N values than the paper
-(N ∈ {3, 10, 40}) to bound compile time.
+(N ∈ {3, 10, 40}) to bound compile time. Experiments 7–8 use the missing-data path
+(Algorithm 6) at every γ, γ = 0 included, as the paper does; 1–6 the complete-data SVD.
+Every method, the filter and Best+OBA run in one jit-compiled, vmapped pipeline per
+scene shape.
 
 Methods: Exact PSfM-O (M = 3), Approximate PSfM-O (E_S over all its slots, as the
 paper), Approximate (LRE) (slot 0), TK-Factor (complete data only: it needs the full
@@ -23,6 +26,7 @@ Writes results/psfm.json and results/psfm.png.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import jax
@@ -55,99 +59,100 @@ SIGMA_N = 2.0
 METHODS = ("exact", "approximate", "approximate_lre", "tk_factor", "mova", "best_oba")
 
 
-def _errs(res, sc):
-    """(E_S, E_R, E_T, slot) per scene."""
-    return jax.vmap(metrics.sfm_errors)(res.S, res.valid, res.R, res.t, sc.S, sc.R, sc.t)
-
-
 def _ba(S, R, t, Y, V):
     M = R.shape[0]
     cams = ja.OrthographicCamera(R, t, jnp.ones((M,), S.dtype))
     return ja.bundle_adjust(S, cams, Y, V, max_steps=200)
 
 
-BA = jax.jit(jax.vmap(_ba))
+@functools.partial(jax.jit, static_argnames=("N", "M", "missing"))
+def _generate(keys, sigma_k, *, N, M, missing):
+    return jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=SIGMA_N, sigma_k=sigma_k,
+                                                     missing=missing))(keys)
+
+
+_FACTOR = jax.jit(jax.vmap(ja.affine_factorization))
 
 
 def make_scenes(seed, n, M, N, sigma_k, missing):
-    """``n`` scenes, missing patterns resampled until Algorithm 6 uses every view/point."""
-    keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    gen = jax.jit(jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=SIGMA_N, sigma_k=sigma_k,
-                                                            missing=missing)))
-    scs = gen(keys)
+    """``n`` scenes; missing patterns resampled until Algorithm 6 uses every view/point."""
+    gen = functools.partial(_generate, sigma_k=sigma_k, N=N, M=M, missing=missing)
+    scs = gen(jax.random.split(jax.random.PRNGKey(seed), n))
     if missing == 0:
         return scs
-    fac = jax.jit(jax.vmap(ja.affine_factorization))
     for attempt in range(50):
-        f = fac(scs.Y, scs.visible)
+        f = _FACTOR(scs.Y, scs.visible)
         bad = ~np.asarray((f.result == ja.RESULTS.successful) & f.view_used.all(1) & f.point_used.all(1))
         if not bad.any():
             break
-        newkeys = jax.random.split(jax.random.PRNGKey(seed + 7919 * (attempt + 1)), n)
-        fresh = gen(newkeys)
+        fresh = gen(jax.random.split(jax.random.PRNGKey(seed + 7919 * (attempt + 1)), n))
         scs = jax.tree.map(lambda a, b: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (a.ndim - 1)), b, a), scs, fresh)
     return scs
 
 
-def run_value(seed, trials, M, N, sigma_k, missing):
-    """One parameter value: 1.5 × trials scenes, filtered, first ``trials`` kept."""
-    scs = make_scenes(seed, int(trials * 1.5) + 4, M, N, sigma_k, missing)
-    vis = None if missing == 0 else scs.visible
-    V = jnp.ones(scs.Y.shape[:3], bool) if vis is None else vis
-    gt = BA(scs.S, scs.R, scs.t, scs.Y, V)
-    es_gt = jax.vmap(lambda S, S0: metrics.structure_error(S, S0)[0])(gt.S, scs.S)
-    keep = np.where(np.asarray(es_gt <= 10.0))[0][:trials]
-    scs = jax.tree.map(lambda a: a[keep], scs)
-    V = V[keep]
-    vis = None if vis is None else V
-    out = {"kept": int(len(keep)), "filtered_out": int(len(es_gt) - int(np.sum(np.asarray(es_gt) <= 10.0)))}
-    res = {}
-    if vis is None:
-        res["approximate"] = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y)))(scs.Y)
-        res["mova"] = jax.jit(jax.vmap(lambda Y: ja.psfm_mova(Y)))(scs.Y)
-        res["tk_factor"] = jax.jit(jax.vmap(ja.psfm_tk_factor))(scs.Y)
-        if M == 3:
-            res["exact"] = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method="exact")))(scs.Y)
-    else:
-        res["approximate"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V)))(scs.Y, vis)
-        res["mova"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_mova(Y, V)))(scs.Y, vis)
-        if M == 3:
-            res["exact"] = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V, method="exact")))(scs.Y, vis)
-    res["approximate_lre"] = jax.vmap(ja.select_lowest_reprojection)(res["approximate"])
-    mova_err = _errs(res["mova"], scs)
-    errs, best_S, best_es = {}, None, None
+def _scene_pipeline(sc, complete):
+    """Every method on ONE scene, errors against the truth, Best+OBA and the BA-from-truth
+    filter statistic. Returns a flat dict of scalars."""
+    Y = sc.Y
+    M = Y.shape[0]
+    V = jnp.ones(Y.shape[:2], bool) if complete else sc.visible
+    vis = None if complete else V
+    gt = _ba(sc.S, sc.R, sc.t, Y, V)
+    res = {"approximate": ja.psfm_orthographic(Y, vis), "mova": ja.psfm_mova(Y, vis)}
+    if complete:
+        res["tk_factor"] = ja.psfm_tk_factor(Y)
+    if M == 3:
+        res["exact"] = ja.psfm_orthographic(Y, vis, method="exact")
+    res["approximate_lre"] = ja.select_lowest_reprojection(res["approximate"])
+    mova = metrics.sfm_errors(res["mova"].S, res["mova"].valid, res["mova"].R, res["mova"].t, sc.S, sc.R, sc.t)
+    out = {"es_gt": metrics.structure_error(gt.S, sc.S)[0], "n_obs": V.sum(),
+           "n_solutions": res["approximate"].valid.sum()}
+    best_S = best_es = None
     for name, r in res.items():
-        e = _errs(r, scs)
-        ok = np.asarray(r.valid.any(1))
-        S_sel = jnp.take_along_axis(r.S, e[3][:, None, None, None], axis=1)[:, 0]
-        e = tuple(np.where(ok, np.asarray(a), np.asarray(b)) for a, b in zip(e[:3], mova_err[:3]))
-        reproj = np.where(ok, np.asarray(r.cost[:, 0]), np.asarray(res["mova"].cost[:, 0]))
-        errs[name] = (ok, e, reproj)
+        es, er, et, slot = metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t)
+        ok = r.valid.any()
+        es, er, et = (jnp.where(ok, a, b) for a, b in zip((es, er, et), mova[:3]))
+        S_sel = jnp.where(ok, r.S[slot], res["mova"].S[mova[3]])
+        rep = jnp.where(ok, r.cost[0], res["mova"].cost[0])
+        out.update({f"{name}/ok": ok, f"{name}/es": es, f"{name}/er": er, f"{name}/et": et, f"{name}/rep": rep})
         # Best + OBA starts from the lowest-E_S structure over the methods
         if best_S is None:
-            best_S, best_es = S_sel, e[0]
+            best_S, best_es = S_sel, es
         else:
-            better = e[0] < best_es
-            best_S = jnp.where(jnp.asarray(better)[:, None, None], S_sel, best_S)
-            best_es = np.where(better, e[0], best_es)
-    S0 = best_S
-    fresh = jax.jit(jax.vmap(lambda S, Y, V: jax.vmap(lambda y, v: ja.resect_orthographic(S, y, v))(Y, V)))(
-        S0, scs.Y, V.astype(scs.Y.dtype))
-    oba = BA(S0, fresh.R[:, :, 0], fresh.t[:, :, 0], scs.Y, V)
-    R_oba = jnp.stack([oba.cameras.R, oba.cameras.R], axis=2)[:, None]
-    e = jax.vmap(lambda S, R, t, S0_, R0, t0: metrics.sfm_errors(S[None], jnp.ones((1,), bool), R, t[None], S0_, R0, t0)[:3])(
-        oba.S, R_oba, oba.cameras.t, scs.S, scs.R, scs.t)
-    errs["best_oba"] = (np.ones(len(keep), bool), tuple(np.asarray(a) for a in e), np.asarray(oba.cost))
-    n_obs = np.asarray(V.sum((1, 2)))
-    for name, (ok, (es, er, et), rep) in errs.items():
+            best_S, best_es = jnp.where(es < best_es, S_sel, best_S), jnp.minimum(es, best_es)
+    fresh = jax.vmap(lambda y, v: ja.resect_orthographic(best_S, y, v))(Y, V.astype(Y.dtype))
+    oba = _ba(best_S, fresh.R[:, 0], fresh.t[:, 0], Y, V)
+    R_oba = jnp.stack([oba.cameras.R, oba.cameras.R], axis=1)[None]
+    es, er, et, _ = metrics.sfm_errors(oba.S[None], jnp.ones((1,), bool), R_oba, oba.cameras.t[None], sc.S, sc.R, sc.t)
+    out.update({"best_oba/ok": jnp.bool_(True), "best_oba/es": es, "best_oba/er": er, "best_oba/et": et,
+                "best_oba/rep": oba.cost})
+    return out
+
+
+PIPELINE = jax.jit(jax.vmap(_scene_pipeline, in_axes=(0, None)), static_argnums=1)
+
+
+def run_value(seed, trials, M, N, sigma_k, missing, complete):
+    """One parameter value: ``trials + trials // 2 + 4`` scenes through one compiled
+    pipeline (the batch shape is fixed per experiment, so values share the compile); the
+    first ``trials`` that pass the BA-from-truth filter are kept."""
+    scs = make_scenes(seed, trials + trials // 2 + 4, M, N, sigma_k, missing)
+    o = {k: np.asarray(v) for k, v in PIPELINE(scs, complete).items()}
+    passed = np.where(o["es_gt"] <= 10.0)[0]
+    keep = passed[:trials]
+    out = {"kept": int(len(keep)), "filtered_out": int(len(o["es_gt"]) - len(passed))}
+    for name in METHODS:
+        if f"{name}/ok" not in o:
+            continue
+        es, er, et, rep = (o[f"{name}/{q}"][keep] for q in ("es", "er", "et", "rep"))
         out[name] = {
-            "success_rate": float(100 * ok.mean()),
+            "success_rate": float(100 * o[f"{name}/ok"][keep].mean()),
             "E_S_mean": float(np.mean(es)), "E_S_median": float(np.median(es)),
             "E_R_mean": float(np.mean(er)), "E_R_median": float(np.median(er)),
             "E_T_mean": float(np.mean(et)),
-            "reprojection_rms_mean": float(np.mean(np.sqrt(rep / n_obs))),
+            "reprojection_rms_mean": float(np.mean(np.sqrt(rep / o["n_obs"][keep]))),
         }
-    out["approximate"]["solutions_histogram"] = np.bincount(np.asarray(res["approximate"].valid.sum(1)), minlength=5).tolist()
+    out["approximate"]["solutions_histogram"] = np.bincount(o["n_solutions"][keep], minlength=5).tolist()
     return out
 
 
@@ -216,7 +221,8 @@ def main():
             cfg = {key: spec[key] for key in ("M", "N", "sigma_k", "missing") if key in spec}
             cfg[spec["vary"]] = x
             t1 = time.time()
-            r = run_value(1000 * exp + 17 * k, trials, cfg["M"], cfg["N"], cfg["sigma_k"], cfg["missing"])
+            r = run_value(1000 * exp + 17 * k, trials, cfg["M"], cfg["N"], cfg["sigma_k"], cfg["missing"],
+                          complete=spec["vary"] != "missing")
             r["param"] = x
             vals.append(r)
             summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)
