@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import time
 
 import jax
@@ -180,8 +181,11 @@ def plot(results, path):
     fig, axes = plt.subplots(2, 8, figsize=(28, 6.5))
     colours = {"exact": "C0", "approximate": "C1", "approximate_lre": "C2", "tk_factor": "C3", "mova": "C4", "best_oba": "C5"}
     for j, (exp, spec) in enumerate(EXPERIMENTS.items()):
-        data = results["experiments"][str(exp)]
-        xs = spec["values"]
+        data = results["experiments"].get(str(exp))
+        if data is None:
+            axes[0, j].set_title(f"Exp. {exp}: not run")
+            continue
+        xs = [v["param"] for v in data["values"]]
         xs_plot = [100 * x if spec["vary"] == "missing" else x for x in xs]
         for name in METHODS:
             if name not in data["values"][0]:
@@ -209,15 +213,28 @@ def main():
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="10 trials, experiments 1, 3, 7")
     ap.add_argument("--only", type=int, nargs="*", default=None)
+    ap.add_argument("--resume", action="store_true",
+                    help="reuse the values already in results/psfm.json (same --trials); the JSON is "
+                         "rewritten after every value, so an interrupted run can be resumed")
     args = ap.parse_args()
     trials = 10 if args.quick else args.trials
     exps = args.only or ([1, 3, 7] if args.quick else list(EXPERIMENTS))
+    name = "psfm_quick" if args.quick else "psfm"
     results = {"trials_per_value": trials, "sigma_n": SIGMA_N, "paper_success": PAPER_SUCCESS, "experiments": {}}
+    done = {}
+    if args.resume and (RESULTS / f"{name}.json").exists():
+        old = json.loads((RESULTS / f"{name}.json").read_text())
+        if old.get("trials_per_value") == trials:
+            done = {(e, v["param"]): v for e, d in old["experiments"].items() for v in d["values"]}
     t0 = time.time()
     for exp in exps:
         spec = EXPERIMENTS[exp]
         vals = []
+        results["experiments"][str(exp)] = {"spec": {k: v for k, v in spec.items()}, "values": vals}
         for k, x in enumerate(spec["values"]):
+            if (str(exp), x) in done:
+                vals.append(done[(str(exp), x)])
+                continue
             cfg = {key: spec[key] for key in ("M", "N", "sigma_k", "missing") if key in spec}
             cfg[spec["vary"]] = x
             t1 = time.time()
@@ -227,13 +244,12 @@ def main():
             vals.append(r)
             summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)
             print(f"Exp {exp} {spec['vary']}={x}: kept {r['kept']} ({time.time() - t1:.0f} s) — success/E_S: {summary}")
-        results["experiments"][str(exp)] = {"spec": {k: v for k, v in spec.items()}, "values": vals}
+            save_json(name, dict(results, complete=False))
     results["throughput"] = throughput(args.quick)
     results["total_s"] = time.time() - t0
-    name = "psfm_quick" if args.quick else "psfm"
+    results["complete"] = len(exps) == len(EXPERIMENTS)
     path = save_json(name, results)
-    if len(exps) == len(EXPERIMENTS):
-        plot(results, RESULTS / f"{name}.png")
+    plot(results, RESULTS / f"{name}.png")
     print(f"wrote {path}")
 
 
