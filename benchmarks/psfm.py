@@ -105,12 +105,13 @@ def _scene_pipeline(sc, complete):
     if M == 3:
         res["exact"] = ja.psfm_orthographic(Y, vis, method="exact")
     res["approximate_lre"] = ja.select_lowest_reprojection(res["approximate"])
-    mova = metrics.sfm_errors(res["mova"].S, res["mova"].valid, res["mova"].R, res["mova"].t, sc.S, sc.R, sc.t)
+    errors = {name: metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t) for name, r in res.items()}
+    mova = errors["mova"]
     out = {"es_gt": metrics.structure_error(gt.S, sc.S)[0], "n_obs": V.sum(),
            "n_solutions": res["approximate"].valid.sum()}
     best_S = best_es = None
     for name, r in res.items():
-        es, er, et, slot = metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t)
+        es, er, et, slot = errors[name]
         ok = r.valid.any()
         es, er, et = (jnp.where(ok, a, b) for a, b in zip((es, er, et), mova[:3]))
         S_sel = jnp.where(ok, r.S[slot], res["mova"].S[mova[3]])

@@ -34,11 +34,7 @@ def avoid_cpu_scheduler_deadlock() -> None:
 
 
 def block(tree):
-    """Block until every array leaf of ``tree`` is computed (``jax.block_until_ready``).
-
-    Not a per-leaf ``x.block_until_ready()`` loop: on the CPU backend (jax 0.10.2, 2
-    cores) that loop deadlocked on the third call of a second large executable
-    (``jit(vmap(psfm_orthographic))`` on 2,000 scenes), reproducibly."""
+    """Block until every array leaf of ``tree`` is computed."""
     return jax.block_until_ready(tree)
 
 
