@@ -179,6 +179,22 @@ def frozen(x):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+def barrier(x, one):
+    """The identity ``x / one`` for a runtime ``one`` (an array equal to 1 that XLA
+    cannot fold, e.g. ``1 + 0·W`` of some finite data ``W``), on pytrees of arrays:
+    a *materialisation point* in forward and reverse mode.
+
+    XLA:CPU fuses cheap elementwise producers into their consumers; a deep per-problem
+    scalar graph that feeds a per-point computation (a broadcast over the points) is then
+    recomputed for every point. A division is an "expensive" operation that XLA does not
+    recompute through a broadcast, so the value is computed once and stored; its
+    transpose, ``ct / one``, is a division again, so the cotangent is stored too.
+    (:func:`frozen` blocks only the forward pass; a reduction over a small stacked axis
+    blocks both but becomes a slow library call under vmap.) Value and derivative are
+    exactly the identity (IEEE division by 1 is exact)."""
+    return jax.tree.map(lambda a: a / one, x)
+
+
 def sign_nonneg(x):
     """``+1`` for ``x >= 0`` and ``-1`` otherwise (never 0)."""
     return jnp.where(x >= 0, jnp.ones_like(x), -jnp.ones_like(x))

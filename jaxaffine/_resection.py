@@ -25,10 +25,10 @@ from jaxtyping import Array, Bool, Float
 
 from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
 from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
-from ._implicit import implicit_tangent
-from ._linalg import eigh_sym2, eigh_sym3, eps, hypot, mm, safe_sqrt, svd2
+from ._implicit import PlaneMap, PoseMap, _array, mat, materialize, rotation_tangent
+from ._linalg import barrier, eigh_sym2, eigh_sym3, eps, frozen, hypot, mm, safe_sqrt, svd2
 from ._results import RESULTS, first_failure
-from ._rotations import FLIP, complete_rotation, hat, so3_exp
+from ._rotations import FLIP, complete_rotation
 
 # ----------------------------------------------------------------------------------
 # result type
@@ -79,35 +79,54 @@ class ResectionResult(eqx.Module):
 
 
 # ----------------------------------------------------------------------------------
-# PrepareData (Table 1)
+# PrepareData (Table 1), in two stages: weighted moments (a pass over the points,
+# differentiated by plain autodiff), then the plane frame (small closed forms, inside
+# the solvers' custom JVP)
 
 
-class PreparedData(eqx.Module):
-    """Closed-form PrepareData (paper 000 Table 1, §3.2–3.3) for weighted points.
+class Moments(eqx.Module):
+    """Weighted moments of a resection problem: one pass over the points.
 
-    ``x_mean``, ``y_mean`` weighted centroids (``x_mean`` lifted to 3D); ``U`` (3, 3) the
-    eigenvectors of the weighted, centred 3×3 scatter (columns: two in-plane directions
-    with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its closed-form 3×3 eigen-
-    decomposition instead of an SVD of the 3×m matrix, or of the 2×2 scatter for points
-    on ``z = 0`` ((m, 2) input); ``detU``; ``sigma`` (σ₁, σ₂); ``Zraw = Σ w y' x'ᵀ U[:, :2]``
-    (2, 2), so that the paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and
-    ``B = Z W⁻¹ = det(U) Zraw diag(σ)⁻²``; ``degenerate``: fewer than 3 effective
-    points, or colinear / coincident ones (``σ₂ ≤ 100 eps σ₁``); ``finite``: every
-    present point is finite.
-
-    Everything comes from two weighted passes over the points (centroids, then centred
-    second moments); the constant cost term O of eq. (4) is not needed by the solvers
-    (their costs are evaluated per point, see :func:`constant_cost`).
+    Every field holds scalars (batch arrays), in nested lists: the solvers and their
+    derivatives work on scalars, which XLA fuses (slicing stacked arrays would cost a
+    pad per entry in reverse mode). ``W`` the total weight; ``x_mean`` [3] (the third a
+    Python 0 for (m, 2) input), ``y_mean`` [2]; ``C`` the upper triangle of the centred
+    scatter ``Σ w (x - x̄)(x - x̄)ᵀ`` (k (k + 1) / 2 entries, row-major) and ``K`` [2][k]
+    the centred cross-moment ``Σ w (y - ȳ)(x - x̄)ᵀ`` (k = 2 or 3, the model points'
+    dimension); ``Syy`` the upper triangle of ``Σ w (y - ȳ)(y - ȳ)ᵀ``; ``n_eff`` the number of present points; ``finite``: every present point
+    is finite. The resection solutions depend on the data only through ``C`` and ``K``
+    (the translation also through the means).
     """
 
-    x_mean: Float[Array, "3"]
-    y_mean: Float[Array, "2"]
+    W: Array
+    x_mean: list
+    y_mean: list
+    C: tuple
+    K: tuple
+    Syy: tuple
+    n_eff: Array
+    finite: Bool[Array, ""]
+
+
+class PlaneFrame(eqx.Module):
+    """The closed-form part of PrepareData (paper 000 Table 1, §3.2–3.3).
+
+    ``U`` (3, 3) the eigenvectors of the centred scatter (columns: two in-plane
+    directions with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its closed-form
+    3×3 eigen-decomposition instead of an SVD of the 3×m matrix, or of the 2×2 scatter
+    for points on ``z = 0``; ``lam`` (3,) those eigenvalues (``λ₃ = 0`` for (m, 2)
+    input); ``detU``; ``sigma`` (σ₁, σ₂); ``Zraw = K U[:, :2]`` (2, 2), so that the
+    paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw diag(σ)⁻²``;
+    ``degenerate``: fewer than 3 effective points, or colinear / coincident ones
+    (``σ₂ ≤ 100 eps σ₁``).
+    """
+
     U: Float[Array, "3 3"]
+    lam: Float[Array, "3"]
     detU: Float[Array, ""]
     sigma: Float[Array, "2"]
     Zraw: Float[Array, "2 2"]
     degenerate: Bool[Array, ""]
-    finite: Bool[Array, ""]
 
 
 def _det3(U):
@@ -132,8 +151,11 @@ def _sums(ops):
 @_sums.defjvp
 def _sums_jvp(primals, tangents):
     (ops,), (dops,) = primals, tangents
-    # the generic variadic reduce has no transpose rule: tangents use plain sums
-    return _sums(ops), [jnp.sum(d, axis=-1) for d in dops]
+    # The generic variadic reduce has no transpose rule: each tangent is a
+    # matrix-vector product with a vector of ones (XLA runs these faster than separate
+    # reductions over the short point axis; the transpose is an outer product).
+    ones = jnp.ones((ops[0].shape[-1],), ops[0].dtype)
+    return _sums(ops), [jnp.broadcast_to(d, ops[0].shape) @ ones for d in dops]
 
 
 def _weighted_sums(w, cols):
@@ -145,58 +167,83 @@ def _weighted_sums(w, cols):
     return _sums([w * c for c in cols])
 
 
-def prepare_data(X, Y, w) -> PreparedData:
-    """PrepareData for ``X`` (m, 3) or (m, 2), ``Y`` (m, 2), weights ``w`` (m,) ≥ 0."""
-    dtype = Y.dtype
+def _moments(X, Y, w) -> Moments:
+    """Weighted moments of ``X`` (m, 3) or (m, 2), ``Y`` (m, 2), weights ``w`` (m,) ≥ 0:
+    centroids, then centred second moments (two passes, for accuracy)."""
     k = X.shape[-1]
-    xs, ys = _masked(X, Y, w)
-    # x * 0 is NaN exactly for non-finite x: a probe column, summed in the same pass as
-    # the centroids (unweighted); the coordinates themselves are sanitised first so that
+    present = w > 0
+    xr, yr = _columns(X), _columns(Y)
+    # x * 0 is NaN exactly for non-finite x: a probe column (present points only),
+    # summed in the same pass as the centroids; the coordinates are sanitised so that
     # neither values nor derivatives see the non-finite entries
-    probe = sum(x * 0 for x in xs + ys)
-    xs = [jnp.where(jnp.isfinite(x), x, 0) for x in xs]
-    ys = [jnp.where(jnp.isfinite(y), y, 0) for y in ys]
+    zero = sum(x * 0 for x in xr + yr)  # 0 exactly where the point is finite, else NaN
+    ok = present & (zero == 0)
+    probe = jnp.where(present, zero, 0)
+    xs = [jnp.where(ok, x, 0) for x in xr]
+    ys = [jnp.where(ok, y, 0) for y in yr]
     sums = _sums([w * c for c in [jnp.ones_like(w)] + xs + ys] + [probe])
     finite = jnp.isfinite(jax.lax.stop_gradient(sums.pop()))
     W = sums[0]
     inv_W = 1 / jnp.where(W > 0, W, 1)
     xm = [v * inv_W for v in sums[1 : 1 + k]]
     ym = [v * inv_W for v in sums[1 + k :]]
-    xc = [x - m for x, m in zip(xs, xm)]
-    yc = [y - m for y, m in zip(ys, ym)]
+    # The second pass re-reads the raw points (a different expression from the first
+    # pass's, so that XLA fuses the sanitisation into each pass instead of
+    # materialising sanitised copies of the points). The centred moments do not depend
+    # on the centring point to first order at the centroid (Σ w (x - x̄) = 0), so it
+    # carries no derivative: the same derivative, without a reduction per coordinate.
+    xm_c, ym_c = jax.lax.stop_gradient((xm, ym))
+    xc = [jnp.where(ok, x - m, 0) for x, m in zip(xr, xm_c)]
+    yc = [jnp.where(ok, y - m, 0) for y, m in zip(yr, ym_c)]
     pairs = [(i, j) for i in range(k) for j in range(i, k)]
-    mom = _weighted_sums(w, [xc[i] * xc[j] for i, j in pairs] + [yc[a] * xc[i] for a in range(2) for i in range(k)])
-    C = {p: v for p, v in zip(pairs, mom[: len(pairs)])}
-    Syx = [[mom[len(pairs) + a * k + i] for i in range(k)] for a in range(2)]
+    mom = _weighted_sums(w, [xc[i] * xc[j] for i, j in pairs] + [yc[a] * xc[i] for a in range(2) for i in range(k)]
+                         + [yc[0] * yc[0], yc[0] * yc[1], yc[1] * yc[1]])
+    # materialised in both directions: the per-point cotangent pass then reads the
+    # moments' cotangents instead of recomputing the solver's pullback for every point
+    one = jnp.where(jnp.isfinite(W), 1 + 0 * jax.lax.stop_gradient(W), 1)
+    nc, nk = len(pairs), 2 * k
+    W, xm, ym, C, K, Syy = barrier((W, xm, ym, tuple(mom[:nc]), tuple(mom[nc:nc + nk]), tuple(mom[nc + nk:])), one)
+    n_eff = jnp.sum(w > 0, axis=-1)
+    return Moments(W, xm + [0.0] * (3 - k), ym, C, K, Syy, n_eff, finite)
+
+
+# Rematerialised in reverse mode: the per-point products are recomputed inside the
+# per-point cotangent pass instead of being stored as (m,)-sized residuals per problem.
+moments = jax.checkpoint(_moments, policy=jax.checkpoint_policies.nothing_saveable)
+
+
+def _upper_to_lists(Cu, k):
+    """Nested k×k lists from the row-major upper triangle."""
+    idx, n = {}, 0
+    for i in range(k):
+        for j in range(i, k):
+            idx[i, j] = idx[j, i] = n
+            n += 1
+    return [[Cu[idx[i, j]] for j in range(k)] for i in range(k)]
+
+
+def _stack2(A):
+    return jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2)
+
+
+def plane_frame(C, K, few_points, finite) -> PlaneFrame:
+    """PlaneFrame from the centred moments ``C`` (k, k), ``K`` (2, k); ``few_points``:
+    fewer than 3 present points; ``finite``: the data are finite."""
+    dtype = C.dtype
+    k = C.shape[-1]
     if k == 2:
-        lam, U2 = eigh_sym2(jnp.stack([jnp.stack([C[0, 0], C[0, 1]]), jnp.stack([C[0, 1], C[1, 1]])]))
+        lam2, U2 = eigh_sym2(C)
         z, o = jnp.zeros((), dtype), jnp.ones((), dtype)
         U = jnp.stack([jnp.stack([U2[0, 0], U2[0, 1], z]), jnp.stack([U2[1, 0], U2[1, 1], z]), jnp.stack([z, z, o])])
         detU = U2[0, 0] * U2[1, 1] - U2[0, 1] * U2[1, 0]
-        x_mean = jnp.stack(xm + [jnp.zeros((), dtype)])
+        lam = jnp.concatenate([lam2, jnp.zeros((1,), dtype)])
     else:
-        Cm = jnp.stack([jnp.stack([C[min(i, j), max(i, j)] for j in range(3)]) for i in range(3)])
-        lam3, U = eigh_sym3(Cm)
-        lam = lam3[:2]
+        lam, U = eigh_sym3(C)
         detU = _det3(U)
-        x_mean = jnp.stack(xm)
-    Zraw = jnp.stack([jnp.stack([sum(Syx[a][i] * U[i, c] for i in range(k)) for c in range(2)]) for a in range(2)])
-    sigma = jnp.sqrt(jnp.maximum(lam, 0))
-    n_eff = jnp.sum(w > 0)
-    degenerate = (n_eff < 3) | (sigma[0] <= 0) | (sigma[1] <= 100 * eps(dtype) * sigma[0])
-    degenerate = degenerate & finite
-    return PreparedData(x_mean, jnp.stack(ym), U, detU, sigma, Zraw, degenerate, finite)
-
-
-def constant_cost(pd: PreparedData, X, Y, w):
-    """The constant term ``O`` of eq. (4): the residual of the least-squares affine fit
-    of the image to the in-plane coordinates, summed per point (no ``||Y'||² - ||Z||²``
-    cancellation). Not needed by the solvers; exposed for tests and diagnostics."""
-    k = X.shape[-1]
-    coords = (_lift(X) - pd.x_mean) @ pd.U[:, :2] if k == 3 else (X - pd.x_mean[:2]) @ pd.U[:2, :2]
-    sig2 = jnp.where(pd.degenerate, jnp.ones_like(pd.sigma), pd.sigma**2)
-    res = (Y - pd.y_mean) - coords @ (pd.Zraw / sig2[None, :]).T
-    return jnp.sum(w * jnp.sum(res * res, axis=-1))
+    Zraw = mm(K, U[:k, :2])
+    sigma = jnp.sqrt(jnp.maximum(lam[:2], 0))
+    degenerate = few_points | (sigma[0] <= 0) | (sigma[1] <= 100 * eps(dtype) * sigma[0])
+    return PlaneFrame(U, lam, detU, sigma, Zraw, degenerate & finite)
 
 
 # ----------------------------------------------------------------------------------
@@ -222,7 +269,7 @@ def _table8(d):
     return H, Hinv, RdT.T
 
 
-def _rotations_from_block(pd: PreparedData, Rd, Bt, gamma, ut):
+def _rotations_from_block(fr: PlaneFrame, Rd, Bt, gamma, ut):
     """``R± = det(U) R_d [B̃/γ, ±ũ; row₁ × row₂] Uᵀ`` (paper Table 4 steps 4–5);
     ``Rd = None`` for the identity (weak-perspective). The second solution is
     ``Q₋ = Q₊ ⊙ FLIP``."""
@@ -232,15 +279,14 @@ def _rotations_from_block(pd: PreparedData, Rd, Bt, gamma, ut):
     for Q in (Qp, Qp * FLIP.astype(Qp.dtype)):
         if Rd is not None:
             Q = mm(Rd, Q)
-        Rs.append(pd.detU * mm(Q, pd.U.T))
+        Rs.append(fr.detU * mm(Q, fr.U.T))
     return jnp.stack(Rs)
 
 
-def _wp_pp_from_prepared(pd: PreparedData, d, para: bool):
+def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
     """Table 4 (ALGPP) / Table 9 (ALGWP): both rotations and the scale."""
-    dtype = pd.Zraw.dtype
-    sig2 = jnp.where(pd.degenerate, jnp.ones_like(pd.sigma), pd.sigma**2)
-    B = pd.detU * pd.Zraw / sig2[None, :]  # = Z W⁻¹, the leading 2×2 block of γ Π_d R U'
+    sig2 = jnp.where(fr.degenerate, jnp.ones_like(fr.sigma), fr.sigma**2)
+    B = fr.detU * fr.Zraw / sig2[None, :]  # = Z W⁻¹, the leading 2×2 block of γ Π_d R U'
     if para:
         _, Hinv, Rd = _table8(d)
         Bt = mm(Hinv, B)
@@ -262,8 +308,8 @@ def _wp_pp_from_prepared(pd: PreparedData, d, para: bool):
     # general position (it labels the two solution branches)
     UB, _, _ = svd2(Bt)
     ut = UB[:, 1] * mag
-    R = _rotations_from_block(pd, Rd, Bt, gamma, ut)
-    return R, jnp.where(pd.degenerate, jnp.ones_like(gamma), gamma)
+    R = _rotations_from_block(fr, Rd, Bt, gamma, ut)
+    return R, jnp.where(fr.degenerate, jnp.ones_like(gamma), gamma)
 
 
 def _projection(R, gamma, d):
@@ -271,49 +317,26 @@ def _projection(R, gamma, d):
     return gamma * (R[:2, :] + d[:, None] * R[None, 2, :])
 
 
-def _translation(R, gamma, d, x_mean, y_mean):
-    """Eq. (3): ``t = ȳ - P x̄`` for ``P = γ [I d] R``."""
-    Pm = _projection(R, gamma, d)
-    return y_mean - (Pm[:, 0] * x_mean[0] + Pm[:, 1] * x_mean[1] + Pm[:, 2] * x_mean[2])
+def _projection_l(R, gamma, d):
+    """``P = γ [I d] R`` as nested 2×3 lists from ``R`` (nested 3×3 lists), ``d = None``
+    for ``d = 0``."""
+    if d is None:
+        return [[gamma * R[a][c] for c in range(3)] for a in range(2)]
+    return [[gamma * (R[a][c] + d[a] * R[2][c]) for c in range(3)] for a in range(2)]
 
 
-def project_to_plane(X, w):
-    """Orthogonal projection of ``X`` (m, 3) onto its weighted least-squares plane
-    (what PrepareData does implicitly; identity for coplanar points)."""
-    W = jnp.sum(w)
-    x_mean = jnp.sum(w[:, None] * X, axis=0) / jnp.where(W > 0, W, 1)
-    Xc = X - x_mean
-    _, V = eigh_sym3(jnp.einsum("m,mi,mj->ij", w, Xc, Xc))
-    n = V[:, 2]
-    return X - (Xc @ n)[:, None] * n[None, :]
+def _translation_l(P, x_mean, y_mean):
+    """Eq. (3): ``t = ȳ - P x̄`` (a pair), ``P`` nested 2×3 lists."""
+    return [y_mean[a] - _dot_l(P[a], x_mean) for a in range(2)]
 
 
-def _pose_loss(model):
-    """Weighted reprojection cost, on the points projected onto their least-squares plane
-    (the problem the algebraic solvers solve), as a function of a local pose increment
-    ``θ = (ω, δt, δγ)`` around a solution (for the implicit derivative)."""
-
-    def loss(theta, data):
-        R0, t0, g0, X, Y, w, d, s_known = data
-        present = (w > 0)[:, None]
-        X = jnp.where(present & jnp.isfinite(X), X, 0)
-        Y = jnp.where(present & jnp.isfinite(Y), Y, 0)
-        X = project_to_plane(X, w) if X.shape[-1] == 3 else _lift(X)
-        R = R0 @ so3_exp(theta[:3])
-        t = t0 + theta[3:5]
-        if model == "orthographic":
-            gamma = s_known
-        else:
-            gamma = g0 + theta[5]
-        Pm = gamma * (R[:2, :] + d[:, None] * R[None, 2, :])
-        r = X @ Pm.T + t - Y
-        return jnp.sum(w * jnp.sum(r * r, axis=-1))
-
-    return loss
-
-
-def _n_params(model):
-    return 5 if model == "orthographic" else 6
+def _dot_l(a, b):
+    out = 0.0
+    for x, y in zip(a, b):
+        if isinstance(y, float) and y == 0:
+            continue
+        out = out + x * y
+    return out
 
 
 def _zero_tangent(x):
@@ -322,45 +345,66 @@ def _zero_tangent(x):
     return np.zeros(x.shape, dtype=jax.dtypes.float0)
 
 
-def _attach_implicit_jvp(solve, model):
-    """Wrap ``solve(X3, Y, w, d, s) -> (R (2,3,3), t (2,2), gamma (2,), aux)`` so that its
-    derivatives are those of the optimality conditions of each branch."""
+def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
+    """Wrap ``solve(C (k, k), K (2, k), d (2,), s, few_points, finite) -> (R (2, 3, 3),
+    gamma (2,), frame: PlaneFrame)`` — a solver that depends on the data only through the
+    centred moments — with the closed-form implicit tangents of each branch's optimality
+    conditions (:mod:`jaxaffine._implicit`).
+
+    The wrapped function takes and returns scalars: ``(Cu, Ku, d, s, few_points,
+    finite)`` with ``Cu`` the upper triangle of ``C`` and ``Ku`` the entries of ``K``
+    (tuples of batch arrays, as in :class:`Moments`), ``d`` a pair; it returns ``R`` as
+    two nested 3×3 lists, ``gamma`` as a pair and the frame (no derivative). The scale is
+    free (its tangent solved for) unless ``known_scale`` (orthographic: ``gamma = s``);
+    ``has_d=False``: the model has ``d = 0`` (its structure is folded at trace time)."""
 
     @jax.custom_jvp
-    def wrapped(X, Y, w, d, s):
-        return solve(X, Y, w, d, s)
+    def wrapped(Cu, Ku, d, s, few_points, finite):
+        k = 3 if len(Cu) == 6 else 2
+        C = _stack2(_upper_to_lists(Cu, k))
+        K = _stack2([list(Ku[:k]), list(Ku[k:])])
+        R, gamma, fr = solve(C, K, jnp.stack(d), s, few_points, finite)
+        Rl = tuple(tuple(tuple(R[..., i, a, b] for b in range(3)) for a in range(3)) for i in range(2))
+        return Rl, (gamma[..., 0], gamma[..., 1]), fr
 
     @wrapped.defjvp
     def _jvp(primals, tangents):
-        X, Y, w, d, s = primals
-        out = wrapped(*primals)
-        R, t, gamma, aux = out
-        loss = _pose_loss(model)
-        k = _n_params(model)
-        dR, dt, dg = [], [], []
-        for i in range(2):
-            data = (R[i], t[i], gamma[i], X, Y, w, d, s)
-            ddata = (jnp.zeros_like(R[i]), jnp.zeros_like(t[i]), jnp.zeros_like(gamma[i])) + tuple(tangents)
-            th = implicit_tangent(loss, jnp.zeros((k,), Y.dtype), data, ddata)
-            dR.append(R[i] @ hat(th[:3]))
-            dt.append(th[3:5])
-            dg.append(th[5] if model != "orthographic" else jnp.zeros_like(gamma[i]))
-        # the model's own scale tangent for orthographic is the input's
-        dgamma = jnp.stack(dg) if model != "orthographic" else jnp.broadcast_to(tangents[4], gamma.shape)
-        return out, (jnp.stack(dR), jnp.stack(dt), dgamma, jax.tree.map(_zero_tangent, aux))
+        Cu, Ku, d, s, few_points, finite = primals
+        dCu, dKu, dd, ds = tangents[:4]
+        Rl, gamma, fr = wrapped(*primals)
+        k = 3 if len(Cu) == 6 else 2
+        one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
+        Cl, dCl = _upper_to_lists(Cu, k), _upper_to_lists(dCu, k)
+        Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
+        if k == 3:
+            plane = PlaneMap(Cl, Kl, mat(fr.U, 3, 3), [fr.lam[..., i] for i in range(3)])
+            Ct, Kt = materialize((plane.Ct, plane.Kt), one)
+            dCt, dKt = materialize(plane(dCl, dKl), one)
+        else:  # points on z = 0: the plane is fixed; Python zeros fold at trace time
+            Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
+            Kt = [row + [0.0] for row in Kl]
+            dCt = [row + [0.0] for row in dCl] + [[0.0, 0.0, 0.0]]
+            dKt = [row + [0.0] for row in dKl]
+        Rn = [[list(row) for row in Ri] for Ri in Rl]
+        pose = PoseMap(Rn, gamma[0], Ct, Kt, list(d) if has_d else None, known_scale)
+        res = pose(dCt, dKt, list(dd) if has_d else None, ds if known_scale else None)
+        like = gamma[0]
+        dR = tuple(tuple(tuple(_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
+                   for i, (dphi, _) in enumerate(res))
+        dg = (ds, ds) if known_scale else tuple(_array(g, like) for _, g in res)
+        return (Rl, gamma, fr), (dR, dg, jax.tree.map(_zero_tangent, fr))
 
     return wrapped
 
 
-def _solve_wp_pp(X, Y, w, d, s, para):
-    pd = prepare_data(X, Y, w)
-    R, gamma = _wp_pp_from_prepared(pd, d, para)
-    t = jnp.stack([_translation(R[i], gamma, d, pd.x_mean, pd.y_mean) for i in range(2)])
-    return R, t, jnp.stack([gamma, gamma]), (pd.degenerate, pd.finite)
+def _solve_wp_pp(C, K, d, s, few_points, finite, para):
+    fr = plane_frame(C, K, few_points, finite)
+    R, gamma = _wp_pp_from_frame(fr, d, para)
+    return R, jnp.stack([gamma, gamma]), fr
 
 
-_solve_wp = _attach_implicit_jvp(lambda X, Y, w, d, s: _solve_wp_pp(X, Y, w, d, s, False), "weak_perspective")
-_solve_pp = _attach_implicit_jvp(lambda X, Y, w, d, s: _solve_wp_pp(X, Y, w, d, s, True), "paraperspective")
+_solve_wp = implicit_pose(lambda C, K, d, s, few, fin: _solve_wp_pp(C, K, d, s, few, fin, False), has_d=False)
+_solve_pp = implicit_pose(lambda C, K, d, s, few, fin: _solve_wp_pp(C, K, d, s, few, fin, True))
 
 
 # ----------------------------------------------------------------------------------
@@ -391,36 +435,75 @@ def _inputs(X, Y, weights, d, scale, need_d):
     return X, Y, w, sanitize(d), jnp.where(jnp.isfinite(s), s, 1), finite
 
 
-def _masked(X, Y, w, finite_only=False):
-    """Point coordinates with absent points (w = 0) set to 0, as column lists; with
-    ``finite_only`` non-finite entries are zeroed too (the problem is flagged anyway)."""
-    present = w > 0
-    xs = [jnp.where(present, X[:, i], 0) for i in range(X.shape[-1])]
-    ys = [jnp.where(present, Y[:, i], 0) for i in range(2)]
-    if finite_only:
-        xs = [jnp.where(jnp.isfinite(x), x, 0) for x in xs]
-        ys = [jnp.where(jnp.isfinite(y), y, 0) for y in ys]
-    return xs, ys
+def _pair(d):
+    """``(d₁, d₂)`` of a (2,) array, by ``jnp.split`` (see :func:`_columns`)."""
+    return tuple(c[0] for c in jnp.split(d, 2))
 
 
-def _costs(X, Y, w, R, t, gamma, d):
-    """``Σ_j w_j ||P_k x_j + t_k - y_j||²`` for both solutions in one pass over the points."""
-    xs, ys = _masked(X, Y, w, finite_only=True)
-    cols = []
-    for i in range(2):
-        Pm = _projection(R[i], gamma[i], d)
+def _columns(A):
+    """The columns of ``A`` (m, k) as a list of (m,) arrays, by ``jnp.split``: its
+    transpose is one concatenation (that of indexing is a pad per column)."""
+    return [c[..., 0] for c in jnp.split(A, A.shape[-1], axis=-1)]
+
+
+def _cost_formula(P, C, K, Syy):
+    """``tr(P C Pᵀ) - 2 tr(P Kᵀ) + tr(S_yy)`` per solution ``P`` (nested 2×3 lists): the
+    cost with the translation of eq. (3), from the moments (exact for any points)."""
+    k = 3 if len(C) == 6 else 2
+    Cl = _upper_to_lists(C, k)
+    Kl = [list(K[:k]), list(K[k:])]
+    out = []
+    for Pi in P:
+        acc = Syy[0] + Syy[2]
         for a in range(2):
-            r = t[i, a] - ys[a]
+            PC = [sum(Pi[a][i] * Cl[i][j] for i in range(k)) for j in range(k)]
+            acc = acc + sum(PC[j] * Pi[a][j] for j in range(k)) - 2 * sum(Pi[a][j] * Kl[a][j] for j in range(k))
+        out.append(acc)
+    return out
+
+
+@jax.custom_jvp
+def _costs(X, Y, w, P, t, C, K, Syy):
+    """``Σ_j w_j ||P_k x_j + t_k - y_j||²`` for both solutions in one pass over the points
+    (``P``, ``t``: nested lists per solution, ``t`` from eq. 3). The value is summed per
+    point (accurate to rounding of the residuals, also for exact fits); its derivative is
+    that of :func:`_cost_formula` on the moments ``C``, ``K``, ``Syy`` (equal, since the
+    translation is optimal; no pass over the points)."""
+    xs = [jnp.where(w > 0, jnp.where(jnp.isfinite(x), x, 0), 0) for x in _columns(X)]
+    ys = [jnp.where(w > 0, jnp.where(jnp.isfinite(y), y, 0), 0) for y in _columns(Y)]
+    out = []
+    for i in range(2):
+        acc = 0.0
+        for a in range(2):
+            r = t[i][a] - ys[a]
             for c, x in enumerate(xs):
-                r = r + Pm[a, c] * x
-            cols.append(r * r)
-    return jnp.stack(_weighted_sums(w, [cols[0] + cols[1], cols[2] + cols[3]]))
+                r = r + P[i][a][c] * x
+            acc = acc + r * r
+        out.append(acc)
+    return _weighted_sums(w, out)
 
 
-def _finish(X, Y, w, d, R, t, gamma, aux, finite, model, s=None):
-    degenerate, finite_data = aux
-    finite = finite & finite_data
-    cost = _costs(X, Y, w, R, t, gamma, d)
+@_costs.defjvp
+def _costs_jvp(primals, tangents):
+    X, Y, w, P, t, C, K, Syy = primals
+    _, dP, _, dC, dK, dSyy = tangents[2:]
+    _, dcost = jax.jvp(_cost_formula, (P, C, K, Syy), (dP, dC, dK, dSyy))
+    return _costs(*primals), dcost
+
+
+def _finish(X, Y, w, mo: Moments, d, Rl, gamma, fr: PlaneFrame, finite, model, s=None):
+    """Translation (eq. 3), costs, the fallback for degenerate / non-finite problems and
+    the result. ``Rl``, ``gamma``: the solver's scalar outputs; ``d`` (2,) or ``None``."""
+    finite = finite & mo.finite
+    dl = None if d is None else list(_pair(d))
+    Rn = [[list(row) for row in Ri] for Ri in Rl]
+    P = [_projection_l(Rn[i], gamma[i], dl) for i in range(2)]
+    t = [_translation_l(P[i], mo.x_mean, mo.y_mean) for i in range(2)]
+    cost = jnp.stack(_costs(X, Y, w, P, t, mo.C, mo.K, mo.Syy), axis=-1)
+    R = jnp.stack([_stack2(Ri) for Ri in Rn], axis=-3)
+    t = jnp.stack([jnp.stack(ti, axis=-1) for ti in t], axis=-2)
+    gamma = jnp.stack(gamma, axis=-1)
+    degenerate = fr.degenerate
     bad = degenerate | ~finite
     eye = jnp.broadcast_to(jnp.eye(3, dtype=R.dtype), R.shape)
     R = jnp.where(bad, eye, R)
@@ -429,7 +512,8 @@ def _finish(X, Y, w, d, R, t, gamma, aux, finite, model, s=None):
     cost = jnp.where(bad, jnp.zeros_like(cost), cost)
     result = first_failure((~finite, RESULTS.nonfinite_input), (degenerate, RESULTS.degenerate_points))
     valid = jnp.broadcast_to(~bad, (2,))
-    return ResectionResult(R, t, gamma, cost, valid, d, result, model)
+    d_out = jnp.zeros((2,), R.dtype) if d is None else d
+    return ResectionResult(R, t, gamma, cost, valid, d_out, result, model)
 
 
 def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
@@ -452,8 +536,9 @@ def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
     conditions (finite at frontal views, where the branches meet).
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, None, 1.0, False)
-    R, t, gamma, aux = _solve_wp(X, Y, w, d, s)
-    return _finish(X, Y, w, d, R, t, gamma, aux, finite, "weak_perspective")
+    mo = moments(X, Y, w)
+    R, gamma, fr = _solve_wp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "weak_perspective")
 
 
 def resect_paraperspective(X, Y, d, weights=None) -> ResectionResult:
@@ -466,5 +551,6 @@ def resect_paraperspective(X, Y, d, weights=None) -> ResectionResult:
     ``R± = det(U) R_d [B̃/γ, ±ũ; ·] Uᵀ``. Shapes as :func:`resect_weak_perspective`.
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, d, 1.0, True)
-    R, t, gamma, aux = _solve_pp(X, Y, w, d, s)
-    return _finish(X, Y, w, d, R, t, gamma, aux, finite, "paraperspective")
+    mo = moments(X, Y, w)
+    R, gamma, fr = _solve_pp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    return _finish(X, Y, w, mo, d, R, gamma, fr, finite, "paraperspective")

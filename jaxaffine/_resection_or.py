@@ -42,11 +42,12 @@ from ._linalg import _eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
 from ._resection import (
     ResectionResult,
-    _attach_implicit_jvp,
     _finish,
     _inputs,
-    _translation,
-    prepare_data,
+    _pair,
+    implicit_pose,
+    moments,
+    plane_frame,
 )
 from ._rotations import FLIP, complete_rotation, hat, so3_exp
 
@@ -275,14 +276,14 @@ def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     return Q
 
 
-def _solve_or(X, Y, w, d, s):
+def _solve_or(C, K, d, s, few_points, finite):
     inv_s = 1 / jnp.where(s != 0, s, 1)
-    pd = prepare_data(X, Y * inv_s, w)
-    dtype = Y.dtype
-    sig = jnp.where(pd.degenerate, jnp.ones_like(pd.sigma), pd.sigma)
+    fr = plane_frame(C, K * inv_s, few_points, finite)  # the image divided by s
+    dtype = C.dtype
+    sig = jnp.where(fr.degenerate, jnp.ones_like(fr.sigma), fr.sigma)
     sn = sig[1] / sig[0]
     # Z = det(U) Zraw diag(σ)⁻¹, in units of σ₁: Zn = Z / σ₁
-    Zn = pd.detU * pd.Zraw / (sig[None, :] * sig[0])
+    Zn = fr.detU * fr.Zraw / (sig[None, :] * sig[0])
     # stable sextic
     b1 = Zn[:, 0]
     b2 = Zn[:, 1] / sn
@@ -305,13 +306,11 @@ def _solve_or(X, Y, w, d, s):
     Q = jnp.where(single, Q_o2, _complete(B))
     Q = _polish(Q, Zn, sn)
     Qs = jnp.stack([Q, Q * FLIP.astype(dtype)])
-    R = pd.detU * jnp.einsum("kij,lj->kil", Qs, pd.U)
-    gamma = jnp.ones((), dtype)
-    t = jnp.stack([_translation(R[j], gamma, jnp.zeros(2, dtype), pd.x_mean, pd.y_mean) for j in range(2)]) * s
-    return R, t, jnp.stack([s, s]), (pd.degenerate, pd.finite)
+    R = fr.detU * jnp.einsum("kij,lj->kil", Qs, fr.U)
+    return R, jnp.stack([s, s]), fr
 
 
-_solve_or_jvp = _attach_implicit_jvp(_solve_or, "orthographic")
+_solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)
 
 
 def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
@@ -330,5 +329,6 @@ def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
     ``weights`` and ``scale``); finite at frontal views.
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, None, scale, False)
-    R, t, gamma, aux = _solve_or_jvp(X, Y, w, d, s)
-    return _finish(X, Y, w, d, R, t, gamma, aux, finite, "orthographic", s=s)
+    mo = moments(X, Y, w)
+    R, gamma, fr = _solve_or_jvp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "orthographic", s=s)
