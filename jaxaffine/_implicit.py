@@ -149,7 +149,9 @@ def _freeze(tree, one):
     producers into every consumer (a deep, shared scalar graph duplicated into each of
     many consumer fusions costs orders of magnitude more than the graph itself)."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
-    leaves = [x if _const(x) else barrier(x, one) for x in leaves]
+    idx = [i for i, x in enumerate(leaves) if not _const(x)]
+    for i, x in zip(idx, barrier([leaves[i] for i in idx], one)):
+        leaves[i] = x
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
@@ -302,7 +304,8 @@ class PoseMap:
                 Sinv = S_plus
             else:
                 Sinv = mm(mm(Mm, S_plus), Mm)
-            self.slots.append(_freeze(dict(R=Ri, RT=RiT, Cp=Cp, Kp=Kp, hpg=hpg, inv_h=inv_h, Sinv=Sinv), self.one))
+            hpg, inv_h = _freeze((hpg, inv_h), self.one)
+            self.slots.append(dict(R=Ri, RT=RiT, Cp=Cp, Kp=Kp, hpg=hpg, inv_h=inv_h, Sinv=Sinv))
 
     def __call__(self, dCt, dKt, dd=None, dgamma=None):
         """``[(dφ (3 entries), dγ) for both solutions]``."""

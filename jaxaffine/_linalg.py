@@ -309,6 +309,13 @@ def svd2(A):
     (no trigonometric functions).
     """
     a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+    (u00, u01, u10, u11), (s1, s2), (v00, v01, v10, v11) = svd2_lists(a, b, c, d)
+    return _mat2(u00, u01, u10, u11), jnp.stack([s1, s2], axis=-1), _mat2(v00, v01, v10, v11)
+
+
+def svd2_lists(a, b, c, d):
+    """Scalar form of :func:`svd2` for ``[[a, b], [c, d]]``: returns the entries of
+    ``U``, the singular values and the entries of ``Vh`` (row-major tuples)."""
     E = 0.5 * (a + d)
     F = 0.5 * (a - d)
     G = 0.5 * (c + b)
@@ -330,9 +337,7 @@ def svd2(A):
     cp = ct * c1 - st * n1  # φ = θ + α₁
     sp = st * c1 + ct * n1
     sgn = sign_nonneg(s2)
-    U = _mat2(cp, -sp * sgn, sp, cp * sgn)
-    Vh = _mat2(ct, -st, st, ct)
-    return U, jnp.stack([Q + R, jnp.abs(s2)], axis=-1), Vh
+    return (cp, -sp * sgn, sp, cp * sgn), (Q + R, jnp.abs(s2)), (ct, -st, st, ct)
 
 
 def polar2(A):
@@ -479,14 +484,24 @@ def _normalize3(x):
 
 
 def _eigh_sym3_primal(A):
-    # 1. The eigenvalue best separated from the other two. The traceless B = A - q I
-    #    has eigenvalues p·t with t³ - 3t - 2r = 0, r = det(B / p) / 2 ∈ [-1, 1]
-    #    (p² = tr(B²)/6): the separated one is the largest when r >= 0, else the
-    #    smallest.
     a00, a11, a22 = A[..., 0, 0], A[..., 1, 1], A[..., 2, 2]
     a01 = 0.5 * (A[..., 0, 1] + A[..., 1, 0])
     a02 = 0.5 * (A[..., 0, 2] + A[..., 2, 0])
     a12 = 0.5 * (A[..., 1, 2] + A[..., 2, 1])
+    lam, vecs = eigh_sym3_lists(a00, a01, a02, a11, a12, a22)
+    W = jnp.stack(lam, axis=-1)
+    V = jnp.stack([jnp.stack([vecs[j][i] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
+    return W, V
+
+
+def eigh_sym3_lists(a00, a01, a02, a11, a12, a22):
+    """Scalar form of :func:`eigh_sym3` for the upper triangle of a symmetric 3×3:
+    returns ``(lam, vecs)`` — the eigenvalues (a list, descending) and the eigenvectors
+    (``vecs[j]`` the j-th, a list of 3 entries). Value only (no custom derivative)."""
+    # 1. The eigenvalue best separated from the other two. The traceless B = A - q I
+    #    has eigenvalues p·t with t³ - 3t - 2r = 0, r = det(B / p) / 2 ∈ [-1, 1]
+    #    (p² = tr(B²)/6): the separated one is the largest when r >= 0, else the
+    #    smallest.
     q = (a00 + a11 + a22) / 3
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
     p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6
@@ -541,10 +556,9 @@ def _eigh_sym3_primal(A):
     Au, Aw, Av = _mv3(Am, u), _mv3(Am, w), _mv3(Am, v)
     m_uu, m_ww, m_uw = _dot3(u, Au), _dot3(w, Aw), _dot3(u, Aw)
     lam_v = _dot3(v, Av)  # Rayleigh quotient
-    w2, V2 = eigh_sym2(_mat2(m_uu, m_uw, m_uw, m_ww))
-    l_a, l_b = w2[..., 0], w2[..., 1]
-    e_a = [V2[..., 0, 0] * u[i] + V2[..., 1, 0] * w[i] for i in range(3)]
-    e_b = [V2[..., 0, 1] * u[i] + V2[..., 1, 1] * w[i] for i in range(3)]
+    l_a, l_b, x2, y2 = _eigh_sym2_parts(m_uu, m_uw, m_ww)
+    e_a = [x2 * u[i] + y2 * w[i] for i in range(3)]
+    e_b = [-y2 * u[i] + x2 * w[i] for i in range(3)]
     # 4. Assemble in descending order; at ties of a few ulps the Rayleigh quotient is
     #    clamped so that the order holds exactly.
     lam = [
@@ -557,9 +571,7 @@ def _eigh_sym3_primal(A):
         [jnp.where(top, e_a[i], e_b[i]) for i in range(3)],
         [jnp.where(top, e_b[i], v[i]) for i in range(3)],
     ]
-    W = jnp.stack(lam, axis=-1)
-    V = jnp.stack([jnp.stack([vecs[j][i] for j in range(3)], axis=-1) for i in range(3)], axis=-2)
-    return W, V
+    return lam, vecs
 
 
 @jax.custom_jvp

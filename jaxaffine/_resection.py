@@ -26,9 +26,8 @@ from jaxtyping import Array, Bool, Float
 from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
 from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
 from ._implicit import PlaneMap, PoseMap, _array, mat, materialize, rotation_tangent
-from ._linalg import barrier, eigh_sym2, eigh_sym3, eps, frozen, hypot, mm, safe_sqrt, svd2
+from ._linalg import _eigh_sym2_parts, barrier, eigh_sym3_lists, eps, hypot, safe_sqrt, svd2_lists
 from ._results import RESULTS, first_failure
-from ._rotations import FLIP, complete_rotation
 
 # ----------------------------------------------------------------------------------
 # result type
@@ -109,32 +108,24 @@ class Moments(eqx.Module):
 
 
 class PlaneFrame(eqx.Module):
-    """The closed-form part of PrepareData (paper 000 Table 1, §3.2–3.3).
+    """The closed-form part of PrepareData (paper 000 Table 1, §3.2–3.3), on scalars.
 
-    ``U`` (3, 3) the eigenvectors of the centred scatter (columns: two in-plane
-    directions with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its closed-form
-    3×3 eigen-decomposition instead of an SVD of the 3×m matrix, or of the 2×2 scatter
-    for points on ``z = 0``; ``lam`` (3,) those eigenvalues (``λ₃ = 0`` for (m, 2)
-    input); ``detU``; ``sigma`` (σ₁, σ₂); ``Zraw = K U[:, :2]`` (2, 2), so that the
-    paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw diag(σ)⁻²``;
-    ``degenerate``: fewer than 3 effective points, or colinear / coincident ones
-    (``σ₂ ≤ 100 eps σ₁``).
+    ``U`` (3×3 nested lists) the eigenvectors of the centred scatter (columns: two
+    in-plane directions with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its
+    closed-form 3×3 eigen-decomposition instead of an SVD of the 3×m matrix, or of the
+    2×2 scatter for points on ``z = 0``; ``lam`` [3] those eigenvalues (``λ₃ = 0`` for
+    (m, 2) input); ``detU``; ``sigma`` [σ₁, σ₂]; ``Zraw = K U[:, :2]`` (2×2 nested lists),
+    so that the paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw
+    diag(σ)⁻²``; ``degenerate``: fewer than 3 effective points, or colinear / coincident
+    ones (``σ₂ ≤ 100 eps σ₁``).
     """
 
-    U: Float[Array, "3 3"]
-    lam: Float[Array, "3"]
-    detU: Float[Array, ""]
-    sigma: Float[Array, "2"]
-    Zraw: Float[Array, "2 2"]
+    U: list
+    lam: list
+    detU: Array
+    sigma: list
+    Zraw: list
     degenerate: Bool[Array, ""]
-
-
-def _det3(U):
-    return (
-        U[0, 0] * (U[1, 1] * U[2, 2] - U[1, 2] * U[2, 1])
-        - U[0, 1] * (U[1, 0] * U[2, 2] - U[1, 2] * U[2, 0])
-        + U[0, 2] * (U[1, 0] * U[2, 1] - U[1, 1] * U[2, 0])
-    )
 
 
 def _variadic_sum(ops):
@@ -226,24 +217,34 @@ def _stack2(A):
     return jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2)
 
 
-def plane_frame(C, K, few_points, finite) -> PlaneFrame:
-    """PlaneFrame from the centred moments ``C`` (k, k), ``K`` (2, k); ``few_points``:
-    fewer than 3 present points; ``finite``: the data are finite."""
-    dtype = C.dtype
-    k = C.shape[-1]
+def plane_frame(Cu, Ku, few_points, finite) -> PlaneFrame:
+    """PlaneFrame from the centred moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
+    entries of ``K``, as in :class:`Moments`); ``few_points``: fewer than 3 present
+    points; ``finite``: the data are finite."""
+    k = 3 if len(Cu) == 6 else 2
+    dtype = Cu[0].dtype
     if k == 2:
-        lam2, U2 = eigh_sym2(C)
-        z, o = jnp.zeros((), dtype), jnp.ones((), dtype)
-        U = jnp.stack([jnp.stack([U2[0, 0], U2[0, 1], z]), jnp.stack([U2[1, 0], U2[1, 1], z]), jnp.stack([z, z, o])])
-        detU = U2[0, 0] * U2[1, 1] - U2[0, 1] * U2[1, 0]
-        lam = jnp.concatenate([lam2, jnp.zeros((1,), dtype)])
+        l1, l2, x, y = _eigh_sym2_parts(Cu[0], Cu[1], Cu[2])
+        U = [[x, -y, 0.0], [y, x, 0.0], [0.0, 0.0, 1.0]]
+        detU = x * x + y * y
+        lam = [l1, l2, 0.0]
     else:
-        lam, U = eigh_sym3(C)
-        detU = _det3(U)
-    Zraw = mm(K, U[:k, :2])
-    sigma = jnp.sqrt(jnp.maximum(lam[:2], 0))
+        lam, vecs = eigh_sym3_lists(*Cu)
+        U = [[vecs[j][i] for j in range(3)] for i in range(3)]
+        detU = _det3_l(U)
+    Kl = [list(Ku[:k]), list(Ku[k:])]
+    Zraw = [[sum(Kl[a][i] * U[i][c] for i in range(k)) for c in range(2)] for a in range(2)]
+    sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
     degenerate = few_points | (sigma[0] <= 0) | (sigma[1] <= 100 * eps(dtype) * sigma[0])
     return PlaneFrame(U, lam, detU, sigma, Zraw, degenerate & finite)
+
+
+def _det3_l(U):
+    return (
+        U[0][0] * (U[1][1] * U[2][2] - U[1][2] * U[2][1])
+        - U[0][1] * (U[1][0] * U[2][2] - U[1][2] * U[2][0])
+        + U[0][2] * (U[1][0] * U[2][1] - U[1][1] * U[2][0])
+    )
 
 
 # ----------------------------------------------------------------------------------
@@ -269,52 +270,62 @@ def _table8(d):
     return H, Hinv, RdT.T
 
 
-def _rotations_from_block(fr: PlaneFrame, Rd, Bt, gamma, ut):
-    """``R± = det(U) R_d [B̃/γ, ±ũ; row₁ × row₂] Uᵀ`` (paper Table 4 steps 4–5);
-    ``Rd = None`` for the identity (weak-perspective). The second solution is
-    ``Q₋ = Q₊ ⊙ FLIP``."""
-    Qbar = jnp.concatenate([Bt / gamma, ut[:, None]], axis=1)
-    Qp = complete_rotation(Qbar)
-    Rs = []
-    for Q in (Qp, Qp * FLIP.astype(Qp.dtype)):
-        if Rd is not None:
-            Q = mm(Rd, Q)
-        Rs.append(fr.detU * mm(Q, fr.U.T))
-    return jnp.stack(Rs)
+def _table8_lists(d1, d2):
+    """:func:`_table8` on scalars: ``(H⁻¹, R_d)`` as nested lists."""
+    a = 1 + d1 * d1
+    b = a + d2 * d2
+    app, bpp = jax.lax.rsqrt(a), jax.lax.rsqrt(b)
+    ap = a * app
+    c = app * d1
+    de = bpp * d2
+    Hinv = [[app, 0.0], [-c * de, ap * bpp]]
+    RdT = [[app, 0.0, c], [-c * de, ap * bpp, app * de], [-bpp * d1, -de, bpp]]
+    return Hinv, [[RdT[j][i] for j in range(3)] for i in range(3)]
 
 
 def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
-    """Table 4 (ALGPP) / Table 9 (ALGWP): both rotations and the scale."""
-    sig2 = jnp.where(fr.degenerate, jnp.ones_like(fr.sigma), fr.sigma**2)
-    B = fr.detU * fr.Zraw / sig2[None, :]  # = Z W⁻¹, the leading 2×2 block of γ Π_d R U'
+    """Table 4 (ALGPP) / Table 9 (ALGWP): both rotations (two nested 3×3 lists) and the
+    scale, on scalars: ``B = Z W⁻¹``, ``B̃ = H⁻¹ B``, ``γ = μ₊(B̃)``,
+    ``R± = det(U) R_d [B̃/γ, ±ũ; row₁ × row₂] Uᵀ`` (the second solution is
+    ``Q₋ = Q₊ ⊙ FLIP``)."""
+    inv_s2 = [jnp.where(fr.degenerate, 1, 1 / jnp.where(fr.degenerate, 1, s * s)) for s in fr.sigma]
+    # = Z W⁻¹, the leading 2×2 block of γ Π_d R U'
+    B = [[fr.detU * fr.Zraw[a][c] * inv_s2[c] for c in range(2)] for a in range(2)]
     if para:
-        _, Hinv, Rd = _table8(d)
-        Bt = mm(Hinv, B)
+        Hinv, Rd = _table8_lists(*d)
+        Bt = [[Hinv[a][0] * B[0][c] + (0.0 if a == 0 else Hinv[a][1] * B[1][c]) for c in range(2)] for a in range(2)]
     else:
         Rd = None
         Bt = B
     # 𝒜 = B̃B̃ᵀ = λ₁ e₁e₁ᵀ + λ₂ e₂e₂ᵀ: γ² = λ₁ and I - 𝒜/γ² = (λ₁ - λ₂)/λ₁ e₂e₂ᵀ with
     # λ₁ - λ₂ = 2 hypot((a - c)/2, b) formed without cancellation (accurate near frontal
     # views, where ũ → 0 and the two solutions merge).
-    a = Bt[0, 0] * Bt[0, 0] + Bt[0, 1] * Bt[0, 1]
-    b = Bt[0, 0] * Bt[1, 0] + Bt[0, 1] * Bt[1, 1]
-    c = Bt[1, 0] * Bt[1, 0] + Bt[1, 1] * Bt[1, 1]
-    l1 = 0.5 * (a + c) + hypot(0.5 * (a - c), b)
-    gap = 2 * hypot(0.5 * (a - c), b)
+    a = Bt[0][0] * Bt[0][0] + Bt[0][1] * Bt[0][1]
+    b = Bt[0][0] * Bt[1][0] + Bt[0][1] * Bt[1][1]
+    c = Bt[1][0] * Bt[1][0] + Bt[1][1] * Bt[1][1]
+    h = hypot(0.5 * (a - c), b)
+    l1 = 0.5 * (a + c) + h
     pos = l1 > 0
+    inv_l1 = 1 / jnp.where(pos, l1, 1)
     gamma = jnp.where(pos, jnp.sqrt(jnp.where(pos, l1, 1)), 1)
-    mag = safe_sqrt(gap / jnp.where(pos, l1, 1))
+    inv_g = jnp.where(pos, jax.lax.rsqrt(jnp.where(pos, l1, 1)), 1)
+    mag = safe_sqrt(2 * h * inv_l1)
     # direction e₂ from the closed-form SVD, whose sign convention is continuous in
     # general position (it labels the two solution branches)
-    UB, _, _ = svd2(Bt)
-    ut = UB[:, 1] * mag
-    R = _rotations_from_block(fr, Rd, Bt, gamma, ut)
-    return R, jnp.where(fr.degenerate, jnp.ones_like(gamma), gamma)
-
-
-def _projection(R, gamma, d):
-    """``P = γ [I d] R`` (2, 3)."""
-    return gamma * (R[:2, :] + d[:, None] * R[None, 2, :])
+    (_, u01, _, u11), _, _ = svd2_lists(Bt[0][0], Bt[0][1], Bt[1][0], Bt[1][1])
+    r1 = [Bt[0][0] * inv_g, Bt[0][1] * inv_g, u01 * mag]
+    r2 = [Bt[1][0] * inv_g, Bt[1][1] * inv_g, u11 * mag]
+    r3 = [r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]]
+    Qp = [r1, r2, r3]
+    flip = [[1, 1, -1], [1, 1, -1], [-1, -1, 1]]
+    Qm = [[Qp[i][j] if flip[i][j] > 0 else -Qp[i][j] for j in range(3)] for i in range(3)]
+    Rs = []
+    U = fr.U
+    for Q in (Qp, Qm):
+        if Rd is not None:
+            Q = [[sum(Rd[i][k] * Q[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+        Rs.append([[fr.detU * _dot_l(Q[i], U_row) for U_row in U] for i in range(3)])
+    return Rs, jnp.where(fr.degenerate, jnp.ones_like(gamma), gamma)
 
 
 def _projection_l(R, gamma, d):
@@ -346,26 +357,24 @@ def _zero_tangent(x):
 
 
 def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
-    """Wrap ``solve(C (k, k), K (2, k), d (2,), s, few_points, finite) -> (R (2, 3, 3),
-    gamma (2,), frame: PlaneFrame)`` — a solver that depends on the data only through the
-    centred moments — with the closed-form implicit tangents of each branch's optimality
-    conditions (:mod:`jaxaffine._implicit`).
+    """Wrap ``solve(Cu, Ku, d, s, few_points, finite) -> (R, gamma, frame)`` — a solver
+    that depends on the data only through the centred moments — with the closed-form
+    implicit tangents of each branch's optimality conditions
+    (:mod:`jaxaffine._implicit`).
 
-    The wrapped function takes and returns scalars: ``(Cu, Ku, d, s, few_points,
-    finite)`` with ``Cu`` the upper triangle of ``C`` and ``Ku`` the entries of ``K``
-    (tuples of batch arrays, as in :class:`Moments`), ``d`` a pair; it returns ``R`` as
-    two nested 3×3 lists, ``gamma`` as a pair and the frame (no derivative). The scale is
-    free (its tangent solved for) unless ``known_scale`` (orthographic: ``gamma = s``);
-    ``has_d=False``: the model has ``d = 0`` (its structure is folded at trace time)."""
+    Everything is scalars: ``Cu`` the upper triangle of ``C`` and ``Ku`` the entries of
+    ``K`` (tuples of batch arrays, as in :class:`Moments`), ``d`` a pair; ``R`` two nested
+    3×3 lists, ``gamma`` a pair, ``frame`` a :class:`PlaneFrame` (no derivative). The
+    scale is free (its tangent solved for) unless ``known_scale`` (orthographic:
+    ``gamma = s``); ``has_d=False``: the model has ``d = 0`` (its structure is folded at
+    trace time)."""
 
     @jax.custom_jvp
     def wrapped(Cu, Ku, d, s, few_points, finite):
-        k = 3 if len(Cu) == 6 else 2
-        C = _stack2(_upper_to_lists(Cu, k))
-        K = _stack2([list(Ku[:k]), list(Ku[k:])])
-        R, gamma, fr = solve(C, K, jnp.stack(d), s, few_points, finite)
-        Rl = tuple(tuple(tuple(R[..., i, a, b] for b in range(3)) for a in range(3)) for i in range(2))
-        return Rl, (gamma[..., 0], gamma[..., 1]), fr
+        R, gamma, fr = solve(Cu, Ku, d, s, few_points, finite)
+        like = gamma[0]
+        Rl = tuple(tuple(tuple(_array(x, like) for x in row) for row in Ri) for Ri in R)
+        return Rl, tuple(gamma), jax.tree.map(lambda x: _array(x, like), fr)
 
     @wrapped.defjvp
     def _jvp(primals, tangents):
@@ -377,7 +386,7 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         Cl, dCl = _upper_to_lists(Cu, k), _upper_to_lists(dCu, k)
         Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
         if k == 3:
-            plane = PlaneMap(Cl, Kl, mat(fr.U, 3, 3), [fr.lam[..., i] for i in range(3)])
+            plane = PlaneMap(Cl, Kl, fr.U, fr.lam)
             Ct, Kt = materialize((plane.Ct, plane.Kt), one)
             dCt, dKt = materialize(plane(dCl, dKl), one)
         else:  # points on z = 0: the plane is fixed; Python zeros fold at trace time
@@ -397,10 +406,10 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     return wrapped
 
 
-def _solve_wp_pp(C, K, d, s, few_points, finite, para):
-    fr = plane_frame(C, K, few_points, finite)
+def _solve_wp_pp(Cu, Ku, d, s, few_points, finite, para):
+    fr = plane_frame(Cu, Ku, few_points, finite)
     R, gamma = _wp_pp_from_frame(fr, d, para)
-    return R, jnp.stack([gamma, gamma]), fr
+    return R, (gamma, gamma), fr
 
 
 _solve_wp = implicit_pose(lambda C, K, d, s, few, fin: _solve_wp_pp(C, K, d, s, few, fin, False), has_d=False)

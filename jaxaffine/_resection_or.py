@@ -276,14 +276,16 @@ def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     return Q
 
 
-def _solve_or(C, K, d, s, few_points, finite):
+def _solve_or(Cu, Ku, d, s, few_points, finite):
     inv_s = 1 / jnp.where(s != 0, s, 1)
-    fr = plane_frame(C, K * inv_s, few_points, finite)  # the image divided by s
-    dtype = C.dtype
-    sig = jnp.where(fr.degenerate, jnp.ones_like(fr.sigma), fr.sigma)
+    fr = plane_frame(Cu, tuple(k * inv_s for k in Ku), few_points, finite)  # the image divided by s
+    dtype = Cu[0].dtype
+    sig = jnp.where(fr.degenerate, jnp.ones((2,), dtype), jnp.stack(fr.sigma))
+    Zraw = jnp.stack([jnp.stack(row) for row in fr.Zraw])
+    U = jnp.stack([jnp.stack([jnp.asarray(x, dtype) for x in row]) for row in fr.U])
     sn = sig[1] / sig[0]
     # Z = det(U) Zraw diag(σ)⁻¹, in units of σ₁: Zn = Z / σ₁
-    Zn = fr.detU * fr.Zraw / (sig[None, :] * sig[0])
+    Zn = fr.detU * Zraw / (sig[None, :] * sig[0])
     # stable sextic
     b1 = Zn[:, 0]
     b2 = Zn[:, 1] / sn
@@ -305,9 +307,9 @@ def _solve_or(C, K, d, s, few_points, finite):
     Q_o2 = jnp.zeros((3, 3), dtype).at[:2, :2].set(B).at[2, 2].set(sign_nonneg(detB))
     Q = jnp.where(single, Q_o2, _complete(B))
     Q = _polish(Q, Zn, sn)
-    Qs = jnp.stack([Q, Q * FLIP.astype(dtype)])
-    R = fr.detU * jnp.einsum("kij,lj->kil", Qs, fr.U)
-    return R, jnp.stack([s, s]), fr
+    Qm = Q * FLIP.astype(dtype)
+    R = [fr.detU * (Qi @ U.T) for Qi in (Q, Qm)]
+    return [[[Ri[a, b] for b in range(3)] for a in range(3)] for Ri in R], (s, s), fr
 
 
 _solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)
