@@ -21,10 +21,12 @@ PPAC (``R = V_d Z V_pᵀ``, ``α = η / δ``), which the tests check against bru
 
 Implementation: the value is computed with the closed-form thin SVDs of ``_linalg``
 (robust at rank 1 and 0, where the rotation is a family); derivatives (``custom_jvp``)
-come from the SVD-free closed form above, which is smooth wherever ``rank(P) = 2`` —
-including ``σ₁ = σ₂`` (exact weak-perspective cameras) and ``d = 0``, where the SVD's own
-derivative is NaN. Near rank 1 the rotation is ill-conditioned and its derivative grows
-like ``1 / σ₂`` (an inherent property, not a bug).
+are the implicit derivatives of the polar factor's optimality condition (``RᵀA``
+symmetric), a 3×3 symmetric solve by its adjugate (:func:`_polar_tangent`) — smooth
+wherever ``rank(P) = 2``, including ``σ₁ = σ₂`` (exact weak-perspective cameras) and
+``d = 0``, where the SVD's own derivative is NaN. Near rank 1 the rotation is
+ill-conditioned and its derivative grows like ``1 / σ₂`` (an inherent property, not a
+bug); at rank ≤ 1 the rotation's derivative is set to 0.
 
 Uniqueness (paper Table 1): the scale is always unique; the rotation is unique for
 ``rank(P) = 2``, a one-parameter SO(2) family for ``rank(P) = 1`` (``result`` is
@@ -41,16 +43,12 @@ from jaxtyping import Array, Float, Int
 
 from ._check import check_shape, float_dtype, sanitize
 from ._linalg import (
+    barrier,
     _cross3,
     _svd2x3_parts,
-    cross,
-    dot_last,
     eps,
     frob2,
-    inv2,
-    mm,
     safe_sqrt,
-    sqrtm_psd2,
 )
 from ._results import RESULTS, first_failure
 from ._rotations import so3_exp
@@ -152,17 +150,78 @@ def _solve_svd(P, d, paraperspective):
     return _stack3(rows), alpha, jnp.stack([s1, s2], axis=-1), jnp.stack(v1, axis=-1)
 
 
-def _solve_closed(P, d, paraperspective):
-    """The SVD-free closed form (smooth wherever rank(P) = 2): used for derivatives.
-    ``O_p = S_p⁻¹ P`` with ``S_p = sqrt(P Pᵀ)`` in closed form."""
-    M = mm(P, jnp.swapaxes(P, -1, -2))
-    n = cross(P[..., 0, :], P[..., 1, :])
-    Sp = sqrtm_psd2(M, det=dot_last(n, n))
-    r1, r2 = _rows(mm(inv2(Sp), P))
-    sp = (Sp[..., 0, 0], Sp[..., 0, 1], Sp[..., 1, 1])
-    dd = None if d is None else (d[..., 0], d[..., 1])
-    rows, alpha = _from_polar(r1, r2, sp, dd, paraperspective)
-    return _stack3(rows), alpha
+def _entries(A):
+    """Nested lists of the entries of ``A`` (..., r, c) by ``jnp.split`` (whose transpose
+    is a concatenation; indexing would transpose to a pad per entry)."""
+    rows = jnp.split(A, A.shape[-2], axis=-2)
+    return [[e[..., 0, 0] for e in jnp.split(r, A.shape[-1], axis=-1)] for r in rows]
+
+
+def _polar_tangent(R, P, d, dP, dd):
+    """Tangents ``(dR, dα)`` of ``R = argmax_{SO(3)} <A, R>``, ``α = <A, R> / ||D||²`` for
+    ``A = DᵀP``, ``D = [I d]`` (``d = None``: ``D = [I 0]``), in closed form.
+
+    With ``R(ε) = R exp(ε[ω]×)`` the optimality condition is that ``S = RᵀA`` be
+    symmetric; differentiating it gives ``(tr(S) I - S) ω = ax(Rᵀ dA)`` with
+    ``ax(X) = (X₃₂ - X₂₃, X₁₃ - X₃₁, X₂₁ - X₁₂)`` — a symmetric positive (semi-)definite
+    3×3 system with eigenvalues ``σ₂, σ₁, σ₁ + σ₂`` (the singular values of ``A``),
+    solved by its adjugate (0 where it is singular: rank ≤ 1, where the rotation is
+    not unique). ``dα = (<dA, R> - α d||D||²) / ||D||²`` (the ``<A, dR>`` term vanishes:
+    ``S`` is symmetric). ``dR = R [ω]×``."""
+    Rl = _entries(R)
+    Pl = _entries(P)
+    # the input tangents pass a materialisation point: in reverse mode their cotangents
+    # are then computed once, not once per entry of the concatenated gradient
+    one = 1 + 0 * jax.lax.stop_gradient(R[..., 2, 2])
+    dPl = barrier(_entries(dP), one)
+    dd = None if dd is None else barrier(dd, one)
+    if d is None:
+        A, dA = Pl, dPl
+        nD2, dnD2 = 2.0, 0.0
+    else:
+        d0, d1 = d
+        A = Pl + [[d0 * Pl[0][j] + d1 * Pl[1][j] for j in range(3)]]
+        dA = dPl + [[d0 * dPl[0][j] + d1 * dPl[1][j] + dd[0] * Pl[0][j] + dd[1] * Pl[1][j] for j in range(3)]]
+        nD2 = 2 + d0 * d0 + d1 * d1
+        dnD2 = 2 * (d0 * dd[0] + d1 * dd[1])
+    rows = len(A)  # A = [P; 0] has two non-zero rows for d = 0
+
+    def rt_mul(X):  # (Rᵀ X)_ij = Σ_k R_ki X_kj
+        return [[sum(Rl[k][i] * X[k][j] for k in range(rows)) for j in range(3)] for i in range(3)]
+
+    S = rt_mul(A)
+    T = rt_mul(dA)
+    tr = S[0][0] + S[1][1] + S[2][2]
+    # M = tr(S) I - sym(S) and its adjugate
+    m00, m11, m22 = tr - S[0][0], tr - S[1][1], tr - S[2][2]
+    m01 = -0.5 * (S[0][1] + S[1][0])
+    m02 = -0.5 * (S[0][2] + S[2][0])
+    m12 = -0.5 * (S[1][2] + S[2][1])
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    ok = det > 0
+    inv = jnp.where(ok, 1 / jnp.where(ok, det, 1), 0)
+    # the coefficients of the linear map are materialised once (primal values; XLA would
+    # otherwise recompute them inside every fusion of the pullback)
+    Mi = barrier([[c00 * inv, c01 * inv, c02 * inv], [c11 * inv, c12 * inv, c22 * inv]], one)
+    (i00, i01, i02), (i11, i12, i22) = Mi
+    b = [T[2][1] - T[1][2], T[0][2] - T[2][0], T[1][0] - T[0][1]]
+    w = [i00 * b[0] + i01 * b[1] + i02 * b[2],
+         i01 * b[0] + i11 * b[1] + i12 * b[2],
+         i02 * b[0] + i12 * b[1] + i22 * b[2]]
+    # dR = R [ω]×: column j of [ω]× is ω × e_j
+    dR = [[Rl[i][1] * w[2] - Rl[i][2] * w[1], Rl[i][2] * w[0] - Rl[i][0] * w[2], Rl[i][0] * w[1] - Rl[i][1] * w[0]]
+          for i in range(3)]
+    AR = sum(A[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
+    dAR = sum(dA[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
+    inv_nD2 = 1 / nD2 if d is None else barrier(1 / nD2, one)
+    dalpha = (dAR - AR * inv_nD2 * dnD2) * inv_nD2
+    return _stack3(dR), dalpha
 
 
 @jax.custom_jvp
@@ -175,7 +234,9 @@ def _procrustes_dp_jvp(primals, tangents):
     P, d = primals
     dP, dd = tangents
     R, alpha, s, v1 = _procrustes_dp(P, d)
-    _, (dR, dalpha) = jax.jvp(lambda P, d: _solve_closed(P, d, True), (P, d), (dP, dd))
+    dl = [c[..., 0] for c in jnp.split(d, 2, axis=-1)]
+    ddl = [c[..., 0] for c in jnp.split(dd, 2, axis=-1)]
+    dR, dalpha = _polar_tangent(R, P, dl, dP, ddl)
     # singular values and axis carry no derivative (they only feed the rank test and the
     # family axis); _correct stops their gradient explicitly.
     return (R, alpha, s, v1), (dR, dalpha, jnp.zeros_like(s), jnp.zeros_like(v1))
@@ -190,7 +251,7 @@ def _procrustes_p(P):
 def _procrustes_p_jvp(primals, tangents):
     (P,), (dP,) = primals, tangents
     R, alpha, s, v1 = _procrustes_p(P)
-    _, (dR, dalpha) = jax.jvp(lambda P: _solve_closed(P, None, False), (P,), (dP,))
+    dR, dalpha = _polar_tangent(R, P, None, dP, None)
     return (R, alpha, s, v1), (dR, dalpha, jnp.zeros_like(s), jnp.zeros_like(v1))
 
 

@@ -25,7 +25,7 @@ from jaxtyping import Array, Bool, Float
 
 from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
 from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
-from ._implicit import PlaneMap, PoseMap, _array, mat, materialize, rotation_tangent
+from ._implicit import PlaneMap, PoseMap, _array, materialize, rotation_tangent
 from ._linalg import _eigh_sym2_parts, barrier, eigh_sym3_lists, eps, hypot, safe_sqrt, svd2_lists
 from ._results import RESULTS, first_failure
 

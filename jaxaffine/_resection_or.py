@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -49,7 +48,7 @@ from ._resection import (
     moments,
     plane_frame,
 )
-from ._rotations import FLIP, complete_rotation, hat, so3_exp
+from ._rotations import FLIP, complete_rotation, so3_exp
 
 ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
