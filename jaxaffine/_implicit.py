@@ -232,16 +232,15 @@ class PlaneMap:
     map ``(dC, dK) -> (dC̃, dK̃)`` (module docstring). ``C`` (3, 3), ``K`` (2, 3),
     ``U`` (3, 3) and ``lam`` (3,) descending, as nested lists / lists."""
 
-    def __init__(self, C, K, U, lam):
+    def __init__(self, C, K, U, lam, one):
         n = [U[i][2] for i in range(3)]
-        self.n = n
-        self.u = [[U[r][i] for r in range(3)] for i in range(2)]
-        self.inv_gap = [_recip(lam[i] - lam[2], lam[i]) for i in range(2)]
-        self.P = _lin((1.0, _eye3()), (-1.0, _outer(n, n)))
-        self.Ct = _lin((1.0, C), (_neg(lam[2]), _outer(n, n)))
-        self.K = K
-        self.Kt = mm(K, self.P)
-        self.Kn = _mv(K, n)
+        u = [[U[r][i] for r in range(3)] for i in range(2)]
+        inv_gap = [_recip(lam[i] - lam[2], lam[i]) for i in range(2)]
+        P = _lin((1.0, _eye3()), (-1.0, _outer(n, n)))
+        Ct = _lin((1.0, C), (_neg(lam[2]), _outer(n, n)))
+        # the map's coefficients, materialised once (primal values)
+        (self.n, self.u, self.inv_gap, self.P, self.Ct, self.K, self.Kt, self.Kn) = _freeze(
+            (n, u, inv_gap, P, Ct, K, mm(K, P), _mv(K, n)), one)
 
     def __call__(self, dC, dK):
         n, P, Ct, K = self.n, self.P, self.Ct, self.K

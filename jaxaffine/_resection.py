@@ -28,6 +28,7 @@ from ._check import check_points, check_shape, check_weights, float_dtype, sanit
 from ._implicit import PlaneMap, PoseMap, _array, materialize, rotation_tangent
 from ._linalg import _eigh_sym2_parts, barrier, eigh_sym3_lists, eps, hypot, safe_sqrt, svd2_lists
 from ._results import RESULTS, first_failure
+from ._sums import multi_sum
 
 # ----------------------------------------------------------------------------------
 # result type
@@ -128,34 +129,11 @@ class PlaneFrame(eqx.Module):
     degenerate: Bool[Array, ""]
 
 
-def _variadic_sum(ops):
-    zero = jnp.zeros((), ops[0].dtype)
-    axis = ops[0].ndim - 1
-    return jax.lax.reduce(ops, (zero,) * len(ops), lambda a, b: tuple(x + y for x, y in zip(a, b)), (axis,))
-
-
-@jax.custom_jvp
-def _sums(ops):
-    return list(_variadic_sum(tuple(ops)))
-
-
-@_sums.defjvp
-def _sums_jvp(primals, tangents):
-    (ops,), (dops,) = primals, tangents
-    # The generic variadic reduce has no transpose rule: each tangent is a
-    # matrix-vector product with a vector of ones (XLA runs these faster than separate
-    # reductions over the short point axis; the transpose is an outer product).
-    ones = jnp.ones((ops[0].shape[-1],), ops[0].dtype)
-    return _sums(ops), [jnp.broadcast_to(d, ops[0].shape) @ ones for d in dops]
-
-
 def _weighted_sums(w, cols):
-    """``Σ_j w_j c_j`` for a list of (m,) columns in one pass over the points: a single
-    variadic ``lax.reduce``, into which XLA fuses the columns' elementwise expressions.
-    (Separate ``jnp.sum`` calls re-read the points once per column; stacking the columns
-    first materialises an (m, k) array per problem — each several times slower for
-    batches of 10⁶ problems.) Differentiable (the derivative uses plain sums)."""
-    return _sums([w * c for c in cols])
+    """``Σ_j w_j c_j`` for a list of (m,) columns in one pass over the points
+    (:func:`~jaxaffine._sums.multi_sum`, a linear primitive: one variadic reduction in
+    the forward pass and in forward mode, one elementwise pass in reverse mode)."""
+    return multi_sum([w * c for c in cols])
 
 
 def _moments(X, Y, w) -> Moments:
@@ -172,7 +150,7 @@ def _moments(X, Y, w) -> Moments:
     probe = jnp.where(present, zero, 0)
     xs = [jnp.where(ok, x, 0) for x in xr]
     ys = [jnp.where(ok, y, 0) for y in yr]
-    sums = _sums([w * c for c in [jnp.ones_like(w)] + xs + ys] + [probe])
+    sums = multi_sum([w * c for c in [jnp.ones_like(w)] + xs + ys] + [jax.lax.stop_gradient(probe)])
     finite = jnp.isfinite(jax.lax.stop_gradient(sums.pop()))
     W = sums[0]
     inv_W = 1 / jnp.where(W > 0, W, 1)
@@ -386,8 +364,8 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         Cl, dCl = _upper_to_lists(Cu, k), _upper_to_lists(dCu, k)
         Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
         if k == 3:
-            plane = PlaneMap(Cl, Kl, fr.U, fr.lam)
-            Ct, Kt = materialize((plane.Ct, plane.Kt), one)
+            plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
+            Ct, Kt = plane.Ct, plane.Kt
             dCt, dKt = materialize(plane(dCl, dKl), one)
         else:  # points on z = 0: the plane is fixed; Python zeros fold at trace time
             Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
