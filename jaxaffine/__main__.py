@@ -66,9 +66,6 @@ def main(argv=None) -> int:
         return 0
     if args.command == "demo":
         from ._demo import run_demo
-        from ._timing import avoid_cpu_scheduler_deadlock
-
-        avoid_cpu_scheduler_deadlock()  # an application may; before its first computation
 
         x64 = bool(jax.config.jax_enable_x64)
         if args.dtype == "float64" and not x64:

@@ -52,6 +52,7 @@ from ._linalg import (
 )
 from ._results import RESULTS, first_failure
 from ._rotations import so3_exp
+from ._jit import public
 
 
 class CorrectionResult(eqx.Module):
@@ -288,6 +289,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
     return CorrectionResult(R, alpha, cost, rank, axis, d_out, s, result)
 
 
+@public
 def correct_orthographic(P) -> CorrectionResult:
     """Closest orthographic camera to the affine camera ``P`` (2, 3) — paper 001 §3.
 
@@ -298,6 +300,7 @@ def correct_orthographic(P) -> CorrectionResult:
     return _correct(jnp.asarray(P), None, "orthographic")
 
 
+@public
 def correct_weak_perspective(P) -> CorrectionResult:
     """Closest weak-perspective camera to ``P`` (2, 3) — paper 001 §4.
 
@@ -308,6 +311,7 @@ def correct_weak_perspective(P) -> CorrectionResult:
     return _correct(jnp.asarray(P), None, "weak_perspective")
 
 
+@public
 def correct_paraperspective(P, d) -> CorrectionResult:
     """Closest paraperspective camera with known direction ``d`` (2,) to ``P`` (2, 3) —
     paper 001 §5.
@@ -322,6 +326,7 @@ def correct_paraperspective(P, d) -> CorrectionResult:
     return _correct(P, d, "paraperspective")
 
 
+@public(arrays=('angle',))
 def correction_family(result: CorrectionResult, angle) -> Float[Array, "3 3"]:
     """Members of the set of equally optimal rotations (paper 001 Table 1, §3.2, §4.2,
     appendix A).

@@ -150,11 +150,13 @@ def _psfm_rows(key, n, dtype):
     from ._psfm import psfm_orthographic
 
     rows = []
-    n = min(n, 1000)
+    # planar SfM still calls batched LAPACK kernels, which jaxlib 0.10.x may deadlock on
+    # large batches at default settings (docs/scaling.md); the demo stays below that
+    n = min(n, 256)
     for M, method, missing in ((3, "exact", 0.0), (4, "approximate", 0.0), (8, "approximate", 0.3)):
         gen = jax.jit(jax.vmap(lambda k, M=M, missing=missing: synth.planar_sfm_scene(
             k, N=20, M=M, sigma_n=0.0, missing=missing, dtype=dtype)))
-        scs = gen(jax.random.split(jax.random.fold_in(key, 6 + M), n if missing == 0 else min(n, 200)))
+        scs = gen(jax.random.split(jax.random.fold_in(key, 6 + M), n if missing == 0 else min(n, 128)))
         if missing:
             solve = jax.jit(jax.vmap(lambda Y, V: psfm_orthographic(Y, V)))
             args = (scs.Y, scs.visible)

@@ -26,13 +26,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
 
 from ._check import check_shape, float_dtype, sanitize
 from ._linalg import eigh_sym3, eps, safe_div
-from ._refine import _least_squares, _tolerances
+from ._lm import least_squares, tolerances
 from ._results import RESULTS, first_failure
+from ._jit import public
 
 
 class AffineFactorization(eqx.Module):
@@ -315,8 +315,8 @@ def _missing(Y, V, finite, dtype, max_steps):
     sw = Vu.astype(dtype)
     params0 = {"F": F0, "c": jnp.zeros((2 * N - 6,), dtype)}
     args = (jax.lax.stop_gradient(S0), jax.lax.stop_gradient(basis), Y, sw)
-    rtol, atol = _tolerances(dtype, None, None)
-    params, _, lm_result = _least_squares(_missing_residuals, params0, args, rtol, atol, max_steps)
+    rtol, atol = tolerances(dtype, None, None)
+    params, _, lm_result = least_squares(_missing_residuals, params0, args, rtol, atol, max_steps)
     r = _missing_residuals(params, args)
     F = params["F"]
     SA = (S0 + (basis @ params["c"]).reshape(S0.shape)) * wpt[:, None]
@@ -342,6 +342,7 @@ def _missing(Y, V, finite, dtype, max_steps):
     return AffineFactorization(MA, SA, t, jnp.sum(r * r), sv, view_used, point_used, Vu, result)
 
 
+@public
 def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFactorization:
     """Affine reconstruction of N planar points in M views — paper 002 §III-A
     (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).

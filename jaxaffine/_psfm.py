@@ -37,6 +37,7 @@ from ._poly import polyval, real_roots
 from ._resection import resect_paraperspective, resect_weak_perspective
 from ._resection_or import resect_orthographic
 from ._results import RESULTS, first_failure
+from ._jit import public
 
 APPROXIMATE_SLOTS = 4
 EXACT_SLOTS = 2
@@ -89,6 +90,7 @@ class PSfMResult(eqx.Module):
 # the upgrade constraint
 
 
+@public
 def constraint_rows(MA):
     """``B`` (M, 4): rows ``b_i = [E_11, 2 E_12, E_22, -det E_i]``, ``E_i = M^A_iᵀ M^A_i``
     (paper 002 eqs. 15–16, 34), for ``MA`` (M, 2, 2)."""
@@ -101,6 +103,7 @@ def _lift_w(w):
     return jnp.concatenate([w, (w[..., 0] * w[..., 2] - w[..., 1] ** 2)[..., None]], axis=-1)
 
 
+@public
 def upgrade_cost(w, B):
     """``C(w) = ||B (w, w1 w3 - w2²) - 1||²`` (eq. 17), ``w`` (3,), ``B`` (M, 4)."""
     r = B @ _lift_w(w) - 1
@@ -196,6 +199,7 @@ def _exact_family(B, dtype):
     return z, xp, alpha, ok, full_rank
 
 
+@public
 def exact_upgrade(MA):
     """Exact PSfM-O upgrade (Algorithm 1) for three views ``MA`` (3, 2, 2).
 
@@ -365,6 +369,7 @@ def _stationary_jvp(primals, tangents):
     return w, -dw
 
 
+@public
 def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     """Approximate PSfM-O upgrade (Algorithm 3): the positive-definite local minima of
     ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17) for ``MA`` (M, 2, 2), M ≥ 3.
@@ -408,6 +413,7 @@ def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     return Wk, vk, Ck
 
 
+@public
 def mova_upgrade(MA, used=None):
     """MOVA (paper 002 Appendix E): the view with the largest ``det²(M^A_i)`` is taken as
     exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``. Returns ``(w (3,), valid ())``."""
@@ -490,6 +496,7 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
     return W, valid, Cw, fill
 
 
+@public
 def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback: bool = False,
                       max_steps: int = 100) -> PSfMResult:
     """Planar structure-from-motion with orthographic cameras — paper 002 PSfM-O.
@@ -540,6 +547,7 @@ def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback:
     return _assemble(W, valid, Cw, fac, Y, method, result, fill)
 
 
+@public
 def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
     """Approximate PSfM-O (LRE) (paper 002 §IV-A): keep only the solution with the lowest
     reprojection error (slot 0 of the sorted result), as a one-slot :class:`PSfMResult`."""
@@ -550,6 +558,7 @@ def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
     )
 
 
+@public
 def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
     """The MOVA baseline (paper 002 Appendix E): the most fronto-parallel-looking view
     (largest ``det²(M^A_i)``) is taken as exactly metric; one structure, always valid
@@ -564,6 +573,7 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
     return _assemble(W, valid, Cw, fac, Y, "mova", result, jnp.asarray(False))
 
 
+@public
 def psfm_tk_factor(Y) -> PSfMResult:
     """The TK-Factor baseline (paper 002 §IV-A, Appendix A): Tomasi–Kanade orthographic
     factorisation (rank-3 SVD of the centred measurements, metric upgrade ``Z = YYᵀ`` by
@@ -633,6 +643,7 @@ def _normalised(Y, K):
     return n[..., :2] / n[..., 2:3]
 
 
+@public
 def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
                           max_steps: int = 100) -> PSfMResult:
     """Weak-perspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 7
@@ -655,6 +666,7 @@ def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fa
     return _reresect(res, Yn, "weak_perspective", None, "weak_perspective_" + method)
 
 
+@public
 def psfm_paraperspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
                          max_steps: int = 100) -> PSfMResult:
     """Paraperspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 8,
@@ -720,6 +732,7 @@ class SfMDegeneracy(eqx.Module):
     unique: Bool[Array, ""]
 
 
+@public(arrays=('tol',))
 def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     """Evaluate the Theorem 1–2 predicates for structure ``S`` (N, 2) and rotations ``R``
     (M, 3, 3) (ground truth, or estimates from a solver — the predicates are properties of

@@ -24,7 +24,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ._cameras import (
@@ -35,65 +34,12 @@ from ._cameras import (
     _lift,
 )
 from ._check import check_points, check_shape, check_weights, float_dtype
+from ._lm import least_squares, tolerances
 from ._results import RESULTS
 from ._rotations import so3_exp
+from ._jit import public
 
 _CAMERAS = (OrthographicCamera, WeakPerspectiveCamera, ParaperspectiveCamera, PerspectiveCamera)
-
-
-def _map_result(sol_result):
-    ours = RESULTS.where(sol_result == optx.RESULTS.successful, RESULTS.successful, RESULTS.solver_failed)
-    return RESULTS.where(sol_result == optx.RESULTS.nonlinear_max_steps_reached, RESULTS.max_steps_reached, ours)
-
-
-POLISH_STEPS = 3
-
-
-class _TrustRegion(optx.ClassicalTrustRegion):
-    """optimistix's trust region with its initial step size in the parameters' dtype
-    (upstream creates it with ``jnp.array(1.0)``, which is float64 when x64 is enabled
-    and then breaks float32 problems with a structure mismatch in lineax)."""
-
-    def init(self, y, f_info_struct):
-        state = super().init(y, f_info_struct)
-        dtype = jnp.result_type(*jax.tree.leaves(y))
-        return eqx.tree_at(lambda s: s.step_size, state, jnp.ones((), dtype))
-
-
-def _lm(rtol, atol):
-    lm = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    return eqx.tree_at(lambda s: s.search, lm, _TrustRegion())
-
-
-def _tolerances(dtype, rtol, atol):
-    """Default tolerances: 1e-12 in float64, 1e-5 in float32."""
-    default = 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-5
-    return (default if rtol is None else rtol), (default if atol is None else atol)
-
-
-def _least_squares(fn, y0, args, rtol, atol, max_steps):
-    """LM, then up to ``POLISH_STEPS`` undamped Gauss–Newton steps.
-
-    With non-zero residuals LM's gain-ratio test compares cost decreases that fall
-    below the cost's rounding error once the parameters are within ~sqrt(eps) of the
-    optimum; the damping then grows and LM stops there. Gauss–Newton steps do not test
-    the cost, so they carry the parameters to rounding accuracy (needed for
-    derivatives by finite differences and for agreement with the closed forms). The
-    polished point is kept only if its cost is not higher (to rounding) than LM's.
-    Both stages use optimistix's implicit adjoint."""
-    sol = optx.least_squares(fn, _lm(rtol, atol), y0, args=args,
-                             max_steps=max_steps, throw=False)
-    pol = optx.least_squares(fn, optx.GaussNewton(rtol=rtol, atol=atol), sol.value, args=args,
-                             max_steps=POLISH_STEPS, throw=False)
-
-    def cost(y):
-        r = fn(y, args)
-        return jnp.sum(r * r)
-
-    c0, c1 = cost(sol.value), cost(pol.value)
-    ok = jnp.isfinite(c1) & (c1 <= c0 * (1 + 64 * jnp.finfo(c0.dtype).eps))
-    y = jax.tree.map(lambda a, b: jnp.where(ok, b, a), sol.value, pol.value)
-    return y, sol.stats["num_steps"], _map_result(sol.result)
 
 
 # ----------------------------------------------------------------------------------
@@ -145,6 +91,7 @@ def _resection_residuals(params, args):
     return (sw[:, None] * (cam.project(X) - Y)).reshape(-1)
 
 
+@public(arrays=('rtol', 'atol'))
 def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
     """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
 
@@ -168,8 +115,8 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
     cam0 = jax.tree.map(lambda a: jax.lax.stop_gradient(jnp.asarray(a, dtype)), camera)
     sw = jnp.sqrt(w)
     args = (cam0, X, Y, sw)
-    rtol, atol = _tolerances(dtype, rtol, atol)
-    y, steps, result = _least_squares(_resection_residuals, _initial_params(cam0), args, rtol, atol, max_steps)
+    rtol, atol = tolerances(dtype, rtol, atol)
+    y, steps, result = least_squares(_resection_residuals, _initial_params(cam0), args, rtol, atol, max_steps)
     r = _resection_residuals(y, args)
     return RefineResult(_camera_from(cam0, y), jnp.sum(r * r), steps, result)
 
@@ -222,6 +169,7 @@ def _ba_residuals(params, args):
     return (sv[..., None] * (proj - Y)).reshape(-1), S, cams
 
 
+@public(arrays=('rtol', 'atol'))
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
     """Joint refinement of planar structure and per-view cameras — paper 002 OBA / PBA.
 
@@ -252,7 +200,7 @@ def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=No
     params0 = {"dS": jnp.zeros_like(S0), "cams": jax.vmap(_initial_params)(cams0)}
     fn = lambda p, a: _ba_residuals(p, a)[0]  # noqa: E731
     args = (cams0, jax.lax.stop_gradient(S0), G, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V))
-    rtol, atol = _tolerances(dtype, rtol, atol)
-    y, steps, result = _least_squares(fn, params0, args, rtol, atol, max_steps)
+    rtol, atol = tolerances(dtype, rtol, atol)
+    y, steps, result = least_squares(fn, params0, args, rtol, atol, max_steps)
     r, S, cams = _ba_residuals(y, args)
     return BundleResult(S, cams, jnp.sum(r * r), steps, result)

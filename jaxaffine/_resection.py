@@ -29,6 +29,7 @@ from ._implicit import PlaneMap, PoseMap, _array, materialize, rotation_tangent
 from ._linalg import _eigh_sym2_parts, barrier, eigh_sym3_lists, eps, hypot, safe_sqrt, svd2_lists
 from ._results import RESULTS, first_failure
 from ._sums import multi_sum
+from ._jit import public
 
 # ----------------------------------------------------------------------------------
 # result type
@@ -503,6 +504,7 @@ def _finish(X, Y, w, mo: Moments, d, Rl, gamma, fr: PlaneFrame, finite, model, s
     return ResectionResult(R, t, gamma, cost, valid, d_out, result, model)
 
 
+@public
 def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
     """Optimal planar resection of the weak-perspective camera — paper 000 §5, Table 9.
 
@@ -528,6 +530,7 @@ def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
     return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "weak_perspective")
 
 
+@public
 def resect_paraperspective(X, Y, d, weights=None) -> ResectionResult:
     """Optimal planar resection of the paraperspective camera — paper 000 §5, Table 4.
 

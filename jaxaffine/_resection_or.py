@@ -49,6 +49,7 @@ from ._resection import (
     plane_frame,
 )
 from ._rotations import FLIP, complete_rotation, so3_exp
+from ._jit import public
 
 ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
@@ -314,6 +315,7 @@ def _solve_or(Cu, Ku, d, s, few_points, finite):
 _solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)
 
 
+@public(arrays=('scale',))
 def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
     """Globally optimal planar resection of the orthographic camera — paper 000 §4,
     Table 3 (ALGOR) with the stable sextic of the study notes.

@@ -3,9 +3,7 @@ float32 tests set their dtypes explicitly."""
 
 import jax
 
-from jaxaffine._timing import avoid_cpu_scheduler_deadlock
-
-avoid_cpu_scheduler_deadlock()  # before the first computation (see its docstring)
+# no XLA_FLAGS: the suite runs at the settings a user meets first (docs/scaling.md)
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402

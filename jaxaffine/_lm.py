@@ -1,0 +1,171 @@
+"""The Levenberg–Marquardt core shared by refinement and factorisation (optimistix),
+with a LAPACK-free linear solver.
+
+:func:`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
+Gauss–Newton steps, and returns the solution with optimistix's implicit adjoint (exact
+forward- and reverse-mode derivatives of the solution, not of the iterations).
+
+Every linear solve — the damped step ``[J; √λ I] δ = [r; 0]`` and the Gauss–Newton
+step on the normal equations (``lineax.Normal``), the adjoint's symmetric ``H x = b``
+directly — goes through :class:`ClosedCholesky`: the matrices are tiny (5–7 parameters for a resection),
+and a Cholesky factorisation written as a fixed loop of elementwise updates replaces
+LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny matrices, and
+jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under sharding or the
+concurrent scheduler, they can deadlock the backend.
+
+This module imports nothing of the package except the result codes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.flatten_util as jfu
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+
+from ._results import RESULTS
+
+POLISH_STEPS = 3
+
+# ----------------------------------------------------------------------------------
+# a LAPACK-free Cholesky solver for lineax
+
+
+def cholesky(A):
+    """Lower Cholesky factor of a symmetric positive semi-definite ``(n, n)`` matrix, as a
+    fixed loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is
+    added to the diagonal so that semi-definite (rank-deficient) matrices give a finite
+    factor; pivots are floored at the smallest normal number."""
+    n = A.shape[-1]
+    dtype = A.dtype
+    eps = jnp.finfo(dtype).eps
+    tiny = jnp.finfo(dtype).tiny
+    ridge = 4 * n * eps * jnp.maximum(jnp.trace(A), tiny) / n
+    A = 0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)
+    idx = jnp.arange(n)
+
+    def body(j, L):
+        row = L[j]  # entries k < j are set, the rest are 0
+        s = A[j, j] - jnp.sum(row * row)
+        d = jnp.sqrt(jnp.maximum(s, tiny))
+        col = (A[:, j] - jnp.sum(L * row[None, :], axis=1)) / d
+        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0))
+        return L.at[:, j].set(col)
+
+    return jax.lax.fori_loop(0, n, body, jnp.zeros_like(A))
+
+
+def cho_solve(L, b):
+    """Solve ``L Lᵀ x = b`` by forward and back substitution (fixed loops)."""
+    n = L.shape[-1]
+    idx = jnp.arange(n)
+
+    def fwd(i, y):
+        yi = (b[i] - jnp.sum(jnp.where(idx < i, L[i] * y, 0))) / L[i, i]
+        return y.at[i].set(yi)
+
+    y = jax.lax.fori_loop(0, n, fwd, jnp.zeros_like(b))
+
+    def bwd(k, x):
+        i = n - 1 - k
+        xi = (y[i] - jnp.sum(jnp.where(idx > i, L[:, i] * x, 0))) / L[i, i]
+        return x.at[i].set(xi)
+
+    return jax.lax.fori_loop(0, n, bwd, jnp.zeros_like(b))
+
+
+class ClosedCholesky(lx.AbstractLinearSolver):
+    """A lineax solver for symmetric positive (semi-)definite operators by
+    :func:`cholesky` (fixed loops, no LAPACK). Wrap it in ``lineax.Normal`` for
+    general (least-squares) systems."""
+
+    def init(self, operator, options: dict[str, Any]):
+        del options
+        matrix = operator.as_matrix()
+        if matrix.shape[0] != matrix.shape[1]:
+            raise ValueError("ClosedCholesky needs a square operator; wrap it in lineax.Normal")
+        return cholesky(matrix)
+
+    def compute(self, state, vector, options: dict[str, Any]):
+        del options
+        flat, unflatten = jfu.ravel_pytree(vector)
+        return unflatten(cho_solve(state, flat)), lx.RESULTS.successful, {}
+
+    def transpose(self, state, options: dict[str, Any]):
+        return state, options
+
+    def conj(self, state, options: dict[str, Any]):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
+
+
+def linear_solver():
+    """The least-squares solver used everywhere: normal equations, :class:`ClosedCholesky`."""
+    return lx.Normal(ClosedCholesky())
+
+
+# ----------------------------------------------------------------------------------
+# Levenberg–Marquardt
+
+
+def map_result(sol_result):
+    """optimistix's result -> :data:`RESULTS`."""
+    ours = RESULTS.where(sol_result == optx.RESULTS.successful, RESULTS.successful, RESULTS.solver_failed)
+    return RESULTS.where(sol_result == optx.RESULTS.nonlinear_max_steps_reached, RESULTS.max_steps_reached, ours)
+
+
+class _TrustRegion(optx.ClassicalTrustRegion):
+    """optimistix's trust region with its initial step size in the parameters' dtype
+    (upstream creates it with ``jnp.array(1.0)``, which is float64 when x64 is enabled
+    and then breaks float32 problems with a structure mismatch in lineax)."""
+
+    def init(self, y, f_info_struct):
+        state = super().init(y, f_info_struct)
+        dtype = jnp.result_type(*jax.tree.leaves(y))
+        return eqx.tree_at(lambda s: s.step_size, state, jnp.ones((), dtype))
+
+
+def _lm(rtol, atol):
+    lm = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear_solver())
+    return eqx.tree_at(lambda s: s.search, lm, _TrustRegion())
+
+
+def tolerances(dtype, rtol, atol):
+    """Default tolerances: 1e-12 in float64, 1e-5 in float32."""
+    default = 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-5
+    return (default if rtol is None else rtol), (default if atol is None else atol)
+
+
+def least_squares(fn, y0, args, rtol, atol, max_steps):
+    """LM, then up to ``POLISH_STEPS`` undamped Gauss–Newton steps; returns
+    ``(y, num_steps, result)``.
+
+    With non-zero residuals LM's gain-ratio test compares cost decreases that fall
+    below the cost's rounding error once the parameters are within ~sqrt(eps) of the
+    optimum; the damping then grows and LM stops there. Gauss–Newton steps do not test
+    the cost, so they carry the parameters to rounding accuracy (needed for
+    derivatives by finite differences and for agreement with the closed forms). The
+    polished point is kept only if its cost is not higher (to rounding) than LM's.
+    Both stages use optimistix's implicit adjoint, with the LAPACK-free solver."""
+    # the adjoint's operator is the (symmetric) Hessian of the cost at the solution:
+    # solved directly, without squaring its condition number in normal equations
+    adjoint = optx.ImplicitAdjoint(linear_solver=ClosedCholesky())
+    sol = optx.least_squares(fn, _lm(rtol, atol), y0, args=args, max_steps=max_steps, throw=False,
+                             adjoint=adjoint)
+    gn = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear_solver())
+    pol = optx.least_squares(fn, gn, sol.value, args=args, max_steps=POLISH_STEPS, throw=False, adjoint=adjoint)
+
+    def cost(y):
+        r = fn(y, args)
+        return jnp.sum(r * r)
+
+    c0, c1 = cost(sol.value), cost(pol.value)
+    ok = jnp.isfinite(c1) & (c1 <= c0 * (1 + 64 * jnp.finfo(c0.dtype).eps))
+    y = jax.tree.map(lambda a, b: jnp.where(ok, b, a), sol.value, pol.value)
+    return y, sol.stats["num_steps"], map_result(sol.result)
