@@ -151,27 +151,32 @@ def _o2_candidate(Zn, sn):
     return jnp.stack([jnp.stack([s * a, -b]), jnp.stack([s * b, a])])
 
 
-def _project_ss22(B):
-    """``B / μ₊(B)`` (paper Table 3: a projection onto SS(2,2), deliberately not the
-    optimal one)."""
+def _project_ss22(b00, b01, b10, b11):
+    """``B / μ₊(B)`` on the entries of ``B`` (paper Table 3: a projection onto SS(2,2),
+    deliberately not the optimal one)."""
     # μ₊ = (|z₊| + |z₋|) / 2 with z± the conformal / anti-conformal parts: no
     # cancellation when B is nearly a similarity (near-frontal views)
-    b00, b01, b10, b11 = B[..., 0, 0], B[..., 0, 1], B[..., 1, 0], B[..., 1, 1]
     mu = 0.5 * (hypot(b00 + b11, b10 - b01) + hypot(b00 - b11, b10 + b01))
     ok = mu > 0
-    return B / jnp.where(ok, mu, 1)[..., None, None], ok
+    inv = 1 / jnp.where(ok, mu, 1)
+    return (b00 * inv, b01 * inv, b10 * inv, b11 * inv), ok
 
 
 def _beta_candidates(Zn, sn, beta, valid):
     """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centred
     ellipse ``qᵀ Ē q = 1`` ∩ unit circle (robust eigen form, appendix F), ``M = β q qᵀ``,
     ``b_j = σ_j (M + σ_j² I)⁻¹ z_j`` (Sherman–Morrison), projected onto SS(2,2).
-    Returns ``(B (..., 2k, 2, 2), valid (..., 2k))``."""
-    s = jnp.stack([jnp.ones_like(sn), sn])  # σ₁ = 1, σ₂ = sn (normalised units)
-    den = s[:, None] ** 2 + beta[None, :]  # (2, k)
+    Returns ``[(entries, valid)]`` for the first and the second intersection: the four
+    entries ``(b00, b01, b10, b11)`` of the candidates, each ``(..., k)``, and their
+    validity — kept as separate arrays (stacking or concatenating them into candidate
+    matrices costs more than the arithmetic)."""
+    s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalised units)
     tiny = jnp.finfo(beta.dtype).eps * 16
-    ok_den = jnp.all(jnp.abs(den) > tiny, axis=0)
-    dj = s[:, None] / jnp.where(jnp.abs(den) > tiny, den, 1)  # σ_j / (σ_j² + β)
+    den = [sj * sj + beta for sj in s]
+    okd = [jnp.abs(dj) > tiny for dj in den]
+    ok_den = okd[0] & okd[1]
+    inv_den = [1 / jnp.where(o, dj, 1) for o, dj in zip(okd, den)]
+    dj = [sj * i for sj, i in zip(s, inv_den)]  # σ_j / (σ_j² + β)
     # Ē = Zn diag(d₁², d₂²) Znᵀ
     z = Zn  # columns z_j = Zn[:, j]
     e00 = (z[0, 0] * dj[0]) ** 2 + (z[0, 1] * dj[1]) ** 2
@@ -181,33 +186,36 @@ def _beta_candidates(Zn, sn, beta, valid):
     lx, ly = -hy, hx  # eigenvector of the lower eigenvalue
     span = lhi - llo
     cross_ok = (llo <= 0) & (lhi >= 0) & (span > 0)
-    ca = safe_sqrt(jnp.where(cross_ok, lhi / jnp.where(span > 0, span, 1), 0))
-    cb = safe_sqrt(jnp.where(cross_ok, -llo / jnp.where(span > 0, span, 1), 0))
+    inv_span = 1 / jnp.where(span > 0, span, 1)
+    ca = safe_sqrt(jnp.where(cross_ok, lhi * inv_span, 0))
+    cb = safe_sqrt(jnp.where(cross_ok, -llo * inv_span, 0))
     # no real intersection: the eigenvector whose eigenvalue is closest to 0
     use_hi = jnp.abs(lhi) < jnp.abs(llo)
     fx = jnp.where(use_hi, hx, lx)
     fy = jnp.where(use_hi, hy, ly)
-    Bs, vs = [], []
+    f = [beta * i for i in inv_den]
+    inv_s = (1.0, 1 / sn)
+    entries, vs = [], []
     for sgn in (1.0, -1.0):
         qx = jnp.where(cross_ok, ca * lx + sgn * cb * hx, fx)
         qy = jnp.where(cross_ok, ca * ly + sgn * cb * hy, fy)
         cols = []
         for j in range(2):
             zx, zy = z[0, j], z[1, j]
-            qz = qx * zx + qy * zy
-            f = beta / jnp.where(jnp.abs(den[j]) > tiny, den[j], 1)
-            cols.append(jnp.stack([(zx - f * qz * qx), (zy - f * qz * qy)], axis=-1) / s[j])
-        B = jnp.stack(cols, axis=-1)  # (k, 2, 2)
-        B, ok = _project_ss22(B)
-        Bs.append(B)
-        vs.append(valid & ok_den & ok & jnp.all(jnp.isfinite(B), axis=(-1, -2)))
-    return jnp.concatenate(Bs, axis=0), jnp.concatenate(vs, axis=0)
+            fq = f[j] * (qx * zx + qy * zy)
+            cols.append(((zx - fq * qx) * inv_s[j], (zy - fq * qy) * inv_s[j]))
+        (b00, b10), (b01, b11) = cols
+        e, ok = _project_ss22(b00, b01, b10, b11)
+        entries.append(e)
+        vs.append(valid & ok_den & ok & jnp.isfinite(e[0] + e[1] + e[2] + e[3]))
+    return list(zip(entries, vs))
 
 
-def _cost_B(B, Zn, sn):
-    W = jnp.stack([jnp.ones_like(sn), sn])
-    r = B * W[None, :] - Zn
-    return jnp.sum(r * r, axis=(-1, -2))
+def _cost_B(entries, Zn, sn):
+    """``||B W - Z||²_F`` on the entries of ``B`` (elementwise: no reduction)."""
+    b00, b01, b10, b11 = entries
+    return ((b00 - Zn[0, 0]) ** 2 + (b01 * sn - Zn[0, 1]) ** 2
+            + (b10 - Zn[1, 0]) ** 2 + (b11 * sn - Zn[1, 1]) ** 2)
 
 
 def _complete(B):
@@ -294,14 +302,22 @@ def _solve_or(Cu, Ku, d, s, few_points, finite):
     k = b1[0] * b2[0] + b1[1] * b2[1]
     c = sextic_coefficients(u, v, k * k, sn * sn)
     beta, valid = sextic_real_roots(c)
-    Bc, vc = _beta_candidates(Zn, sn, beta, valid)
     B2 = _o2_candidate(Zn, sn)
-    B_all = jnp.concatenate([B2[None], Bc], axis=0)
-    v_all = jnp.concatenate([jnp.ones((1,), bool), vc], axis=0)
-    costs = jnp.where(v_all, _cost_B(B_all, Zn, sn), jnp.inf)
-    i = jnp.argmin(costs)
-    B = B_all[i]
-    single = i == 0
+    best = (B2[0, 0], B2[0, 1], B2[1, 0], B2[1, 1])
+    best_cost = _cost_B(best, Zn, sn)
+    single = jnp.ones_like(best_cost, dtype=bool)
+    # the best of all candidates, in the order O(2), every β with the first
+    # intersection, every β with the second (ties keep the earlier one, as one argmin
+    # over the concatenated candidates would; no concatenation)
+    for entries, vc in _beta_candidates(Zn, sn, beta, valid):
+        costs = jnp.where(vc, _cost_B(entries, Zn, sn), jnp.inf)
+        i = jnp.argmin(costs)
+        c = costs[i]
+        better = c < best_cost
+        best = tuple(jnp.where(better, e[i], b) for e, b in zip(entries, best))
+        best_cost = jnp.where(better, c, best_cost)
+        single = single & ~better
+    B = jnp.stack(best).reshape(2, 2)
     # O(2) winner: Q = diag(B, det B) (one solution); else complete and polish
     detB = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
     Q_o2 = jnp.zeros((3, 3), dtype).at[:2, :2].set(B).at[2, 2].set(sign_nonneg(detB))
