@@ -264,10 +264,12 @@ class PoseMap:
     ``d``: ``[d₁, d₂]``, or ``None`` for ``d = 0``; ``known_scale``: the scale is known
     (orthographic: ``gamma = s``) instead of solved for. The Hessians and their
     pseudo-inverse are formed here, once; calling the map costs a few multiply-adds per
-    tangent entry.
+    tangent entry. ``mirror``: the data tangents lie in the model plane (points on
+    ``z = 0``), so for a fixed ``d = 0`` the second solution's tangent is the mirror
+    image of the first's.
     """
 
-    def __init__(self, R, gamma, Ct, Kt, d, known_scale: bool):
+    def __init__(self, R, gamma, Ct, Kt, d, known_scale: bool, mirror: bool = False):
         D = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] if d is None else [[1.0, 0.0, d[0]], [0.0, 1.0, d[1]]]
         self.has_d = d is not None
         self.D, self.Dt = D, tr_(D)
@@ -279,7 +281,12 @@ class PoseMap:
         self.slots = []
         S_plus = None
         Mm = _mirror(d)
-        for i in range(2):
+        # For fixed d and data tangents in the model plane (points given on z = 0), the
+        # second solution's tangent is the mirror image of the first's,
+        # (dφ₋, dγ₋) = (-M dφ₊, dγ₊): its map is not formed at all.
+        self.mirror = mirror and d is None
+        self.M = Mm
+        for i in range(1 if self.mirror else 2):
             Ri = R[i]
             RiT = tr_(Ri)
             Cp = mm(mm(Ri, Ct), RiT)
@@ -335,6 +342,9 @@ class PoseMap:
                 dphi = [_neg(x) for x in _mv(Sinv, rhs)]
                 dg = 0.0 if dgamma is None else dgamma
             out.append(_freeze((dphi, dg), self.one))
+        if self.mirror:
+            dphi, dg = out[0]
+            out.append(([_neg(x) for x in _mv(self.M, dphi)], dg))
         return out
 
 

@@ -211,6 +211,10 @@ def plane_frame(Cu, Ku, few_points, finite) -> PlaneFrame:
         lam, vecs = eigh_sym3_lists(*Cu)
         U = [[vecs[j][i] for j in range(3)] for i in range(3)]
         detU = _det3_l(U)
+        # materialised: the frame feeds many consumers (in the derivative programs XLA
+        # would otherwise recompute the eigen-decomposition inside each of them)
+        one = 1 + 0 * jax.lax.stop_gradient(Cu[0])
+        lam, U, detU = barrier((lam, U, detU), one)
     Kl = [list(Ku[:k]), list(Ku[k:])]
     Zraw = [[sum(Kl[a][i] * U[i][c] for i in range(k)) for c in range(2)] for a in range(2)]
     sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
@@ -374,7 +378,7 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
             dCt = [row + [0.0] for row in dCl] + [[0.0, 0.0, 0.0]]
             dKt = [row + [0.0] for row in dKl]
         Rn = [[list(row) for row in Ri] for Ri in Rl]
-        pose = PoseMap(Rn, gamma[0], Ct, Kt, list(d) if has_d else None, known_scale)
+        pose = PoseMap(Rn, gamma[0], Ct, Kt, list(d) if has_d else None, known_scale, mirror=k == 2)
         res = pose(dCt, dKt, list(dd) if has_d else None, ds if known_scale else None)
         like = gamma[0]
         dR = tuple(tuple(tuple(_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
