@@ -1,8 +1,9 @@
 """The ``python -m jaxaffine demo`` command: every solver of the package on batches of
 built-in synthetic problems, with accuracy against ground truth and throughput.
 
-Each section is a function ``(key, n, dtype) -> list[Row]``; later solvers add theirs
-to ``SECTIONS``.
+Each section of ``SECTIONS`` is a function ``(key, n, dtype) -> list[Row]``: the
+synthetic generators, the closed-form linear algebra, the corrections (paper 001), the
+resections (paper 000), the LM refinement and planar SfM (paper 002).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _gen_rows(key, n, dtype):
         fn = jax.jit(jax.vmap(lambda k, gen=gen, opts=opts: gen(k, dtype=dtype, **opts)))
         first, med, out = time_jitted(fn, keys, repeats=3)
         if isinstance(out, synth.CorrectionProblem):
-            Pm = jax.vmap(lambda o: ParaperspectiveCamera(o.R, o.d, o.scale, o.d).matrix)(out)
+            Pm = jax.vmap(lambda o: ParaperspectiveCamera(o.R, jnp.zeros_like(o.d), o.scale, o.d).matrix)(out)
             err = jnp.max(jnp.abs(Pm - out.P))
             label = "|P - s [I d] R| (noise 0)"
         elif isinstance(out, synth.SfMScene):

@@ -64,14 +64,7 @@ def _quadratic_roots(c, lo, hi):
     return roots, valid
 
 
-UNROLL = False
-
-
 def _loop(n, body, state):
-    if UNROLL:
-        for i in range(n):
-            state = body(i, state)
-        return state
     return jax.lax.fori_loop(0, n, body, state)
 
 

@@ -119,7 +119,8 @@ class PlaneFrame(eqx.Module):
     (m, 2) input); ``detU``; ``sigma`` [σ₁, σ₂]; ``Zraw = K U[:, :2]`` (2×2 nested lists),
     so that the paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw
     diag(σ)⁻²``; ``degenerate``: fewer than 3 effective points, or colinear / coincident
-    ones (``σ₂ ≤ 100 eps σ₁``).
+    ones to working precision (:func:`degeneracy_floor`: ``λ₂ ≤ 100 eps λ₁ + floor`` or
+    ``λ₁ ≤ floor``).
     """
 
     U: list
@@ -196,10 +197,28 @@ def _stack2(A):
     return jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2)
 
 
-def plane_frame(Cu, Ku, few_points, finite) -> PlaneFrame:
+def degeneracy_floor(mo: Moments):
+    """The scatter eigenvalue below which the model points are colinear (or coincident)
+    to working precision; ``+inf`` with fewer than 3 present points.
+
+    Two sources of rounding bound what a computed eigenvalue ``λ₂`` of the centred
+    scatter can resolve: the eigen-decomposition's own, about ``eps λ₁`` (compared in
+    :func:`plane_frame` as ``λ₂ ≤ 100 eps λ₁``; comparing square roots ``σ₂ ≤ 100 eps σ₁``
+    instead, as the first wave did, misses exactly colinear points whose computed ``σ₂``
+    is ``≈ √eps σ₁``), and the coordinates' (a point at distance ``|x̄|`` from the origin
+    is known to ``eps |x̄|``, so an off-line spread under ``10 eps |x̄|`` is not
+    resolved): ``floor = (10 eps)² W |x̄|²``. No derivative flows through it.
+    """
+    e = eps(mo.W.dtype)
+    r2 = sum(x * x for x in mo.x_mean if not isinstance(x, float))  # (m, 2) input: a Python 0
+    floor = jax.lax.stop_gradient((10 * e) ** 2 * mo.W * r2)
+    return jnp.where(mo.n_eff < 3, jnp.inf, floor)
+
+
+def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
     """PlaneFrame from the centred moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
-    entries of ``K``, as in :class:`Moments`); ``few_points``: fewer than 3 present
-    points; ``finite``: the data are finite."""
+    entries of ``K``, as in :class:`Moments`); ``floor``: :func:`degeneracy_floor`;
+    ``finite``: the data are finite."""
     k = 3 if len(Cu) == 6 else 2
     dtype = Cu[0].dtype
     if k == 2:
@@ -218,7 +237,7 @@ def plane_frame(Cu, Ku, few_points, finite) -> PlaneFrame:
     Kl = [list(Ku[:k]), list(Ku[k:])]
     Zraw = [[sum(Kl[a][i] * U[i][c] for i in range(k)) for c in range(2)] for a in range(2)]
     sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
-    degenerate = few_points | (sigma[0] <= 0) | (sigma[1] <= 100 * eps(dtype) * sigma[0])
+    degenerate = (lam[0] <= floor) | (lam[1] <= 100 * eps(dtype) * lam[0] + floor)
     return PlaneFrame(U, lam, detU, sigma, Zraw, degenerate & finite)
 
 
@@ -340,7 +359,7 @@ def _zero_tangent(x):
 
 
 def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
-    """Wrap ``solve(Cu, Ku, d, s, few_points, finite) -> (R, gamma, frame)`` — a solver
+    """Wrap ``solve(Cu, Ku, d, s, floor, finite) -> (R, gamma, frame)`` — a solver
     that depends on the data only through the centred moments — with the closed-form
     implicit tangents of each branch's optimality conditions
     (:mod:`jaxaffine._implicit`).
@@ -353,15 +372,15 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     trace time)."""
 
     @jax.custom_jvp
-    def wrapped(Cu, Ku, d, s, few_points, finite):
-        R, gamma, fr = solve(Cu, Ku, d, s, few_points, finite)
+    def wrapped(Cu, Ku, d, s, floor, finite):
+        R, gamma, fr = solve(Cu, Ku, d, s, floor, finite)
         like = gamma[0]
         Rl = tuple(tuple(tuple(_array(x, like) for x in row) for row in Ri) for Ri in R)
         return Rl, tuple(gamma), jax.tree.map(lambda x: _array(x, like), fr)
 
     @wrapped.defjvp
     def _jvp(primals, tangents):
-        Cu, Ku, d, s, few_points, finite = primals
+        Cu, Ku, d, s, floor, finite = primals
         dCu, dKu, dd, ds = tangents[:4]
         Rl, gamma, fr = wrapped(*primals)
         k = 3 if len(Cu) == 6 else 2
@@ -389,14 +408,14 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     return wrapped
 
 
-def _solve_wp_pp(Cu, Ku, d, s, few_points, finite, para):
-    fr = plane_frame(Cu, Ku, few_points, finite)
+def _solve_wp_pp(Cu, Ku, d, s, floor, finite, para):
+    fr = plane_frame(Cu, Ku, floor, finite)
     R, gamma = _wp_pp_from_frame(fr, d, para)
     return R, (gamma, gamma), fr
 
 
-_solve_wp = implicit_pose(lambda C, K, d, s, few, fin: _solve_wp_pp(C, K, d, s, few, fin, False), has_d=False)
-_solve_pp = implicit_pose(lambda C, K, d, s, few, fin: _solve_wp_pp(C, K, d, s, few, fin, True))
+_solve_wp = implicit_pose(lambda C, K, d, s, floor, fin: _solve_wp_pp(C, K, d, s, floor, fin, False), has_d=False)
+_solve_pp = implicit_pose(lambda C, K, d, s, floor, fin: _solve_wp_pp(C, K, d, s, floor, fin, True))
 
 
 # ----------------------------------------------------------------------------------
@@ -530,7 +549,7 @@ def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, None, 1.0, False)
     mo = moments(X, Y, w)
-    R, gamma, fr = _solve_wp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    R, gamma, fr = _solve_wp(mo.C, mo.K, _pair(d), s, degeneracy_floor(mo), mo.finite)
     return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "weak_perspective")
 
 
@@ -546,5 +565,5 @@ def resect_paraperspective(X, Y, d, weights=None) -> ResectionResult:
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, d, 1.0, True)
     mo = moments(X, Y, w)
-    R, gamma, fr = _solve_pp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    R, gamma, fr = _solve_pp(mo.C, mo.K, _pair(d), s, degeneracy_floor(mo), mo.finite)
     return _finish(X, Y, w, mo, d, R, gamma, fr, finite, "paraperspective")

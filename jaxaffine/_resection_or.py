@@ -45,6 +45,7 @@ from ._resection import (
     _inputs,
     _pair,
     implicit_pose,
+    degeneracy_floor,
     moments,
     plane_frame,
 )
@@ -284,9 +285,9 @@ def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     return Q
 
 
-def _solve_or(Cu, Ku, d, s, few_points, finite):
+def _solve_or(Cu, Ku, d, s, floor, finite):
     inv_s = 1 / jnp.where(s != 0, s, 1)
-    fr = plane_frame(Cu, tuple(k * inv_s for k in Ku), few_points, finite)  # the image divided by s
+    fr = plane_frame(Cu, tuple(k * inv_s for k in Ku), floor, finite)  # the image divided by s
     dtype = Cu[0].dtype
     sig = jnp.where(fr.degenerate, jnp.ones((2,), dtype), jnp.stack(fr.sigma))
     Zraw = jnp.stack([jnp.stack(row) for row in fr.Zraw])
@@ -349,5 +350,5 @@ def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
     """
     X, Y, w, d, s, finite = _inputs(X, Y, weights, None, scale, False)
     mo = moments(X, Y, w)
-    R, gamma, fr = _solve_or_jvp(mo.C, mo.K, _pair(d), s, mo.n_eff < 3, mo.finite)
+    R, gamma, fr = _solve_or_jvp(mo.C, mo.K, _pair(d), s, degeneracy_floor(mo), mo.finite)
     return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "orthographic", s=s)
