@@ -134,7 +134,8 @@ def test_every_local_minimum_is_a_root_of_the_lagrange_polynomial():
     ν* = (Bᵀ1)₄ - h₄·(w*, s*) is a real root of the degree-7 polynomial, and
     w(ν*) = g(ν*)/det M(ν*) gives w* back."""
     from jaxaffine._poly import polyval
-    from jaxaffine._psfm import _lift_w, lagrange_polynomial
+    from jaxaffine._psfm.approximate import lagrange_polynomial
+    from jaxaffine._psfm.constraint import _lift_w
 
     sel = np.where(REF["upgrade_M"] >= 4)[0][::8]
     checked = 0

@@ -1,0 +1,98 @@
+"""Planar SfM baselines — paper 002 Appendix E (MOVA) and §IV-A (TK-Factor:
+Tomasi–Kanade factorisation, metric upgrade, Cholesky, planarisation onto the two
+principal directions, then resection)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .._factorization import affine_factorization
+from .._jit import public
+from .._linalg import det2, eigh_sym3, eps, inv2
+from .._results import RESULTS, first_failure
+from .constraint import constraint_rows, upgrade_cost
+from .result import PSfMResult, assemble, resect_all, upgrade_result
+
+
+@public
+def mova_upgrade(MA, used=None):
+    """MOVA (paper 002 Appendix E): the view with the largest ``det²(M^A_i)`` is taken as
+    exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``. Returns ``(w (3,), valid ())``."""
+    used = jnp.ones(MA.shape[:1], bool) if used is None else used
+    d2 = jnp.where(used, det2(MA) ** 2, -1)
+    i = jnp.argmax(d2)
+    Ai = inv2(MA[i])
+    W = Ai @ Ai.T
+    return jnp.stack([W[0, 0], W[0, 1], W[1, 1]]), d2[i] > 0
+
+
+@public
+def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
+    """The MOVA baseline (paper 002 Appendix E): the most fronto-parallel-looking view
+    (largest ``det²(M^A_i)``) is taken as exactly metric; one structure, always valid
+    unless every ``det M^A_i = 0``. Resection as in :func:`psfm_orthographic`."""
+    fac = affine_factorization(Y, visible, max_steps=max_steps)
+    Y = jnp.where(fac.visible[..., None], jnp.asarray(Y, fac.SA.dtype), 0)
+    w, v = mova_upgrade(fac.MA, fac.view_used)
+    v = v & (fac.result == RESULTS.successful)
+    W, valid = w[None], v[None]
+    Cw = jnp.where(valid, upgrade_cost(w, constraint_rows(fac.MA) * fac.view_used[:, None]), jnp.inf)[None]
+    result = upgrade_result(fac, jnp.asarray(True), v)
+    return assemble(W, valid, Cw, fac, Y, "mova", result, jnp.asarray(False))
+
+
+@public
+def psfm_tk_factor(Y) -> PSfMResult:
+    """The TK-Factor baseline (paper 002 §IV-A, Appendix A): Tomasi–Kanade orthographic
+    factorisation (rank-3 SVD of the centred measurements, metric upgrade ``Z = YYᵀ`` by
+    linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view, ``Y = chol(Z)``), the 3D
+    structure made planar by projecting it on its two principal directions, then optimal
+    orthographic resection of every view. Complete data only, ``Y`` (M, N, 2). Fails
+    (``no_solution``) when ``Z`` is not positive definite — always for N = 3, where the
+    measurement matrix has rank 2.
+    """
+    fac = affine_factorization(Y)
+    dtype = fac.SA.dtype
+    Yv = jnp.asarray(Y, dtype)
+    M, N = Yv.shape[:2]
+    Qc = Yv - jnp.mean(Yv, axis=1, keepdims=True)
+    Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
+    U, s, Vt = jnp.linalg.svd(Q, full_matrices=False)
+    k = min(3, s.shape[0])
+    s3 = jnp.zeros((3,), dtype).at[:k].set(s[:k])
+    U3 = jnp.zeros((2 * M, 3), dtype).at[:, :k].set(U[:, :k])
+    V3 = jnp.zeros((3, N), dtype).at[:k].set(Vt[:k])
+    rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
+    rs = jnp.sqrt(s3)
+    Ma = (U3 * rs).reshape(M, 2, 3)
+    Sa = rs[:, None] * V3
+
+    def sym_row(a, b):  # coefficients of a Z bᵀ in (Z11, Z12, Z13, Z22, Z23, Z33)
+        return jnp.stack([a[0] * b[0], a[0] * b[1] + a[1] * b[0], a[0] * b[2] + a[2] * b[0],
+                          a[1] * b[1], a[1] * b[2] + a[2] * b[1], a[2] * b[2]])
+
+    rows = jnp.concatenate([jnp.stack([sym_row(m[0], m[0]), sym_row(m[1], m[1]), sym_row(m[0], m[1])])
+                            for m in [Ma[i] for i in range(M)]])
+    rhs = jnp.tile(jnp.array([1.0, 1.0, 0.0], dtype), M)
+    A = rows.T @ rows
+    lamA, UA = jnp.linalg.eigh(A)
+    inv = jnp.where(lamA > 1e3 * eps(dtype) * lamA[-1], 1 / jnp.where(lamA > 0, lamA, 1), 0)
+    z = UA @ (inv * (UA.T @ (rows.T @ rhs)))
+    Z = jnp.array([[z[0], z[1], z[2]], [z[1], z[3], z[4]], [z[2], z[4], z[5]]])
+    lz, _ = eigh_sym3(Z)
+    pd = lz[2] > 1e3 * eps(dtype) * jnp.abs(lz[0])
+    Zs = jnp.where(pd, Z, jnp.eye(3, dtype=dtype))
+    L = jnp.linalg.cholesky(Zs)
+    S3 = jax.scipy.linalg.solve_triangular(L, Sa, lower=True)  # (3, N)
+    S3 = S3 - jnp.mean(S3, axis=1, keepdims=True)
+    Up, _, _ = jnp.linalg.svd(S3, full_matrices=False)
+    S2 = (Up[:, :2].T @ S3).T  # (N, 2)
+    ok = rank3 & pd & (fac.result == RESULTS.successful)
+    S2 = jnp.where(ok, S2, fac.SA)
+    V = jnp.ones((M, N), bool)
+    R, t, kk, costs, _ = resect_all(S2[None], Yv, V)
+    total = jnp.where(ok, jnp.sum(costs, axis=1), jnp.inf)
+    result = first_failure((fac.result != RESULTS.successful, fac.result), (~ok, RESULTS.no_solution))
+    return PSfMResult(S2[None], R, t, kk, total, jnp.zeros((1, 3), dtype), jnp.full((1,), jnp.inf, dtype), ok[None],
+                      jnp.asarray(False), fac, result, "tk_factor")

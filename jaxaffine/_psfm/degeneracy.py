@@ -1,0 +1,69 @@
+"""Degeneracy and ambiguity predicates of planar SfM — paper 002 Theorems 1–2
+(§II-D–E, Appendices H–J), on ground-truth or estimated cameras."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool
+
+from .._jit import public
+from .._linalg import eps
+from .constraint import constraint_rows
+
+# ----------------------------------------------------------------------------------
+# degeneracy and ambiguity predicates (Theorems 1–2), on ground-truth or estimated cameras
+
+
+class SfMDegeneracy(eqx.Module):
+    """Theorem 1–2 predicates of a planar scene (paper 002 §II-D–E, Appendices H–J).
+
+    Fields:
+        collinear: () the structure's points are collinear (T1 (i)).
+        critical_motion: () all in-plane projection directions ``ã_i`` are parallel
+            (or zero), ``rank [ã_1 … ã_M] ≤ 1`` (T1 (ii), eq. 40).
+        distinct_directions: () the number D of distinct ``G_i = I - ã_i ã_iᵀ`` (viewing
+            directions up to sign and reflection in the plane, eq. 39).
+        degenerate: () Theorem 1: collinear, critical motion or ``D < 3``.
+        rank_B: () rank of the constraint matrix ``B`` built from the cameras.
+        unique: () (M ≥ 4) Theorem 2: the metric structure is unique iff ``rank B = 4``
+            (some view violates the affine-combination relation of eq. 7); False for
+            M = 3 (two structures in general).
+    """
+
+    collinear: Bool[Array, ""]
+    critical_motion: Bool[Array, ""]
+    distinct_directions: Array
+    degenerate: Bool[Array, ""]
+    rank_B: Array
+    unique: Bool[Array, ""]
+
+
+@public(arrays=('tol',))
+def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
+    """Evaluate the Theorem 1–2 predicates for structure ``S`` (N, 2) and rotations ``R``
+    (M, 3, 3) (ground truth, or estimates from a solver — the predicates are properties of
+    a scene, not tests on measurements). ``tol`` is the relative tolerance of the rank
+    and equality decisions (default ``eps**0.5``)."""
+    S = jnp.asarray(S)
+    R = jnp.asarray(R, S.dtype)
+    dtype = S.dtype
+    tol = eps(dtype) ** 0.5 if tol is None else tol
+    Sc = S - jnp.mean(S, axis=0)
+    sv = jnp.linalg.svd(Sc, compute_uv=False)
+    collinear = sv[1] <= tol * jnp.maximum(sv[0], jnp.finfo(dtype).tiny)
+    a = R[:, 2, :2]  # in-plane part of the projection direction (third row of R)
+    sa = jnp.linalg.svd(a, compute_uv=False)
+    critical = sa[1] <= tol * jnp.maximum(sa[0], 1.0) if sa.shape[0] >= 2 else jnp.asarray(True)
+    G = jnp.eye(2, dtype=dtype) - jnp.einsum("mi,mj->mij", a, a)
+    diff = jnp.sqrt(jnp.sum((G[:, None] - G[None]) ** 2, axis=(-1, -2)))
+    same = diff <= tol
+    M = R.shape[0]
+    first = ~jnp.any(jnp.tril(same, -1), axis=1)
+    D = jnp.sum(first)
+    B = constraint_rows(R[:, :2, :2])
+    sb = jnp.linalg.svd(B, compute_uv=False)
+    rank_B = jnp.sum(sb > tol * sb[0])
+    degenerate = collinear | critical | (D < 3)
+    unique = (M >= 4) & (rank_B == 4) & ~degenerate
+    return SfMDegeneracy(collinear, jnp.asarray(critical), D, degenerate, rank_B, unique)

@@ -1,0 +1,98 @@
+"""Planar SfM with orthographic cameras — paper 002 §III (PSfM-O): the affine
+factorisation, the Exact or Approximate metric upgrade, then one orthographic resection per
+view and structure slot, slots sorted by reprojection error (eq. 6).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .._factorization import affine_factorization
+from .._jit import public
+from .._linalg import eps
+from .._results import RESULTS
+from .approximate import approximate_upgrade
+from .baselines import mova_upgrade
+from .constraint import constraint_rows, upgrade_cost
+from .exact import exact_upgrade
+from .result import PSfMResult, assemble, upgrade_result
+
+
+def _rank_b_at_least_3(MA, used, dtype):
+    B = jax.lax.stop_gradient(constraint_rows(MA) * used[:, None])
+    s = jnp.linalg.svd(B, compute_uv=False)
+    return s[2] > 1e3 * eps(dtype) ** 0.75 * s[0]
+
+
+def _with_fallback(W, valid, Cw, fac, use_fallback):
+    wm, vm = mova_upgrade(fac.MA, fac.view_used)
+    none = ~jnp.any(valid)
+    fill = none & vm & use_fallback
+    W = W.at[0].set(jnp.where(fill, wm, W[0]))
+    valid = valid.at[0].set(valid[0] | fill)
+    Bm = constraint_rows(fac.MA) * fac.view_used[:, None]
+    Cw = Cw.at[0].set(jnp.where(fill, upgrade_cost(wm, Bm), Cw[0]))
+    return W, valid, Cw, fill
+
+
+@public
+def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback: bool = False,
+                      max_steps: int = 100) -> PSfMResult:
+    """Planar structure-from-motion with orthographic cameras — paper 002 PSfM-O.
+
+    Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
+    the common magnification is unrecoverable and fixed to 1, so the structure is in image
+    units). Minimises (exactly, or approximately) the reprojection error of eq. (6)
+    ``Σ_ij V_ij ||R_i[:2,:2] s_j + t_i - y_ij||²`` over structure ``s_j ∈ R²`` and poses.
+
+    Args:
+        Y: (M, N, 2) image points (view i, point j).
+        visible: (M, N) bool or None (complete data). With missing data the affine
+            reconstruction is Algorithm 6 (:func:`affine_factorization`).
+        method: ``"approximate"`` (Algorithms 3–4, M ≥ 3, up to 4 structure slots) or
+            ``"exact"`` (Algorithms 1–2, M = 3, 2 slots; a returned solution reaches the
+            affine residual — Theorem 6 — so it is a global optimum of eq. 6).
+        fallback: fill slot 0 with MOVA's structure when no admissible upgrade exists (the
+            paper's evaluation protocol); ``fallback`` in the result records it.
+        max_steps: LM steps of the missing-data affine refinement.
+
+    Returns: a :class:`PSfMResult`; slots sorted by reprojection error, so slot 0 is the
+    paper's "Approximate PSfM-O (LRE)" choice (see :func:`select_lowest_reprojection`).
+    Each slot carries both poses of every view (the per-view two-fold ambiguity, §II-C).
+
+    Derivatives: structure and poses are differentiable w.r.t. ``Y`` (SVD JVP, the
+    implicit function theorem at the minimum of C, the resection's implicit tangents).
+    The choice and order of slots are discrete. Batch scenes with ``jax.vmap``.
+    """
+    if method not in ("approximate", "exact"):
+        raise ValueError(f"`method` must be 'approximate' or 'exact', got {method!r}")
+    Yc = jnp.asarray(Y)
+    if method == "exact" and (Yc.ndim != 3 or Yc.shape[0] != 3):
+        raise ValueError(f"method='exact' needs exactly M = 3 views, got `Y` of shape {tuple(Yc.shape)}")
+    if method == "approximate" and Yc.ndim == 3 and Yc.shape[0] < 3:
+        raise ValueError(f"method='approximate' needs M ≥ 3 views, got {Yc.shape[0]}")
+    fac = affine_factorization(Y, visible, max_steps=max_steps)
+    Y = jnp.where(fac.visible[..., None], jnp.asarray(Y, fac.SA.dtype), 0)
+    dtype = fac.SA.dtype
+    if method == "exact":
+        W, valid, full_rank = exact_upgrade(fac.MA)
+        Cw = jnp.where(valid, jax.vmap(upgrade_cost, in_axes=(0, None))(W, constraint_rows(fac.MA)), jnp.inf)
+    else:
+        W, valid, Cw = approximate_upgrade(fac.MA, fac.view_used)
+        full_rank = _rank_b_at_least_3(fac.MA, fac.view_used, dtype)
+    valid = valid & full_rank & (fac.result == RESULTS.successful)
+    result = upgrade_result(fac, full_rank, jnp.any(valid))
+    W, valid, Cw, fill = _with_fallback(W, valid, Cw, fac, fallback)
+    return assemble(W, valid, Cw, fac, Y, method, result, fill)
+
+
+@public
+def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
+    """Approximate PSfM-O (LRE) (paper 002 §IV-A): keep only the solution with the lowest
+    reprojection error (slot 0 of the sorted result), as a one-slot :class:`PSfMResult`."""
+    one = lambda a: a[:1]  # noqa: E731
+    return PSfMResult(
+        one(res.S), one(res.R), one(res.t), one(res.scale), one(res.cost), one(res.w),
+        one(res.upgrade_cost), one(res.valid), res.fallback, res.affine, res.result, res.method + "_lre",
+    )

@@ -1,0 +1,117 @@
+"""Planar SfM results, and the steps after an upgrade that every method shares — paper 002 §III.
+
+The result type, and the steps after an upgrade that every method shares: each structure
+``Ŝ = X⁻¹ S^A`` is followed by the optimal orthographic resection of each view
+(:func:`~jaxaffine.resect_orthographic`, paper 000; both poses per view), slots sorted by
+reprojection error (eq. 6).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from .._factorization import AffineFactorization
+from .._linalg import inv2
+from .._resection import resect_paraperspective, resect_weak_perspective
+from .._resection_or import resect_orthographic
+from .._results import RESULTS, first_failure
+from .constraint import w_to_X
+
+
+class PSfMResult(eqx.Module):
+    """Solutions of a planar SfM problem (paper 002), ``K`` fixed slots sorted by
+    reprojection error (best first; invalid slots last).
+
+    Fields:
+        S: (K, N, 2) metric structure of each solution (on the plane ``z = 0``, in the
+            image units for orthographic cameras with ``k = 1``), centred.
+        R: (K, M, 2, 3, 3) both resection solutions of every view (plane to camera).
+        t: (K, M, 2) translations (equal for the two poses of a view).
+        scale: (K, M) per-view magnification (1 for orthographic).
+        cost: (K,) the reprojection error of eq. (6), ``Σ_ij V_ij ||k_i R_i[:2,:2] s_j + t_i - y_ij||²``
+            (``inf`` in invalid slots).
+        w: (K, 3) the upgrade ``W = [[w1, w2], [w2, w3]] = X Xᵀ`` in the gauge of ``affine``.
+        upgrade_cost: (K,) ``C(w)`` of eq. (17) (0 for exact solutions).
+        valid: (K,) bool.
+        fallback: () bool, the MOVA fall-back filled slot 0 because nothing else was found.
+        affine: the :class:`AffineFactorization` used.
+        result: ``successful``; ``no_solution`` (no admissible upgrade; see ``fallback``);
+            ``degenerate_motion`` (Theorem 1 (ii)/(iii): ``rank B ≤ 2``);
+            or the affine factorisation's code.
+        method: static name.
+    """
+
+    S: Float[Array, "K N 2"]
+    R: Float[Array, "K M 2 3 3"]
+    t: Float[Array, "K M 2"]
+    scale: Float[Array, "K M"]
+    cost: Float[Array, " K"]
+    w: Float[Array, "K 3"]
+    upgrade_cost: Float[Array, " K"]
+    valid: Bool[Array, " K"]
+    fallback: Bool[Array, ""]
+    affine: AffineFactorization
+    result: RESULTS
+    method: str = eqx.field(static=True)
+
+    @property
+    def best(self) -> int:
+        """Slot of the lowest reprojection error (always 0: slots are sorted)."""
+        return 0
+
+
+# ----------------------------------------------------------------------------------
+# from upgrades to structure and poses
+
+
+def resect_all(S_slots, Y, V, scale_model="orthographic", Ainv=None, d=None):
+    """Resect every view for every structure slot: S_slots (K, N, 2), Y (M, N, 2)."""
+    Vf = V.astype(Y.dtype)
+
+    def one_slot(S):
+        if scale_model == "orthographic":
+            res = jax.vmap(lambda y, v: resect_orthographic(S, y, v))(Y, Vf)
+        elif scale_model == "weak_perspective":
+            res = jax.vmap(lambda y, v: resect_weak_perspective(S, y, v))(Y, Vf)
+        else:
+            res = jax.vmap(lambda y, v, dd: resect_paraperspective(S, y, dd, v))(Y, Vf, d)
+        return res.R, res.t[:, 0], res.scale[:, 0], res.cost[:, 0], res.result
+
+    return jax.vmap(one_slot)(S_slots)
+
+
+def _structures(W, valid, SA):
+    X = jax.vmap(w_to_X)(W)
+    Xinv = jax.vmap(inv2)(X)
+    S = jnp.einsum("kab,nb->kna", Xinv, SA)
+    return jnp.where(valid[:, None, None], S, 0.0)
+
+
+def assemble(W, valid, Cw, fac, Y, method, result, fallback, model="orthographic", d=None):
+    """Structures, per-view resections and reprojection errors; slots sorted by
+    reprojection error — except for the exact method, whose solutions all reach the
+    affine residual (Theorem 6): ties are kept in root order (valid first), so that each
+    slot stays one smooth branch."""
+    V = fac.visible & fac.view_used[:, None]
+    S = _structures(W, valid, fac.SA)
+    R, t, k, costs, _ = resect_all(S, Y, V, model, d=d)
+    used = fac.view_used
+    total = jnp.sum(jnp.where(used[None, :], costs, 0), axis=1)
+    total = jnp.where(valid, total, jnp.inf)
+    order = jnp.argsort(jnp.where(valid, 0, 1) if method == "exact" else total, stable=True)
+    take = lambda a: a[order]  # noqa: E731
+    return PSfMResult(
+        take(S), take(R), take(t), take(k), take(total), take(W), take(Cw), take(valid),
+        fallback, fac, result, method,
+    )
+
+
+def upgrade_result(fac, full_rank, any_valid):
+    return first_failure(
+        (fac.result != RESULTS.successful, fac.result),
+        (~full_rank, RESULTS.degenerate_motion),
+        (~any_valid, RESULTS.no_solution),
+    )
