@@ -45,7 +45,7 @@ from ._correction import correct_orthographic as correct_orthographic
 from ._correction import correct_paraperspective as correct_paraperspective
 from ._correction import correct_weak_perspective as correct_weak_perspective
 from ._correction import correction_family as correction_family
-from ._resection import ResectionResult as ResectionResult
+from ._resection_core import ResectionResult as ResectionResult
 from ._resection import resect_paraperspective as resect_paraperspective
 from ._resection import resect_weak_perspective as resect_weak_perspective
 from ._resection_or import resect_orthographic as resect_orthographic

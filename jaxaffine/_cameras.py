@@ -28,7 +28,7 @@ from jaxtyping import Array, Float
 from ._linalg import safe_div
 
 
-def _lift(X):
+def lift_points(X):
     """(…, m, 2) points on z = 0 -> (…, m, 3)."""
     X = jnp.asarray(X)
     if X.shape[-1] == 3:
@@ -39,7 +39,7 @@ def _lift(X):
 
 
 def _affine_project(P, t, X):
-    X = _lift(X)
+    X = lift_points(X)
     return jnp.einsum("...ij,...mj->...mi", P, X) + t[..., None, :]
 
 
@@ -129,7 +129,7 @@ class PerspectiveCamera(eqx.Module):
 
     def to_camera(self, X):
         """Camera-frame coordinates ``(m, 3)`` of model points ``X``."""
-        return jnp.einsum("...ij,...mj->...mi", self.R, _lift(X)) + self.t[..., None, :]
+        return jnp.einsum("...ij,...mj->...mi", self.R, lift_points(X)) + self.t[..., None, :]
 
     def project(self, X: Float[Array, "m 3"] | Float[Array, "m 2"]) -> Float[Array, "m 2"]:
         """Image points ``(m, 2)`` (pixels) of model points ``X``."""

@@ -44,8 +44,8 @@ from jaxtyping import Array, Float, Int
 from ._check import check_shape, float_dtype, sanitize
 from ._linalg import (
     barrier,
-    _cross3,
-    _svd2x3_parts,
+    cross3,
+    svd2x3_parts,
     eps,
     frob2,
     safe_sqrt,
@@ -93,8 +93,8 @@ class CorrectionResult(eqx.Module):
 def _rotation_rows(od1, od2, w1, w2):
     """Rows of ``R = od₁ w₁ᵀ + od₂ w₂ᵀ + (od₁ × od₂)(w₁ × w₂)ᵀ`` (lists of arrays): the
     rotation completing the rank-2 partial isometry ``Q = O_dᵀ W`` (``Q + cof(Q)``)."""
-    n_d = _cross3(od1, od2)
-    n_w = _cross3(w1, w2)
+    n_d = cross3(od1, od2)
+    n_w = cross3(w1, w2)
     return [[od1[i] * w1[j] + od2[i] * w2[j] + n_d[i] * n_w[j] for j in range(3)] for i in range(3)]
 
 
@@ -103,7 +103,7 @@ def _from_polar(r1, r2, sp, d, paraperspective: bool):
     the rows of ``O_p``, ``sp = (S00, S01, S11)``; ``d = (d0, d1)``."""
     if not paraperspective:
         # d = 0: O_d = [I 0], G = S_p, polar(G) = I, ||G||_* = tr S_p = σ₁ + σ₂
-        return [r1, r2, _cross3(r1, r2)], 0.5 * (sp[0] + sp[2])
+        return [r1, r2, cross3(r1, r2)], 0.5 * (sp[0] + sp[2])
     d0, d1 = d
     # S_d = sqrt(D Dᵀ) = I + d dᵀ / (1 + c), S_d⁻¹ = I - d dᵀ / (c (1 + c)),
     # c = sqrt(1 + |d|²): smooth at d = 0.
@@ -142,7 +142,7 @@ def _rows(A):
 def _solve_svd(P, d, paraperspective):
     """Value: closed-form thin SVD (robust at every rank), in scalar form."""
     p1, p2 = _rows(P)
-    cu, su, s1, s2, v1, v2 = _svd2x3_parts(p1, p2)
+    cu, su, s1, s2, v1, v2 = svd2x3_parts(p1, p2)
     r1 = [cu * x - su * y for x, y in zip(v1, v2)]  # O_p = U V̄ᵀ
     r2 = [su * x + cu * y for x, y in zip(v1, v2)]
     sp = (cu * cu * s1 + su * su * s2, cu * su * (s1 - s2), su * su * s1 + cu * cu * s2)

@@ -52,7 +52,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._linalg import _eigh_sym3_primal, barrier, eps
+from ._linalg import eigh_sym3_primal, barrier, eps
 
 # ----------------------------------------------------------------------------------
 # scalar-list algebra with trace-time folding of Python 0 / 1 / -1
@@ -173,13 +173,13 @@ def _t_form(A, B):
     return _lin((_sub(_mul(ta, tb), _trace(AB)), _eye3()), (_neg(ta), B), (_neg(tb), A), (1.0, AB), (1.0, BA))
 
 
-def _array(x, like):
+def as_array(x, like):
     return jnp.broadcast_to(jnp.asarray(x, like.dtype), like.shape) if _const(x) else x
 
 
 def stack_mat(A, like):
     """Nested lists -> array (..., rows, cols)."""
-    return jnp.stack([jnp.stack([_array(x, like) for x in row], -1) for row in A], -2)
+    return jnp.stack([jnp.stack([as_array(x, like) for x in row], -1) for row in A], -2)
 
 
 # ----------------------------------------------------------------------------------
@@ -213,7 +213,7 @@ def pinv_sym3(S, rel: float = 1e3):
     count as zero (finite everywhere; ``S = 0`` gives 0)."""
     like = S[0][0]
     A = stack_mat(S, like)
-    w, V = _eigh_sym3_primal(A)
+    w, V = eigh_sym3_primal(A)
     wl = [w[..., i] for i in range(3)]
     big = jnp.maximum(jnp.abs(wl[0]), jnp.abs(wl[2]))  # descending: the extremes
     thr = rel * eps(like.dtype) * big

@@ -270,7 +270,7 @@ def _unit2(x, y):
     return jnp.where(zero, jnp.ones_like(x), x * inv), jnp.where(zero, jnp.zeros_like(y), y * inv)
 
 
-def _eigh_sym2_parts(a, b, c):
+def eigh_sym2_parts(a, b, c):
     """Scalar-form core of :func:`eigh_sym2` for ``[[a, b], [b, c]]``: returns
     ``(λ₁, λ₂, x, y)`` with the top eigenvector ``(x, y)``."""
     p = 0.5 * (a + c)
@@ -294,7 +294,7 @@ def eigh_sym2(M):
     without cancellation. Only the symmetric part of ``M`` is used. Absolute accuracy
     ``O(eps ||M||)``, as LAPACK.
     """
-    l1, l2, x, y = _eigh_sym2_parts(M[..., 0, 0], 0.5 * (M[..., 0, 1] + M[..., 1, 0]), M[..., 1, 1])
+    l1, l2, x, y = eigh_sym2_parts(M[..., 0, 0], 0.5 * (M[..., 0, 1] + M[..., 1, 0]), M[..., 1, 1])
     return jnp.stack([l1, l2], axis=-1), _mat2(x, -y, y, x)
 
 
@@ -375,7 +375,7 @@ def sqrtm_psd2(M, det=None):
 # 2×3 matrices
 
 
-def _svd2x3_parts(p1, p2):
+def svd2x3_parts(p1, p2):
     """Scalar-form core of :func:`svd2x3` for the rows ``p1``, ``p2`` (lists of three
     arrays): returns ``(cu, su, s1, s2, v1, v2)`` with ``U = [[cu, -su], [su, cu]]`` and
     ``v1``, ``v2`` lists of three arrays.
@@ -390,11 +390,11 @@ def _svd2x3_parts(p1, p2):
     """
     dtype = p1[0].dtype
     a, b, c = _dot3(p1, p1), _dot3(p1, p2), _dot3(p2, p2)
-    l1, _, cu, su = _eigh_sym2_parts(a, b, c)
+    l1, _, cu, su = eigh_sym2_parts(a, b, c)
     pos = l1 > 0  # False only for P = 0 (exact)
     rs = jax.lax.rsqrt(jnp.where(pos, l1, 1))
     s1 = jnp.where(pos, l1 * rs, 0)
-    n = _cross3(p1, p2)
+    n = cross3(p1, p2)
     s12 = safe_sqrt(_dot3(n, n))
     s2 = jnp.where(pos, jnp.minimum(s12 * rs, s1), 0)
     one, zero = jnp.ones_like(s1), jnp.zeros_like(s1)
@@ -425,7 +425,7 @@ def svd2x3(P):
     """
     p1 = [P[..., 0, k] for k in range(3)]
     p2 = [P[..., 1, k] for k in range(3)]
-    cu, su, s1, s2, v1, v2 = _svd2x3_parts(p1, p2)
+    cu, su, s1, s2, v1, v2 = svd2x3_parts(p1, p2)
     U = _mat2(cu, -su, su, cu)
     Vh = jnp.stack([jnp.stack(v1, axis=-1), jnp.stack(v2, axis=-1)], axis=-2)
     return U, jnp.stack([s1, s2], axis=-1), Vh
@@ -443,7 +443,7 @@ def _dot3(x, y):
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
-def _cross3(a, b):
+def cross3(a, b):
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
@@ -483,7 +483,7 @@ def _normalize3(x):
     return [xi * inv for xi in x]
 
 
-def _eigh_sym3_primal(A):
+def eigh_sym3_primal(A):
     a00, a11, a22 = A[..., 0, 0], A[..., 1, 1], A[..., 2, 2]
     a01 = 0.5 * (A[..., 0, 1] + A[..., 1, 0])
     a02 = 0.5 * (A[..., 0, 2] + A[..., 2, 0])
@@ -551,12 +551,12 @@ def eigh_sym3_lists(a00, a01, a02, a11, a12, a22):
     u = _normalize3([mcol[i] - g * v[i] for i in range(3)])
     fallback = [zero, one, zero]
     u = [jnp.where(ok, u[i], fallback[i]) for i in range(3)]
-    w = _cross3(v, u)
+    w = cross3(v, u)
     Am = [[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]]
     Au, Aw, Av = _mv3(Am, u), _mv3(Am, w), _mv3(Am, v)
     m_uu, m_ww, m_uw = _dot3(u, Au), _dot3(w, Aw), _dot3(u, Aw)
     lam_v = _dot3(v, Av)  # Rayleigh quotient
-    l_a, l_b, x2, y2 = _eigh_sym2_parts(m_uu, m_uw, m_ww)
+    l_a, l_b, x2, y2 = eigh_sym2_parts(m_uu, m_uw, m_ww)
     e_a = [x2 * u[i] + y2 * w[i] for i in range(3)]
     e_b = [-y2 * u[i] + x2 * w[i] for i in range(3)]
     # 4. Assemble in descending order; at ties of a few ulps the Rayleigh quotient is
@@ -595,7 +595,7 @@ def eigh_sym3(A):
     general position and finite everywhere; quantities invariant to rotations inside a
     repeated eigenspace (e.g. the projector onto it) get the correct derivative.
     """
-    return _eigh_sym3_primal(A)
+    return eigh_sym3_primal(A)
 
 
 @eigh_sym3.defjvp

@@ -31,7 +31,7 @@ from ._cameras import (
     ParaperspectiveCamera,
     PerspectiveCamera,
     WeakPerspectiveCamera,
-    _lift,
+    lift_points,
 )
 from ._check import check_points, check_shape, check_weights, float_dtype
 from ._lm import least_squares, tolerances
@@ -108,7 +108,7 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
     if not isinstance(camera, _CAMERAS):
         raise TypeError(f"`camera` must be one of {[c.__name__ for c in _CAMERAS]}, got {type(camera).__name__}")
     dtype = float_dtype(X, Y, weights, camera.R)
-    X = _lift(check_points(X, "X", (2, 3), dtype))
+    X = lift_points(check_points(X, "X", (2, 3), dtype))
     m = X.shape[0]
     Y = check_shape(Y, "Y", (m, 2), dtype)
     w = jnp.maximum(check_weights(weights, m, dtype), 0)

@@ -37,13 +37,13 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import _eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
+from ._linalg import eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
-from ._resection import (
+from ._resection_core import (
     ResectionResult,
-    _finish,
-    _inputs,
-    _pair,
+    as_pair,
+    finish_resection,
+    resection_inputs,
     implicit_pose,
     degeneracy_floor,
     moments,
@@ -183,7 +183,7 @@ def _beta_candidates(Zn, sn, beta, valid):
     e00 = (z[0, 0] * dj[0]) ** 2 + (z[0, 1] * dj[1]) ** 2
     e11 = (z[1, 0] * dj[0]) ** 2 + (z[1, 1] * dj[1]) ** 2
     e01 = z[0, 0] * z[1, 0] * dj[0] ** 2 + z[0, 1] * z[1, 1] * dj[1] ** 2
-    lhi, llo, hx, hy = _eigh_sym2_parts(e00 - 1, e01, e11 - 1)
+    lhi, llo, hx, hy = eigh_sym2_parts(e00 - 1, e01, e11 - 1)
     lx, ly = -hy, hx  # eigenvector of the lower eigenvalue
     span = lhi - llo
     cross_ok = (llo <= 0) & (lhi >= 0) & (span > 0)
@@ -348,7 +348,7 @@ def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
     differentiation of each branch's optimality conditions (w.r.t. ``X``, ``Y``,
     ``weights`` and ``scale``); finite at frontal views.
     """
-    X, Y, w, d, s, finite = _inputs(X, Y, weights, None, scale, False)
+    X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, scale, False)
     mo = moments(X, Y, w)
-    R, gamma, fr = _solve_or_jvp(mo.C, mo.K, _pair(d), s, degeneracy_floor(mo), mo.finite)
-    return _finish(X, Y, w, mo, None, R, gamma, fr, finite, "orthographic", s=s)
+    R, gamma, fr = _solve_or_jvp(mo.C, mo.K, as_pair(d), s, degeneracy_floor(mo), mo.finite)
+    return finish_resection(X, Y, w, mo, None, R, gamma, fr, finite, "orthographic", s=s)

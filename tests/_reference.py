@@ -10,7 +10,7 @@ from jaxaffine._linalg import eigh_sym3
 from jaxaffine._rotations import hat, so3_exp
 
 
-def _lift(X):
+def lift_points(X):
     if X.shape[-1] == 3:
         return X
     return jnp.concatenate([X, jnp.zeros(X.shape[:-1] + (1,), X.dtype)], axis=-1)
@@ -36,7 +36,7 @@ def pose_loss(model):
         present = (w > 0)[:, None]
         X = jnp.where(present & jnp.isfinite(X), X, 0)
         Y = jnp.where(present & jnp.isfinite(Y), Y, 0)
-        X = project_to_plane(X, w) if X.shape[-1] == 3 else _lift(X)
+        X = project_to_plane(X, w) if X.shape[-1] == 3 else lift_points(X)
         R = R0 @ so3_exp(theta[:3])
         t = t0 + theta[3:5]
         gamma = s_known if model == "orthographic" else g0 + theta[5]
