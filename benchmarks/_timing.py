@@ -1,5 +1,5 @@
-"""Timing helpers shared by the demo and the benchmarks (compile time separated from
-run time, median of repeats, ``block_until_ready``)."""
+"""Timing helpers of the benchmark scripts (compile time separated from run time, median
+of repeats, interleaved pairs, ``block_until_ready``). Not part of the package."""
 
 from __future__ import annotations
 
@@ -25,8 +25,9 @@ def avoid_cpu_scheduler_deadlock() -> None:
     with this flag, 240 calls completed in 4 runs (``--xla_cpu_multi_thread_eigen=false``
     and ``--xla_cpu_use_xnnpack=false`` still hung). XLA reads the variable when the
     backend starts (the first computation; importing jaxaffine does not start it), so
-    call this before then. The demo, the benchmarks and the test suite call it; the
-    library itself does not change process-wide settings.
+    call this before then. Only ``benchmarks/psfm.py`` calls it (planar SfM still uses
+    batched LAPACK kernels, docs/scaling.md); the library never changes process-wide
+    settings.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_enable_concurrency_optimized_scheduler" not in flags:

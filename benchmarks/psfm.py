@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxaffine._timing import avoid_cpu_scheduler_deadlock
+from _timing import avoid_cpu_scheduler_deadlock
 
 avoid_cpu_scheduler_deadlock()  # planar SfM still calls batched LAPACK kernels (docs/scaling.md)
 

@@ -57,11 +57,18 @@ def main(argv=None) -> int:
         import equinox
         import optimistix
 
+        import os
+        import platform
+
         from . import __version__
-        from ._timing import machine_info
 
         print(f"jaxaffine {__version__}, equinox {equinox.__version__}, optimistix {optimistix.__version__}")
-        for k, v in machine_info().items():
+        info = {
+            "platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "jax": jax.__version__, "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+            "x64": bool(jax.config.jax_enable_x64),
+        }
+        for k, v in info.items():
             print(f"{k}: {v}")
         return 0
     if args.command == "demo":

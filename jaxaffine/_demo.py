@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
+import time
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +19,20 @@ import numpy as np
 
 from . import _linalg, synth
 from ._cameras import ParaperspectiveCamera
-from ._timing import time_jitted
+
+
+def time_jitted(fn, *args, repeats: int = 5):
+    """``(first_call_s, median_s, output)``: the first call includes tracing and
+    compilation, the median is over ``repeats`` further calls."""
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times), out
 
 
 @dataclasses.dataclass
