@@ -29,6 +29,7 @@ from ._linalg import svd2x3 as svd2x3
 from ._results import RESULTS as RESULTS
 from ._results import error_if_failed as error_if_failed
 from ._results import result_name as result_name
+from ._results import result_names as result_names
 from ._rotations import complete_rotation as complete_rotation
 from ._rotations import complete_rotation_2x2 as complete_rotation_2x2
 from ._rotations import euler_zyx as euler_zyx
@@ -52,6 +53,7 @@ from ._resection_or import resect_orthographic as resect_orthographic
 from ._factorization import AffineFactorization as AffineFactorization
 from ._factorization import affine_factorization as affine_factorization
 from ._psfm import PSfMResult as PSfMResult
+from ._psfm import PSfMSolution as PSfMSolution
 from ._psfm import SfMDegeneracy as SfMDegeneracy
 from ._psfm import approximate_upgrade as approximate_upgrade
 from ._psfm import constraint_rows as constraint_rows

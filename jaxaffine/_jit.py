@@ -12,7 +12,14 @@ numbers to (weakly typed) arrays first, so that a new value — ``scale=0.8`` af
 ``scale=1.0`` — does not compile again. Shape and dtype checks run at trace time and
 raise with the argument's name.
 
-This module imports nothing of the package.
+Solvers that return a result module (a ``result`` field) take an opt-in keyword
+``throw=False``. With ``throw=True`` a failure — any code but ``successful`` and
+``ambiguous`` (a valid answer with a documented free parameter) — raises at run time
+through ``equinox.error_if`` (an ``EqxRuntimeError`` naming the code, also inside
+``jit`` and ``vmap``, where it raises if any problem of the batch failed). The default
+never raises, so that one bad problem never poisons a batch.
+
+This module imports nothing of the package but the result codes.
 """
 
 from __future__ import annotations
@@ -23,6 +30,29 @@ import inspect
 import equinox as eqx
 import jax.numpy as jnp
 
+from ._results import RESULTS
+
+_THROW_DOC = """
+    throw: (keyword, default ``False``) raise, through ``equinox.error_if``, when the
+        result is a failure: any code but ``successful`` and ``ambiguous``
+        (:mod:`jaxaffine._jit`). Works under ``jit`` and ``vmap``."""
+
+
+def _failed(result):
+    return ~(jnp.asarray(result == RESULTS.successful) | jnp.asarray(result == RESULTS.ambiguous))
+
+
+def raise_on_failure(out):
+    """``out`` with an ``eqx.error_if`` on its ``result`` field: raises (naming the code)
+    where the result is a failure."""
+    return out.result.error_if(out, _failed(out.result))
+
+
+def _returns_result(fn) -> bool:
+    ann = inspect.signature(fn).return_annotation
+    name = ann if isinstance(ann, str) else getattr(ann, "__name__", "")
+    return name.endswith(("Result", "Factorization"))
+
 
 def public(fn=None, *, arrays: tuple[str, ...] = ()):
     """Decorator: ``eqx.filter_jit(fn)``, with the Python-number arguments named in
@@ -31,9 +61,12 @@ def public(fn=None, *, arrays: tuple[str, ...] = ()):
         return functools.partial(public, arrays=arrays)
     jitted = eqx.filter_jit(fn)
     sig = inspect.signature(fn)
+    throws = _returns_result(fn)
 
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args, throw: bool = False, **kwargs):
+        if throw and not throws:
+            raise TypeError(f"{fn.__name__}() got an unexpected keyword argument 'throw'")
         if arrays:
             bound = sig.bind(*args, **kwargs)
             for name in arrays:
@@ -41,6 +74,12 @@ def public(fn=None, *, arrays: tuple[str, ...] = ()):
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
                     bound.arguments[name] = jnp.asarray(v)
             args, kwargs = bound.args, bound.kwargs
-        return jitted(*args, **kwargs)
+        out = jitted(*args, **kwargs)
+        return raise_on_failure(out) if throw else out
 
+    if throws:
+        params = list(sig.parameters.values())
+        params.append(inspect.Parameter("throw", inspect.Parameter.KEYWORD_ONLY, default=False, annotation="bool"))
+        wrapper.__signature__ = sig.replace(parameters=params)
+        wrapper.__doc__ = (fn.__doc__ or "").rstrip() + "\n" + _THROW_DOC + "\n"
     return wrapper

@@ -76,7 +76,9 @@ class ResectionResult(eqx.Module):
         return ParaperspectiveCamera(R, t, s, self.d)
 
     def best(self):
-        """The first (lowest-cost) solution as a camera."""
+        """The best solution without the slot axis, as a camera module (slot 0: the two
+        solutions have equal cost, see "Slot order"; batched results keep their leading
+        axes). Every result with solution slots offers ``best()`` the same way."""
         return self.camera(0)
 
 

@@ -56,27 +56,52 @@ def first_failure(*pairs):
     return result
 
 
-def error_if_failed(result, allowed=()):
-    """Eagerly raise a ``RuntimeError`` if ``result`` (possibly batched) holds a failure.
+NAMES = (
+    "successful", "degenerate_points", "rank_deficient", "ambiguous", "nonfinite_input",
+    "max_steps_reached", "solver_failed", "no_solution", "degenerate_motion", "incomplete_data",
+)
+"""Every item of :class:`RESULTS`, by name (the enumeration's public API compares items,
+``result == RESULTS.successful``; this list gives their names without its internals)."""
 
-    ``allowed`` lists result items that are not failures (e.g. ``RESULTS.ambiguous``).
-    This is opt-in and meant for eager (non-jit) use at the end of a pipeline.
-    """
-    values = jnp.asarray(result._value)
-    ok = values == RESULTS.successful._value
-    for item in allowed:
-        ok = ok | (values == item._value)
-    if not bool(jnp.all(ok)):
-        bad = sorted({int(v) for v in jnp.ravel(values[~ok])})
-        names = {int(item._value): name for name, item in RESULTS._name_to_item.items()}
-        lines = [f"{names[v]}: {RESULTS._index_to_message[v]}" for v in bad]
-        raise RuntimeError("solver failed: " + "; ".join(lines))
+
+def _masks(result):
+    return {name: jnp.asarray(result == getattr(RESULTS, name)) for name in NAMES}
+
+
+def result_names(result) -> list[str]:
+    """The names of a (possibly batched, concrete) result, flattened in C order:
+    ``result_names(jax.vmap(solver)(...).result) == ["successful", "degenerate_points", …]``."""
+    masks = {k: jnp.ravel(v) for k, v in _masks(result).items()}
+    n = next(iter(masks.values())).size
+    out = []
+    for i in range(n):
+        hit = [k for k, v in masks.items() if bool(v[i])]
+        if len(hit) != 1:  # pragma: no cover - an item of another enumeration
+            raise ValueError("not a jaxaffine result")
+        out.append(hit[0])
+    return out
 
 
 def result_name(result) -> str:
     """The name of a single (unbatched, concrete) result item, e.g. ``"successful"``."""
-    value = int(jnp.asarray(result._value))
-    for name, item in RESULTS._name_to_item.items():
-        if int(item._value) == value:
-            return name
-    raise ValueError(f"unknown result value {value}")  # pragma: no cover
+    names = result_names(result)
+    if len(names) != 1:
+        raise ValueError(f"result_name takes one result; this one holds {len(names)} (use result_names)")
+    return names[0]
+
+
+def error_if_failed(result, allowed=()):
+    """Eagerly raise a ``RuntimeError`` if ``result`` (possibly batched) holds a failure.
+
+    ``allowed`` lists result items that are not failures (e.g. ``RESULTS.ambiguous``).
+    This is opt-in and meant for eager (non-jit) use at the end of a pipeline; the
+    solvers' ``throw=True`` option does the same inside ``jit`` (``eqx.error_if``).
+    """
+    masks = _masks(result)
+    ok = masks["successful"]
+    for item in allowed:
+        ok = ok | jnp.asarray(result == item)
+    if not bool(jnp.all(ok)):
+        bad = [name for name, m in masks.items() if name != "successful" and bool(jnp.any(m & ~ok))]
+        lines = [f"{name}: {RESULTS[getattr(RESULTS, name)]}" for name in bad]
+        raise RuntimeError("solver failed: " + "; ".join(lines))

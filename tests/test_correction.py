@@ -79,7 +79,7 @@ def test_exact_metric_cameras_are_recovered(model):
     res = _solve(model, pb.P, pb.d)
     assert np.max(np.abs(np.asarray(res.R) - np.asarray(pb.R))) < 1e-10
     np.testing.assert_allclose(np.asarray(res.scale), np.asarray(pb.scale), rtol=1e-11)
-    assert np.all(np.asarray(res.result._value) == ja.RESULTS.successful._value)
+    assert np.all(np.asarray(res.result == ja.RESULTS.successful))
 
 
 def test_paraperspective_with_zero_direction_is_weak_perspective(rng):
@@ -96,8 +96,7 @@ def test_paraperspective_with_zero_direction_is_weak_perspective(rng):
 
 
 def _names(res):
-    names = {int(v._value): k for k, v in ja.RESULTS._name_to_item.items()}
-    return [names[int(v)] for v in np.asarray(res.result._value)]
+    return ja.result_names(res.result)
 
 
 @pytest.mark.parametrize("model", list(SOLVERS))

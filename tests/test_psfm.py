@@ -538,5 +538,5 @@ def test_nonfinite_input_gives_a_code_and_finite_outputs():
     sc = _take(_scenes(80, 1, N=10, M=4, sigma_n=1.0), 0)
     Y = sc.Y.at[1, 3, 0].set(jnp.nan)
     res = APPROX(_batch4([Y]))
-    assert res.result._value[0] == ja.RESULTS.nonfinite_input._value
+    assert ja.result_names(res.result)[0] == "nonfinite_input"
     assert _no_nan(res)

@@ -41,7 +41,7 @@ def test_refinement_reaches_the_closed_form_optimum(model):
     ref = jax.jit(jax.vmap(lambda c, X, Y: ja.refine_resection(c, X, Y)))(start, pb.X, pb.Y)
     c_alg = np.asarray(alg.cost[:, 0])
     c_ref = np.asarray(ref.cost)
-    assert np.all(np.asarray(ref.result._value) == ja.RESULTS.successful._value)
+    assert np.all(np.asarray(ref.result == ja.RESULTS.successful))
     np.testing.assert_allclose(c_ref, c_alg, rtol=1e-10, atol=1e-12)
 
 

@@ -94,7 +94,7 @@ def test_noise_free_ground_truth_is_recovered(model, general_plane):
     t_best = np.asarray(res.t)[np.arange(400), best]
     np.testing.assert_allclose(t_best, np.asarray(pb.camera.t), atol=1e-8)
     np.testing.assert_allclose(np.asarray(res.scale[:, 0]), np.asarray(pb.camera.scale), rtol=1e-11)
-    assert np.all(np.asarray(res.result._value) == ja.RESULTS.successful._value)
+    assert np.all(np.asarray(res.result == ja.RESULTS.successful))
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -125,8 +125,7 @@ def test_frontal_views_give_coinciding_solutions(model):
 
 
 def _result_names(res):
-    names = {int(v._value): k for k, v in ja.RESULTS._name_to_item.items()}
-    return [names[int(v)] for v in np.asarray(res.result._value).ravel()]
+    return ja.result_names(res.result)
 
 
 def _solve_and_grad(model):

@@ -76,7 +76,7 @@ def test_noise_free_rotation_recovery(tilt):
     res = SOLVE(pb.X, pb.Y, jnp.ones((300, 6)))
     err = np.minimum(*[np.asarray(ja.rotation_angle_deg(res.R[:, i], pb.camera.R)) for i in range(2)])
     assert np.max(err) < 1e-6, (tilt, np.max(err))
-    assert np.all(np.asarray(res.result._value) == ja.RESULTS.successful._value)
+    assert np.all(np.asarray(res.result == ja.RESULTS.successful))
 
 
 def test_known_scale_is_used():

@@ -28,3 +28,4 @@ from .extensions import psfm_weak_perspective as psfm_weak_perspective
 from .orthographic import psfm_orthographic as psfm_orthographic
 from .orthographic import select_lowest_reprojection as select_lowest_reprojection
 from .result import PSfMResult as PSfMResult
+from .result import PSfMSolution as PSfMSolution

@@ -57,10 +57,32 @@ class PSfMResult(eqx.Module):
     result: RESULTS
     method: str = eqx.field(static=True)
 
-    @property
-    def best(self) -> int:
-        """Slot of the lowest reprojection error (always 0: slots are sorted)."""
-        return 0
+    def best(self) -> "PSfMSolution":
+        """The lowest-reprojection-error solution (slot 0: slots are sorted), without the
+        slot axis; batched results keep their leading axes."""
+        return PSfMSolution(self.S[..., 0, :, :], self.R[..., 0, :, :, :, :], self.t[..., 0, :, :],
+                            self.scale[..., 0, :], self.cost[..., 0], self.valid[..., 0])
+
+
+class PSfMSolution(eqx.Module):
+    """One planar SfM solution, as :meth:`PSfMResult.best` returns it.
+
+    Fields:
+        S: (N, 2) metric structure on the plane ``z = 0``, centred.
+        R: (M, 2, 3, 3) both resection solutions of every view (plane to camera; the two
+            have equal cost, the two-fold ambiguity of paper 000 §3.4).
+        t: (M, 2) translations.
+        scale: (M,) per-view magnification (1 for orthographic).
+        cost: () the reprojection error of eq. (6).
+        valid: () bool.
+    """
+
+    S: Float[Array, "N 2"]
+    R: Float[Array, "M 2 3 3"]
+    t: Float[Array, "M 2"]
+    scale: Float[Array, " M"]
+    cost: Float[Array, ""]
+    valid: Bool[Array, ""]
 
 
 # ----------------------------------------------------------------------------------
