@@ -8,6 +8,7 @@ one problem, is jit / vmap clean and differentiable; batch with ``jax.vmap``.
 
 __version__ = "0.1.0"
 
+from . import linalg as linalg
 from . import metrics as metrics
 from . import synth as synth
 from ._cameras import AffineCamera as AffineCamera
@@ -16,16 +17,6 @@ from ._cameras import ParaperspectiveCamera as ParaperspectiveCamera
 from ._cameras import PerspectiveCamera as PerspectiveCamera
 from ._cameras import WeakPerspectiveCamera as WeakPerspectiveCamera
 from ._cameras import paraperspective_direction as paraperspective_direction
-from ._linalg import eigh_sym2 as eigh_sym2
-from ._linalg import eigh_sym3 as eigh_sym3
-from ._linalg import polar2 as polar2
-from ._linalg import rank1_factor as rank1_factor
-from ._linalg import safe_div as safe_div
-from ._linalg import safe_norm as safe_norm
-from ._linalg import safe_sqrt as safe_sqrt
-from ._linalg import sqrtm_psd2 as sqrtm_psd2
-from ._linalg import svd2 as svd2
-from ._linalg import svd2x3 as svd2x3
 from ._results import RESULTS as RESULTS
 from ._results import error_if_failed as error_if_failed
 from ._results import result_name as result_name

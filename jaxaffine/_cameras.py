@@ -28,6 +28,12 @@ from jaxtyping import Array, Float
 from ._linalg import safe_div
 
 
+def para_rows(R, d):
+    """``[I d] R = R[:2] + d r₃ᵀ`` (…, 2, 3) for ``R`` (…, 3, 3), ``d`` (…, 2): the
+    paraperspective projection's rows (``d = 0``: ``R[:2]``)."""
+    return R[..., :2, :] + d[..., :, None] * R[..., None, 2, :]
+
+
 def lift_points(X):
     """(…, m, 2) points on z = 0 -> (…, m, 3)."""
     X = jnp.asarray(X)
@@ -102,8 +108,7 @@ class ParaperspectiveCamera(_AffineBase):
     @property
     def matrix(self) -> Float[Array, "2 3"]:
         """The 2×3 linear part ``γ [I d] R = γ (R[:2] + d r₃ᵀ)``."""
-        Rbar = self.R[..., :2, :] + self.d[..., :, None] * self.R[..., None, 2, :]
-        return self.scale[..., None, None] * Rbar
+        return self.scale[..., None, None] * para_rows(self.R, self.d)
 
 
 class AffineCamera(_AffineBase):

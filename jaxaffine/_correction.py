@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from ._cameras import para_rows
 from ._check import check_shape, float_dtype, sanitize
 from ._linalg import (
     barrier,
@@ -86,8 +87,7 @@ class CorrectionResult(eqx.Module):
     @property
     def matrix(self) -> Float[Array, "2 3"]:
         """The corrected camera's 2×3 matrix ``scale · [I d] R``."""
-        Rbar = self.R[..., :2, :] + self.d[..., :, None] * self.R[..., None, 2, :]
-        return self.scale[..., None, None] * Rbar
+        return self.scale[..., None, None] * para_rows(self.R, self.d)
 
 
 def _rotation_rows(od1, od2, w1, w2):
@@ -278,7 +278,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
     tol = 3 * eps(dtype) * s[0]
     rank = jnp.where(s[1] > tol, 2, jnp.where(s[0] > 0, 1, 0)).astype(jnp.int32)
     axis = jnp.where(rank == 2, jnp.zeros_like(v1), v1)
-    Rbar = R[:2, :] + d[:, None] * R[None, 2, :] if para else R[:2, :]
+    Rbar = para_rows(R, d) if para else R[:2, :]
     cost = frob2(P - alpha * Rbar)
     result = first_failure(
         (~finite, RESULTS.nonfinite_input),

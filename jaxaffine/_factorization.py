@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from ._check import check_shape, float_dtype, sanitize
-from ._linalg import eigh_sym3, eps, safe_div
+from ._linalg import adjugate_solve3, eigh_sym3, eps, safe_div
 from ._lm import least_squares, tolerances
 from ._results import RESULTS, first_failure
 from ._jit import public
@@ -191,11 +191,7 @@ def _complete(Y, finite, dtype):
 
 
 def _inv3(A):
-    c0 = jnp.cross(A[1], A[2])
-    c1 = jnp.cross(A[2], A[0])
-    c2 = jnp.cross(A[0], A[1])
-    det = jnp.dot(A[0], c0)
-    return jnp.stack([c0, c1, c2], axis=1) / jnp.where(det != 0, det, 1), det
+    return adjugate_solve3(A, jnp.eye(3, dtype=A.dtype))
 
 
 def _ls_affine(X, Yt, w):
@@ -241,7 +237,6 @@ def _masked_median(vals, mask):
 def _affine_gauge_complement(S0, wpt):
     """Orthonormal basis (2N, 2N - 6) of structure updates orthogonal to the affine
     motions of the plane at ``S0`` (restricted to the used points ``wpt``)."""
-    N = S0.shape[0]
     x, y = S0[:, 0] * wpt, S0[:, 1] * wpt
     one, zero = wpt, jnp.zeros_like(wpt)
     dirs = [(x, zero), (y, zero), (one, zero), (zero, x), (zero, y), (zero, one)]

@@ -443,6 +443,23 @@ def _dot3(x, y):
     return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
 
 
+def adjugate3(A):
+    """``(adj(A), det(A))`` of a 3×3 matrix ``A`` (no batch axes; ``vmap`` it): the
+    adjugate's columns are ``A₁ × A₂``, ``A₂ × A₀``, ``A₀ × A₁`` (rows ``Aᵢ``), so that
+    ``A adj(A) = det(A) I``."""
+    c0 = jnp.cross(A[1], A[2])
+    c1 = jnp.cross(A[2], A[0])
+    c2 = jnp.cross(A[0], A[1])
+    return jnp.stack([c0, c1, c2], axis=1), jnp.dot(A[0], c0)
+
+
+def adjugate_solve3(A, b):
+    """``(A⁻¹ b, det(A))`` for a 3×3 ``A`` and ``b`` (3,) or (3, k), by the adjugate:
+    0 where ``det(A) = 0`` (value and gradient finite, :func:`safe_div`)."""
+    adj, det = adjugate3(A)
+    return safe_div(adj @ b, det), det
+
+
 def cross3(a, b):
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 

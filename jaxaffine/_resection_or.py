@@ -37,7 +37,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
+from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
 from ._resection_core import (
     ResectionResult,
@@ -273,10 +273,9 @@ def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     J, g, H = _polish_terms(Q, Zn, W)
     for _ in range(steps):
         # solve H w = -g by the adjugate (H is 3×3); only for a positive definite H
-        adj = jnp.stack([jnp.cross(H[1], H[2]), jnp.cross(H[2], H[0]), jnp.cross(H[0], H[1])])
-        det = jnp.dot(H[0], adj[0])
+        x, det = adjugate_solve3(H, g)
         pd = (H[0, 0] > 0) & (H[0, 0] * H[1, 1] - H[0, 1] ** 2 > 0) & (det > 0)
-        step = -jnp.where(pd, (adj[0] * g[0] + adj[1] * g[1] + adj[2] * g[2]) / jnp.where(pd, det, 1), 0)
+        step = -jnp.where(pd, x, 0)
         Qn = Q @ so3_exp(step)
         Jn, gn, Hn = _polish_terms(Qn, Zn, W)
         better = Jn < J

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jit import public
-from .._linalg import det2, eps, safe_div, safe_sqrt
+from .._linalg import adjugate_solve3, det2, eps, safe_sqrt
 
 # ----------------------------------------------------------------------------------
 # the upgrade constraint
@@ -53,13 +53,7 @@ def grad_hess(w, B):
     return g, H, jnp.sum(r * r)
 
 
-def solve3(H, g):
-    c0 = jnp.cross(H[1], H[2])
-    c1 = jnp.cross(H[2], H[0])
-    c2 = jnp.cross(H[0], H[1])
-    det = jnp.dot(H[0], c0)
-    inv = jnp.stack([c0, c1, c2], axis=1)
-    return safe_div(inv @ g, det), det
+solve3 = adjugate_solve3  # (H⁻¹ g, det H), 0 where H is singular
 
 
 def w_to_X(w):

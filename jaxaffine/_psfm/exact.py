@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .._jit import public
-from .._linalg import eps, safe_div, safe_sqrt
+from .._linalg import adjugate_solve3, eps, safe_div, safe_sqrt
 from .constraint import constraint_rows, is_pd, physical
 
 EXACT_SLOTS = 2
@@ -48,11 +48,7 @@ def _exact_family(B, dtype):
     """Null vector z, min-norm particular solution x' and the quadratic's roots α."""
     z, zn = _null4(B)
     G = B @ B.T
-    c0 = jnp.cross(G[1], G[2])
-    c1 = jnp.cross(G[2], G[0])
-    c2 = jnp.cross(G[0], G[1])
-    det = jnp.dot(G[0], c0)
-    y = safe_div(jnp.stack([c0, c1, c2], axis=1) @ jnp.ones(3, dtype), det)
+    y, _ = adjugate_solve3(G, jnp.ones(3, dtype))
     xp = B.T @ y
     a = z[1] ** 2 - z[0] * z[2]
     b = z[3] - xp[0] * z[2] + 2 * xp[1] * z[1] - xp[2] * z[0]

@@ -1,0 +1,34 @@
+"""Closed-form small linear algebra: 2×2, 2×3 and 3×3 decompositions without LAPACK.
+
+Every routine is elementwise ``jnp`` that broadcasts over leading axes (batch with
+``vmap`` or just pass ``(..., n, n)`` arrays), is differentiable with finite derivatives
+at repeated or zero singular values / eigenvalues, and follows the input's dtype.
+Singular values and eigenvalues are in **descending** order (``jnp.linalg.eigh`` is
+ascending). Accuracy and the reasons for each closed form: ``docs/design.md``.
+
+* :func:`svd2` — ``A = U diag(s) Vᵀ`` of a (…, 2, 2) matrix.
+* :func:`polar2` — the rotation factor of a (…, 2, 2) matrix (``A = Q S``, ``Q ∈ O(2)``).
+* :func:`svd2x3` — the thin SVD of a (…, 2, 3) matrix (small singular value to full
+  relative accuracy via ``s₁ s₂ = ‖p₁ × p₂‖``).
+* :func:`eigh_sym2`, :func:`eigh_sym3` — symmetric eigen-decompositions.
+* :func:`sqrtm_psd2` — the PSD square root of a (…, 2, 2) PSD matrix.
+* :func:`rank1_factor` — ``M ≈ u vᵀ``, the best rank-1 factor.
+* :func:`det2`, :func:`inv2`, :func:`adjugate3`, :func:`adjugate_solve3` — 2×2
+  determinant / inverse, the 3×3 adjugate and a guarded 3×3 solve by it.
+* :func:`safe_sqrt`, :func:`safe_div`, :func:`safe_norm` — with finite derivatives at 0.
+"""
+
+from ._linalg import adjugate3 as adjugate3
+from ._linalg import adjugate_solve3 as adjugate_solve3
+from ._linalg import det2 as det2
+from ._linalg import eigh_sym2 as eigh_sym2
+from ._linalg import eigh_sym3 as eigh_sym3
+from ._linalg import inv2 as inv2
+from ._linalg import polar2 as polar2
+from ._linalg import rank1_factor as rank1_factor
+from ._linalg import safe_div as safe_div
+from ._linalg import safe_norm as safe_norm
+from ._linalg import safe_sqrt as safe_sqrt
+from ._linalg import sqrtm_psd2 as sqrtm_psd2
+from ._linalg import svd2 as svd2
+from ._linalg import svd2x3 as svd2x3
