@@ -27,7 +27,7 @@ cells = [
      "err = metrics.rotation_error_deg(R, R_perturbed)\n"
      "print(\"expected\", float(jnp.rad2deg(1e-9)), \"got\", float(err.mean()))"),
     ("md", "## Closed-form small linear algebra\n\nElementwise closed forms instead of batched LAPACK."),
-    ("code", "P = jax.random.normal(key, (N, 2, 3))\nU, s, Vh = jax.jit(ja.svd2x3)(P)\n"
+    ("code", "P = jax.random.normal(key, (N, 2, 3))\nU, s, Vh = jax.jit(ja.linalg.svd2x3)(P)\n"
      "print(\"max singular-value error vs LAPACK:\", float(jnp.abs(s - jnp.linalg.svd(P, compute_uv=False)).max()))"),
     ("md", "## Metric affine correction (paper 1)\n\nThe closest weak-perspective camera to a general "
      "2×3 affine camera, batched."),
