@@ -54,12 +54,14 @@ def throughput_tables(d) -> str:
            f"{d['ippe_s_per_call'] * 1e6:.1f} µs per call (one core, the reference for the floors). "
            f"Machine peaks measured in the same run: {p['peak_flops'] / 1e9:.0f} GFLOP/s (float64 "
            f"matmul), {p['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy).", ""]
-    out.append("| solver | X | batch | problems/s | × IPPE | floor | met | flops/problem | % of peak flops |")
-    out.append("|---|---|---:|---:|---:|---:|:-:|---:|---:|")
+    out.append("| solver | X | batch | problems/s | × IPPE | floor | met | flops/problem | % of peak flops "
+               "| bytes/problem (in + out) | % of copy bandwidth |")
+    out.append("|---|---|---:|---:|---:|---:|:-:|---:|---:|---:|---:|")
     for r in d["resection"]:
         out.append(f"| `{r['solver']}` | (m,{r['X_dims']}) | {r['batch']:,} | {r['per_s']:.3g} | "
                    f"{r['ratio_vs_ippe']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
-                   f"{r['flops_per_problem']:.0f} | {100 * r['flops_fraction_of_peak']:.1f} |")
+                   f"{r['flops_per_problem']:.0f} | {100 * r['flops_fraction_of_peak']:.1f} | "
+                   f"{r['compulsory_bytes_per_problem']:.0f} | {100 * r['compulsory_bandwidth_fraction']:.1f} |")
     out += ["", "| correction | batch | problems/s | `jnp.linalg.svd` version | × SVD | floor | met "
                 "| flops/problem |", "|---|---:|---:|---:|---:|---:|:-:|---:|"]
     for r in d["correction"]:
@@ -71,6 +73,58 @@ def throughput_tables(d) -> str:
                 f"{c['closed_form_per_s']:.3g}/s vs {c['lm_per_s']:.3g}/s = **{c['ratio']:.0f}×** "
                 f"(floor {c['floor']}; largest relative cost gap {c['max_rel_cost_gap']:.1e})."]
     return "\n".join(out)
+
+
+def _ratios(rows, pred, key):
+    xs = [r[key] for r in rows if pred(r)]
+    return (min(xs), max(xs)) if xs else (float("nan"), float("nan"))
+
+
+def gradient_summary(d) -> str:
+    rows = d["rows"]
+    orth = lambda r: r["solver"] == "resect_orthographic"  # noqa: E731
+    wppp = lambda r: r["solver"] in ("resect_weak_perspective", "resect_paraperspective")  # noqa: E731
+    corr = lambda r: r["solver"].startswith("correct_")  # noqa: E731
+    big = lambda f: (lambda r: f(r) and r["batch"] >= 100_000)  # noqa: E731
+    small = lambda f: (lambda r: f(r) and r["batch"] < 100_000)  # noqa: E731
+    o = max(_ratios(rows, orth, k)[1] for k in ("jvp_ratio", "vjp_ratio", "loss_vjp_ratio"))
+    c = max(_ratios(rows, corr, k)[1] for k in ("jvp_ratio", "vjp_ratio", "loss_vjp_ratio"))
+    j_s, v_s = _ratios(rows, small(wppp), "jvp_ratio"), _ratios(rows, small(wppp), "vjp_ratio")
+    j_b, v_b = _ratios(rows, big(wppp), "jvp_ratio"), _ratios(rows, big(wppp), "vjp_ratio")
+    lb = _ratios(rows, big(wppp), "loss_vjp_ratio")
+    return (
+        f"* **Orthographic** (the sextic's real roots by fixed-work isolation, then 8 candidate "
+        f"poses): the forward pass is already about 20,000 flops per problem and a tangent adds "
+        f"one implicit solve per slot, so every ratio is at most {o:.2f}.\n"
+        f"* **Corrections**: at most {c:.2f} (the polar factor's tangent is one 3×3 adjugate solve).\n"
+        f"* **Weak-perspective and paraperspective**: the forward pass is only 1,400–3,400 flops per "
+        f"problem (a 3×3 symmetric eigen-decomposition in closed form, Table 8), so the implicit "
+        f"tangent — the moments' Hessian blocks for both slots and the pullback to every point — "
+        f"is a comparable amount of work. At batch 10⁴ the JVP is {j_s[0]:.2f}–{j_s[1]:.2f}× the "
+        f"forward and the VJP {v_s[0]:.2f}–{v_s[1]:.2f}×; at 10⁵ the JVP is {j_b[0]:.2f}–{j_b[1]:.2f}×, "
+        f"the VJP {v_b[0]:.2f}–{v_b[1]:.2f}× and a batch loss's gradient {lb[0]:.2f}–{lb[1]:.2f}×. "
+        f"At 10⁵ the (batch, m) point arrays no longer fit the cache: each extra fused loop over "
+        f"them (the reverse pass needs one more than the forward, to pull the moments' "
+        f"cotangents back to X, Y and the weights) costs memory traffic rather than arithmetic, "
+        f"and XLA:CPU runs these programs at 3–6 % of the machine's float64 peak."
+    )
+
+
+def limits(d) -> str:
+    ippe = 1 / d["ippe_s_per_call"]
+    orth = [r for r in d["resection"] if r["solver"] == "resect_orthographic"]
+    need = max(r["floor"] * ippe * r["flops_per_problem"] for r in orth) if orth else float("nan")
+    peak = d["peaks"]["peak_flops"]
+    return (
+        "The resection floors are against one core of OpenCV IPPE; our rows use both cores of "
+        "the machine under `jit(vmap(...))`. The weak-/paraperspective rows run at a few per cent "
+        "of peak flops and well below the copy bandwidth (the columns above): they are bound by "
+        "XLA:CPU's loop fusion (the closed-form eigen-decomposition is a long dependent chain of "
+        "square roots and divisions, materialised between fusions), not by the hardware. The "
+        f"orthographic floor of 15× IPPE means {need / 1e9:.1f} GFLOP/s of useful work at its "
+        f"flop count, {100 * need / peak:.0f} % of the float64 matmul peak ({peak / 1e9:.0f} GFLOP/s) "
+        "— elementwise code with data-dependent root isolation reaches 4 % here."
+    )
 
 
 def scaling_tables(d) -> str:
@@ -95,7 +149,7 @@ development machine (2 cores, no GPU). Rerun them with
 ```
 python benchmarks/gradients.py      # derivative cost, float32 and float64, batches 1e4 and 1e5
 python benchmarks/throughput.py     # forward throughput against OpenCV IPPE and the SVD corrections
-python benchmarks/scaling.py        # batch sizes 1e2 ... 1e6, chunked and plain vmap
+python benchmarks/scaling.py        # forward and gradient against the device count (1, 2, 4)
 python benchmarks/performance_report.py
 ```
 
@@ -117,19 +171,7 @@ materialises per-point intermediates twice.
 
 ### Where the remaining cost is
 
-* **Orthographic** (Algorithm 2's 4-degree polynomial and its candidates): the forward
-  pass is already ~20k flops per problem, and the derivative adds one implicit solve per
-  slot, so all ratios are ≤ 2.1.
-* **Weak-perspective and paraperspective**: the forward pass is only ~1.4k–3.4k flops per
-  problem (a 3×3 symmetric eigen-decomposition in closed form and Table 8), so the
-  implicit tangent (which needs the second moments again, the rotation of both slots, and
-  the pullback to every point) is a comparable amount of work. The JVP is 2.3–3.3× the
-  forward; the VJP at batch 10⁵ is 3.3–4.5×. XLA:CPU runs these programs at 4–5 % of the
-  machine's float64 peak: the cost is memory traffic between fused loops (each fusion
-  re-reads the (batch, m) point arrays) rather than arithmetic. The reverse pass needs one
-  more such sweep than the forward (the pullback of the moments to X, Y and the weights),
-  which is where the ratio over 3 comes from. See the closing note of issue 12 for what
-  was tried.
+{gradient_summary}
 
 ## Throughput floors
 
@@ -137,15 +179,7 @@ materialises per-point intermediates twice.
 
 ### Physical limits
 
-The resection floors are set against one core of OpenCV IPPE; our numbers use both
-cores of the machine under `jit(vmap(...))`. The weak-/paraperspective rows run at a few
-per cent of peak flops and well below the copy bandwidth: they are bound by XLA:CPU's
-loop fusion (a 3×3 eigen-decomposition in closed form has long dependent chains of
-`sqrt`, `atan2`, `cos` that do not vectorise across fusions), not by the hardware. The
-orthographic solver (≈20k flops per problem: the quartic's roots by fixed Newton steps
-from a companion bound, 8 candidate poses, each scored on all points) is compute bound
-by construction; its floor of 15× IPPE would need ≈5 GFLOP/s of useful throughput,
-which this machine reaches only for dense matmuls.
+{limits}
 
 ## Batch scaling
 
@@ -160,7 +194,9 @@ def main():
     grads, thr, scal = _load("gradients.json"), _load("throughput.json"), _load("scaling.json")
     text = TEMPLATE.format(
         gradients=gradient_tables(grads) if grads else "_Not measured yet._",
+        gradient_summary=gradient_summary(grads) if grads else "",
         throughput=throughput_tables(thr) if thr else "_Not measured yet._",
+        limits=limits(thr) if thr else "",
         scaling=scaling_tables(scal),
     )
     DOCS.parent.mkdir(exist_ok=True)
