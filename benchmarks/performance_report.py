@@ -127,6 +127,17 @@ def limits(d) -> str:
     )
 
 
+def eager_table(d) -> str:
+    if d is None:
+        return "_Not measured yet: run `python benchmarks/eager.py`._"
+    out = [f"Measured {_machine(d)} (`benchmarks/eager.py`, one problem per call, no user `jit`).", "",
+           "| call | first call (s) | later calls, median of 20 (ms) | target (ms) | met |", "|---|---:|---:|---:|:-:|"]
+    for r in d["rows"]:
+        out.append(f"| `{r['call']}` | {r['first_s']:.2f} | {r['later_ms']:.3f} | {r['target_ms']:g} | "
+                   f"{'yes' if r['meets_target'] else '**no**'} |")
+    return "\n".join(out)
+
+
 def scaling_tables(d) -> str:
     if d is None:
         return "_Not measured yet: run `python benchmarks/scaling.py`._"
@@ -150,6 +161,7 @@ development machine (2 cores, no GPU). Rerun them with
 python benchmarks/gradients.py      # derivative cost, float32 and float64, batches 1e4 and 1e5
 python benchmarks/throughput.py     # forward throughput against OpenCV IPPE and the SVD corrections
 python benchmarks/scaling.py        # forward and gradient against the device count (1, 2, 4)
+python benchmarks/eager.py          # eager-call latency, first and later calls
 python benchmarks/performance_report.py
 ```
 
@@ -181,6 +193,13 @@ materialises per-point intermediates twice.
 
 {limits}
 
+## Eager calls
+
+Public entry points are compiled (`eqx.filter_jit`, as optimistix does): the first call
+traces and compiles, later calls with the same shapes and dtypes only dispatch.
+
+{eager}
+
 ## Batch scaling
 
 Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it covers and
@@ -197,6 +216,7 @@ def main():
         gradient_summary=gradient_summary(grads) if grads else "",
         throughput=throughput_tables(thr) if thr else "_Not measured yet._",
         limits=limits(thr) if thr else "",
+        eager=eager_table(_load("eager.json")),
         scaling=scaling_tables(scal),
     )
     DOCS.parent.mkdir(exist_ok=True)
