@@ -33,7 +33,6 @@ def main():
     P = np.random.default_rng(0).normal(size=(2, 3))
     sc = synth.planar_sfm_scene(jax.random.key(1), N=20, M=4, sigma_n=1.0)
     Ys = np.asarray(sc.Y)
-    cam = ja.resect_weak_perspective(X, Y).camera(0)
     calls = {
         "resect_orthographic": lambda: ja.resect_orthographic(X, Y, scale=0.9),
         "resect_orthographic (new scale value)": lambda: ja.resect_orthographic(X, Y, scale=1.1),
@@ -42,7 +41,8 @@ def main():
         "correct_orthographic": lambda: ja.correct_orthographic(P),
         "correct_weak_perspective": lambda: ja.correct_weak_perspective(P),
         "correct_paraperspective": lambda: ja.correct_paraperspective(P, d),
-        "refine_resection": lambda: ja.refine_resection(cam, X, Y),
+        "refine_resection (from resect_weak_perspective)": lambda: ja.refine_resection(
+            ja.resect_weak_perspective(X, Y).camera(0), X, Y),
         "psfm_orthographic": lambda: ja.psfm_orthographic(Ys),
     }
     rows = []
