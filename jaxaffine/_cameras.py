@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ._linalg import safe_div
 
@@ -50,7 +50,7 @@ def _affine_project(P, t, X):
 
 
 class _AffineBase(eqx.Module):
-    def project(self, X: Float[Array, "m 3"] | Float[Array, "m 2"]) -> Float[Array, "m 2"]:
+    def project(self, X: Float[ArrayLike, "*#batch m _"]) -> Float[Array, "*#batch m 2"]:
         """Image points ``(m, 2)`` of model points ``X`` ``(m, 3)`` or ``(m, 2)`` (z = 0)."""
         return _affine_project(self.matrix, self.t, X)
 
@@ -63,12 +63,12 @@ class OrthographicCamera(_AffineBase):
     Fields: ``R`` (3, 3) in SO(3), model-to-camera; ``t`` (2,); ``scale`` ().
     """
 
-    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
-    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
-    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, "*#batch"] = eqx.field(converter=jnp.asarray)
 
     @property
-    def matrix(self) -> Float[Array, "2 3"]:
+    def matrix(self) -> Float[Array, "*batch 2 3"]:
         """The 2×3 linear part ``scale · R[:2]``."""
         return self.scale[..., None, None] * self.R[..., :2, :]
 
@@ -80,12 +80,12 @@ class WeakPerspectiveCamera(_AffineBase):
     Fields: ``R`` (3, 3) in SO(3); ``t`` (2,); ``scale`` () = γ.
     """
 
-    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
-    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
-    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
+    R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, "*#batch"] = eqx.field(converter=jnp.asarray)
 
     @property
-    def matrix(self) -> Float[Array, "2 3"]:
+    def matrix(self) -> Float[Array, "*batch 2 3"]:
         """The 2×3 linear part ``γ R[:2]``."""
         return self.scale[..., None, None] * self.R[..., :2, :]
 
@@ -100,13 +100,13 @@ class ParaperspectiveCamera(_AffineBase):
     Fields: ``R`` (3, 3); ``t`` (2,); ``scale`` () = γ; ``d`` (2,).
     """
 
-    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
-    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
-    scale: Float[Array, ""] = eqx.field(converter=jnp.asarray)
-    d: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+    R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
+    scale: Float[Array, "*#batch"] = eqx.field(converter=jnp.asarray)
+    d: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
 
     @property
-    def matrix(self) -> Float[Array, "2 3"]:
+    def matrix(self) -> Float[Array, "*batch 2 3"]:
         """The 2×3 linear part ``γ [I d] R = γ (R[:2] + d r₃ᵀ)``."""
         return self.scale[..., None, None] * para_rows(self.R, self.d)
 
@@ -114,11 +114,11 @@ class ParaperspectiveCamera(_AffineBase):
 class AffineCamera(_AffineBase):
     """General affine camera ``y = P x + t``. Fields: ``P`` (2, 3); ``t`` (2,)."""
 
-    P: Float[Array, "2 3"] = eqx.field(converter=jnp.asarray)
-    t: Float[Array, "2"] = eqx.field(converter=jnp.asarray)
+    P: Float[Array, "*#batch 2 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
 
     @property
-    def matrix(self) -> Float[Array, "2 3"]:
+    def matrix(self) -> Float[Array, "*batch 2 3"]:
         """The 2×3 linear part ``P``."""
         return self.P
 
@@ -128,15 +128,15 @@ class PerspectiveCamera(eqx.Module):
     ``K`` (3, 3) upper-triangular intrinsics (pixels). Points behind the camera are
     projected as well (no clipping); a point on the camera plane maps to 0."""
 
-    R: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
-    t: Float[Array, "3"] = eqx.field(converter=jnp.asarray)
-    K: Float[Array, "3 3"] = eqx.field(converter=jnp.asarray)
+    R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
+    t: Float[Array, "*#batch 3"] = eqx.field(converter=jnp.asarray)
+    K: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
 
     def to_camera(self, X):
         """Camera-frame coordinates ``(m, 3)`` of model points ``X``."""
         return jnp.einsum("...ij,...mj->...mi", self.R, lift_points(X)) + self.t[..., None, :]
 
-    def project(self, X: Float[Array, "m 3"] | Float[Array, "m 2"]) -> Float[Array, "m 2"]:
+    def project(self, X: Float[ArrayLike, "*#batch m _"]) -> Float[Array, "*#batch m 2"]:
         """Image points ``(m, 2)`` (pixels) of model points ``X``."""
         Xc = self.to_camera(X)
         h = jnp.einsum("...ij,...mj->...mi", self.K, Xc)

@@ -20,7 +20,8 @@ def float_dtype(*arrays) -> np.dtype:
     (float64 only when ``jax_enable_x64`` is on). Only float32 and float64 are supported.
     """
     dtypes = [jnp.asarray(a).dtype for a in arrays if a is not None]
-    dtype = jnp.result_type(*dtypes) if dtypes else jnp.dtype(float)
+    with jax.numpy_dtype_promotion("standard"):  # local: integer inputs are allowed
+        dtype = jnp.result_type(*dtypes) if dtypes else jnp.dtype(float)
     if jnp.issubdtype(dtype, jnp.complexfloating):
         raise TypeError(f"complex inputs are not supported (got {dtype})")
     if not jnp.issubdtype(dtype, jnp.floating):

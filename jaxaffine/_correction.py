@@ -327,7 +327,7 @@ def correct_paraperspective(P, d) -> CorrectionResult:
 
 
 @public(arrays=('angle',))
-def correction_family(result: CorrectionResult, angle) -> Float[Array, "3 3"]:
+def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3 3"]:
     """Members of the set of equally optimal rotations (paper 001 Table 1, §3.2, §4.2,
     appendix A).
 

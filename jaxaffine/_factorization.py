@@ -162,7 +162,7 @@ def _degenerate_sv(sv, dtype):
 
 
 def _normalise(MA, SA, view_used):
-    n = jnp.sum(view_used)
+    n = jnp.sum(view_used).astype(MA.dtype)
     scale = jnp.sqrt(safe_div(jnp.sum(jnp.where(view_used[:, None, None], MA * MA, 0)), n))
     scale = jnp.where(scale > 0, scale, 1)
     return MA / scale, SA * scale

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._linalg import cof2, det2, polar2, safe_div
@@ -82,7 +83,9 @@ def structure_error(S_est, S_true, valid=None):
     Returns ``(E_S, index, per_solution)``: the smallest error over valid slots (``inf``
     if none is valid), its slot, and the errors of all slots.
     """
-    S_est = jnp.asarray(S_est)
+    S_est, S_true = jnp.asarray(S_est), jnp.asarray(S_true)
+    dtype = jnp.dtype(np.promote_types(S_est.dtype, S_true.dtype))  # explicit: mixed float32 / float64 inputs
+    S_est, S_true = S_est.astype(dtype), S_true.astype(dtype)
     if S_est.ndim == 2:
         S_est = S_est[None]
     valid = jnp.ones(S_est.shape[0], bool) if valid is None else jnp.asarray(valid, bool)

@@ -1,5 +1,6 @@
 """Test configuration: float64 for the suite (the library itself never flips it);
-float32 tests set their dtypes explicitly.
+float32 tests set their dtypes explicitly; strict dtype promotion; the package's jaxtyping
+annotations checked at run time (``--jaxtyping-packages`` in pyproject.toml).
 
 A persistent compilation cache under ``.jax_cache/`` (git-ignored) makes a second run of
 the suite, and the subprocesses it starts (demo, notebooks, sharding), reuse compiled
@@ -23,6 +24,10 @@ if os.environ["JAX_COMPILATION_CACHE_DIR"]:
 
 # no XLA_FLAGS: the suite runs at the settings a user meets first (docs/scaling.md)
 jax.config.update("jax_enable_x64", True)
+# strict dtype promotion in the test process (the demo and notebook subprocesses run at
+# the defaults): a float32 problem must never meet a float64 constant or an integer
+# array without an explicit cast
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

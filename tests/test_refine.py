@@ -23,9 +23,10 @@ def _closed_form(model, pb):
 
 def _perturb(cam, key, deg=3.0):
     k1, k2 = jax.random.split(key)
-    w = jnp.deg2rad(deg) * jax.random.normal(k1, (3,)) / jnp.sqrt(3.0)
+    dtype = cam.R.dtype
+    w = jnp.deg2rad(deg) * jax.random.normal(k1, (3,), dtype) / jnp.sqrt(3.0)
     cam = eqx.tree_at(lambda c: c.R, cam, cam.R @ ja.so3_exp(w))
-    cam = eqx.tree_at(lambda c: c.t, cam, cam.t + jax.random.normal(k2, cam.t.shape))
+    cam = eqx.tree_at(lambda c: c.t, cam, cam.t + jax.random.normal(k2, cam.t.shape, dtype))
     if isinstance(cam, (ja.WeakPerspectiveCamera, ja.ParaperspectiveCamera)):
         cam = eqx.tree_at(lambda c: c.scale, cam, cam.scale * 1.05)
     return cam

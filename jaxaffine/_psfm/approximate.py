@@ -178,7 +178,7 @@ def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     """
     dtype = MA.dtype
     used = jnp.ones(MA.shape[:1], bool) if used is None else used
-    B = constraint_rows(MA) * used[:, None]
+    B = jnp.where(used[:, None], constraint_rows(MA), 0)
     Bs = jax.lax.stop_gradient(B)
     W0, V0 = _candidates(Bs, dtype)
     W = _newton(W0, Bs)

@@ -37,7 +37,7 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
     w, v = mova_upgrade(fac.MA, fac.view_used)
     v = v & (fac.result == RESULTS.successful)
     W, valid = w[None], v[None]
-    Cw = jnp.where(valid, upgrade_cost(w, constraint_rows(fac.MA) * fac.view_used[:, None]), jnp.inf)[None]
+    Cw = jnp.where(valid, upgrade_cost(w, jnp.where(fac.view_used[:, None], constraint_rows(fac.MA), 0)), jnp.inf)  # (1,)
     result = upgrade_result(fac, jnp.asarray(True), v)
     return assemble(W, valid, Cw, fac, Y, "mova", result, jnp.asarray(False))
 

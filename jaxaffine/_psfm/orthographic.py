@@ -20,7 +20,7 @@ from .result import PSfMResult, assemble, upgrade_result
 
 
 def _rank_b_at_least_3(MA, used, dtype):
-    B = jax.lax.stop_gradient(constraint_rows(MA) * used[:, None])
+    B = jax.lax.stop_gradient(jnp.where(used[:, None], constraint_rows(MA), 0))
     s = jnp.linalg.svd(B, compute_uv=False)
     return s[2] > 1e3 * eps(dtype) ** 0.75 * s[0]
 
@@ -31,7 +31,7 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
     fill = none & vm & use_fallback
     W = W.at[0].set(jnp.where(fill, wm, W[0]))
     valid = valid.at[0].set(valid[0] | fill)
-    Bm = constraint_rows(fac.MA) * fac.view_used[:, None]
+    Bm = jnp.where(fac.view_used[:, None], constraint_rows(fac.MA), 0)
     Cw = Cw.at[0].set(jnp.where(fill, upgrade_cost(wm, Bm), Cw[0]))
     return W, valid, Cw, fill
 
