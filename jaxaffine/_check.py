@@ -21,7 +21,7 @@ def float_dtype(*arrays) -> np.dtype:
     """
     dtypes = [jnp.asarray(a).dtype for a in arrays if a is not None]
     with jax.numpy_dtype_promotion("standard"):  # local: integer inputs are allowed
-        dtype = jnp.result_type(*dtypes) if dtypes else jnp.dtype(float)
+        dtype = jnp.result_type(*dtypes) if dtypes else jax.dtypes.canonicalize_dtype(jnp.float64)
     if jnp.issubdtype(dtype, jnp.complexfloating):
         raise TypeError(f"complex inputs are not supported (got {dtype})")
     if not jnp.issubdtype(dtype, jnp.floating):

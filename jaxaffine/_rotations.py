@@ -138,7 +138,7 @@ def quaternion_to_matrix(q):
 def random_rotation(key, shape=(), dtype=None):
     """Uniformly distributed (Haar) rotations of shape ``shape + (3, 3)``: normalised
     Gaussian quaternions."""
-    dtype = jnp.dtype(float) if dtype is None else dtype
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     q = jax.random.normal(key, tuple(shape) + (4,), dtype=dtype)
     return quaternion_to_matrix(q)
 
@@ -233,7 +233,7 @@ def random_rotation_with_tilt(
     as a uniform rotation conditioned on the tilt range would (density ∝ sin(tilt)).
     Azimuth and in-plane spin are uniform. Returns ``(R, tilt)`` with tilt in radians.
     """
-    dtype = jnp.dtype(float) if dtype is None else dtype
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     k1, k2, k3 = jax.random.split(key, 3)
     lo = jnp.deg2rad(jnp.asarray(min_tilt_deg, dtype))
     hi = jnp.deg2rad(jnp.asarray(max_tilt_deg, dtype))

@@ -74,7 +74,7 @@ _MODELS = ("orthographic", "weak_perspective", "paraperspective")
 
 
 def _dtype(dtype):
-    return jnp.dtype(float) if dtype is None else jnp.dtype(dtype)
+    return jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else jnp.dtype(dtype)
 
 
 def batch(generator, key, n: int, **options):
