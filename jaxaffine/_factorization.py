@@ -190,18 +190,14 @@ def _complete(Y, finite, dtype):
 # missing data: Algorithm 6
 
 
-def _inv3(A):
-    return adjugate_solve3(A, jnp.eye(3, dtype=A.dtype))
-
-
 def _ls_affine(X, Yt, w):
     """Weighted LS affine ``Yt ≈ F [X; 1]`` (F 2×3) and the condition number of the
     (weighted) design, from ``X`` (N, 2), ``Yt`` (N, 2), ``w`` (N,)."""
     D = jnp.concatenate([X, jnp.ones_like(X[:, :1])], axis=1)  # (N, 3)
     Nm = jnp.einsum("n,ni,nj->ij", w, D, D)
     lam, _ = eigh_sym3(jax.lax.stop_gradient(Nm))
-    inv, _ = _inv3(Nm)
-    F = jnp.einsum("n,ni,nj->ij", w, Yt, D) @ inv
+    C = jnp.einsum("n,ni,nj->ij", w, Yt, D)  # (2, 3)
+    F = adjugate_solve3(Nm, C.T)[0].T  # C Nm⁻¹ (Nm symmetric)
     cond = jnp.sqrt(safe_div(lam[0], jnp.maximum(lam[2], 0)))
     ok = (lam[2] > 1e4 * eps(X.dtype) * lam[0]) & (jnp.sum(w > 0) >= 3)
     return F, jnp.where(ok, cond, jnp.inf), ok

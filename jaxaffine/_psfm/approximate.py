@@ -11,9 +11,9 @@ import jax
 import jax.numpy as jnp
 
 from .._jit import public
-from .._linalg import eigh_sym3, eps, safe_div
+from .._linalg import adjugate_solve3, eigh_sym3, eps, safe_div
 from .._poly import polyval, real_roots
-from .constraint import constraint_rows, grad_hess, is_pd, solve3, upgrade_cost
+from .constraint import constraint_rows, grad_hess, is_pd, upgrade_cost
 from .exact import stable_quadratic
 
 APPROXIMATE_SLOTS = 4
@@ -135,7 +135,7 @@ def _newton(W, B, steps: int = NEWTON_STEPS):
 
     def one(w):
         g, H, _ = grad_hess(w, B)
-        dw, _ = solve3(H, g)
+        dw, _ = adjugate_solve3(H, g)
         best_w, best_g = w, jnp.sum(g * g)
         for a in (1.0, 0.5, 0.25, 0.125):
             wn = w - a * dw
@@ -161,7 +161,7 @@ def _stationary_jvp(primals, tangents):
     _, dB = tangents
     _, dg = jax.jvp(lambda B_: grad_hess(w, B_)[0], (B,), (dB,))
     _, H, _ = grad_hess(w, B)
-    dw, _ = solve3(H, dg)  # linear in dg; a singular H gives 0 (safe_div on the primal)
+    dw, _ = adjugate_solve3(H, dg)  # linear in dg; a singular H gives 0 (safe_div on the primal)
     return w, -dw
 
 

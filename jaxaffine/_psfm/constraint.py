@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jit import public
-from .._linalg import adjugate_solve3, det2, eps, safe_sqrt
+from .._linalg import det2, eps, safe_sqrt
 
 # ----------------------------------------------------------------------------------
 # the upgrade constraint
@@ -53,7 +53,6 @@ def grad_hess(w, B):
     return g, H, jnp.sum(r * r)
 
 
-solve3 = adjugate_solve3  # (H⁻¹ g, det H), 0 where H is singular
 
 
 def w_to_X(w):
