@@ -7,15 +7,20 @@ approximation ``Q̂ ≈ M^A S^A`` is the optimal affine reconstruction (min of e
 affine cameras), defined up to an invertible 2×2 ``T``: ``M^A → M^A T``,
 ``S^A → T⁻¹ S^A``.
 
-* Complete data: a truncated SVD (with a custom JVP that is finite when the discarded
-  singular values are repeated — they are all 0 without noise).
+* Complete data: a truncated SVD without LAPACK (:func:`top_svd`: subspace iteration
+  and a small Jacobi SVD, with a custom JVP that is finite when the discarded singular
+  values are repeated — they are all 0 without noise).
 * Missing data: Algorithm 6 (Appendix F), entirely jit / vmap clean: the view graph
   (edge weight = condition number of the least-squares affine transfer between two
   views), its largest connected component, the root view with the smallest sum of
   shortest-path lengths, chained transfers along shortest paths (Bellman–Ford with a
   fixed number of sweeps), coordinate-wise medians of the transferred points, per-view
-  least-squares affine fits and a joint Levenberg–Marquardt refinement (optimistix) of
-  the masked affine reprojection error with the 6-dof affine gauge of the plane removed.
+  least-squares affine fits and a joint Levenberg–Marquardt refinement of the masked
+  affine reprojection error (:mod:`jaxaffine._affine_refine`: block-sparse, the points
+  eliminated by a Schur complement, one camera held to fix the affine gauge).
+
+No LAPACK kernel runs, forward or derivative: jaxlib 0.10.x's batched LAPACK kernels can
+hang the CPU backend under sharding or its concurrent scheduler.
 
 Padding: a view with no visible point or a point seen in no view is padding (ignored,
 not an error), so problems of different sizes can share one compiled shape.
@@ -26,11 +31,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._check import check_shape, float_dtype, sanitize
-from ._linalg import adjugate_solve3, eigh_sym3, eps, safe_div
-from ._lm import least_squares, tolerances
+from ._linalg import adjugate_solve3, cho_solve, cholesky, eigh_sym3, eps, jacobi_svd, safe_div
+from ._affine_refine import refine_affine, residuals
+from ._lm import tolerances
 from ._results import RESULTS, first_failure
 from ._jit import public
 
@@ -53,7 +60,9 @@ class AffineFactorization(eqx.Module):
         result: ``successful``, ``nonfinite_input``, ``degenerate_points`` (the points
             are collinear or fewer than 3), ``incomplete_data`` (Type 2 pattern: some
             observed view or point cannot be connected to the rest, Theorem 3),
-            ``max_steps_reached`` / ``solver_failed`` (the missing-data refinement).
+            ``max_steps_reached`` (the missing-data refinement did not converge in
+            ``max_steps``, or the truncated SVD's accuracy check failed: its Ritz
+            residual exceeds ``sqrt(eps)``).
 
     Gauge: ``MA`` is normalised so that ``mean_i ||MA_i||_F² = 1`` (any 2×2 re-gauge
     leaves every planar-SfM upgrade invariant up to the plane's O(2)).
@@ -75,57 +84,128 @@ class AffineFactorization(eqx.Module):
 
 
 # ----------------------------------------------------------------------------------
-# truncated SVD with a JVP that stays finite for repeated discarded singular values
+# truncated SVD without LAPACK: subspace iteration, then a small Jacobi SVD
+
+SUBSPACE_ITERATIONS = 40
+RITZ_TOLERANCE = 1.0  # × sqrt(eps): the accuracy check of the truncated SVD
+_OVERSAMPLE = 2
 
 
-def _full_svd(A):
-    U, s, Vt = jnp.linalg.svd(A, full_matrices=True)
-    r = s.shape[0]
-    c = jnp.linspace(1.0, 2.0, A.shape[1], dtype=A.dtype)
-    sg = jnp.where(Vt[:r] @ c < 0, -1.0, 1.0).astype(A.dtype)
-    U = U.at[:, :r].multiply(sg[None, :])
-    Vt = Vt.at[:r].multiply(sg[:, None])
-    return U, s, Vt
+def _orthonormal_columns(Z, tiny):
+    """Modified Gram–Schmidt on the (few, static) columns of ``Z``."""
+    cols = []
+    for i in range(Z.shape[1]):
+        z = Z[:, i]
+        for c in cols:
+            z = z - jnp.sum(c * z) * c
+        n = jnp.sqrt(jnp.sum(z * z))
+        cols.append(z / jnp.maximum(n, tiny))
+    return jnp.stack(cols, axis=1)
+
+
+def _top_svd_wide(A, k):
+    """``A`` (m, n) with ``m ≤ n``: the leading ``k`` singular triplets and the
+    Ritz residual ``max_i ||Aᵀ u_i - σ_i v_i|| / σ_1`` of the kept triplets."""
+    m, n = A.shape
+    dtype = A.dtype
+    p = min(m, k + _OVERSAMPLE)
+    tiny = jnp.finfo(dtype).tiny
+    G = A @ A.T
+    G = G / jnp.maximum(jnp.trace(G), tiny)
+    # a fixed start (no key: deterministic) and a rounding-size nudge along it at every
+    # step, so that an exactly rank-deficient G keeps a full-rank block
+    omega = jnp.asarray(np.random.default_rng(20261215).standard_normal((m, p)), dtype)
+    nudge = 16 * jnp.finfo(dtype).eps * omega
+    Z = _orthonormal_columns(G @ omega + omega * jnp.finfo(dtype).eps, tiny)
+    Z = jax.lax.fori_loop(0, SUBSPACE_ITERATIONS, lambda _, Z: _orthonormal_columns(G @ Z + nudge, tiny), Z)
+    # Rayleigh–Ritz on A itself (one-sided Jacobi on the n × p matrix Aᵀ Z): the
+    # singular values are not squared, so the small ones keep absolute accuracy eps·σ₁
+    Vp, s, W = jacobi_svd(A.T @ Z)
+    U = Z @ W
+    U, s, V = U[:, :k], s[:k], Vp[:, :k]
+    resid = jnp.sqrt(jnp.sum((A @ V - U * s[None, :]) ** 2, axis=0))
+    return U, s, V, jnp.max(resid) / jnp.maximum(s[0], tiny)
+
+
+def _fix_signs(U, V):
+    c = jnp.linspace(1.0, 2.0, V.shape[0], dtype=V.dtype)
+    sg = jnp.where(V.T @ c < 0, -1.0, 1.0).astype(V.dtype)
+    return U * sg[None, :], V * sg[None, :]
+
+
+def _top_svd(A, k):
+    m, n = A.shape
+    if m <= n:
+        U, s, V, r = _top_svd_wide(A, k)
+    else:
+        V, s, U, r = _top_svd_wide(A.T, k)
+    U, V = _fix_signs(U, V)
+    return U, s, V, r
 
 
 def top_svd(A, k: int = 2):
     """The ``k`` leading singular triplets ``(U_k (m, k), s_k (k,), V_k (n, k))`` of
-    ``A`` (m, n), signs fixed by ``V_kᵀ c > 0`` for a fixed positive ``c``.
+    ``A`` (m, n) and the accuracy check ``ritz_residual = max_i ||A v_i - σ_i u_i|| / σ₁``,
+    signs fixed by ``V_kᵀ c > 0`` for a fixed positive ``c``. No LAPACK.
 
-    Derivative (custom JVP): with ``P = Uᵀ dA V`` over the full bases,
-    ``(Uᵀ dU)_ji = (σ_i P_ji + σ_j P_ij) / (σ_i² - σ_j²)``,
-    ``(Vᵀ dV)_ji = (σ_j P_ji + σ_i P_ij) / (σ_i² - σ_j²)``, ``dσ_i = P_ii`` — only the
-    gaps between a kept and another singular value appear, so repeated *discarded*
-    singular values (all zero for noise-free data) are harmless; a zero gap gives 0.
+    Method: ``SUBSPACE_ITERATIONS`` (40) steps of subspace iteration with
+    ``k + 2`` vectors on the smaller Gram matrix (``A Aᵀ`` or ``Aᵀ A``, trace-normalised),
+    then Rayleigh–Ritz on ``A`` itself by one-sided Jacobi. The kept triplets converge
+    like ``(σ_{k+3} / σ_k)^{80}``: for a rank-2 matrix plus noise (planar SfM) at
+    rounding after one or two steps. The residual is the check: it is at rounding level
+    (``~1e-15`` in float64) unless the spectrum has no gap after ``σ_k`` within the
+    oversampling (then the kept subspace itself is ill defined).
+
+    Derivative (custom JVP) from ``A v_i = σ_i u_i``, ``Aᵀ u_i = σ_i v_i``: inside the
+    kept block ``(Uᵀ dU)_ji = (σ_i P_ji + σ_j P_ij) / (σ_i² - σ_j²)``,
+    ``(Vᵀ dV)_ji = (σ_j P_ji + σ_i P_ij) / (σ_i² - σ_j²)`` with ``P = Uᵀ dA V``,
+    ``dσ_i = P_ii``; the part orthogonal to the kept block solves
+    ``(σ_i² I - A⊥A⊥ᵀ) du⊥ = σ_i (I - UUᵀ) dA v_i + A⊥ (I - VVᵀ) dAᵀ u_i``,
+    ``dv⊥ = ((I - VVᵀ) dAᵀ u_i + A⊥ᵀ du⊥) / σ_i`` (``A⊥ = A - U S Vᵀ``; a fixed-loop
+    Cholesky on the smaller side; positive definite when ``σ_k > σ_{k+1}``). Only gaps
+    between a kept and another singular value appear, so repeated *discarded* singular
+    values (all zero for noise-free data) are harmless; a zero gap gives 0.
     """
-    U, s, Vt = _full_svd(A)
-    return U[:, :k], s[:k], Vt[:k].T
+    return _top_svd(A, k)
 
 
 def _top_svd_jvp(k, primals, tangents):
     (A,), (dA,) = primals, tangents
+    U, s, V, r = _top_svd(A, k)
     m, n = A.shape
-    U, s, Vt = _full_svd(A)
-    V = Vt.T
-    P = U.T @ dA @ V  # (m, n)
-    r = s.shape[0]
-    sU = jnp.zeros((m,), A.dtype).at[:r].set(s)
-    sV = jnp.zeros((n,), A.dtype).at[:r].set(s)
-    dUs, dVs = [], []
-    for i in range(k):
-        si = s[i]
-        Pji_u = P[:, i]  # (m,)
-        Pij_u = jnp.zeros((m,), A.dtype).at[: min(m, n)].set(P[i, : min(m, n)])
-        a = safe_div(si * Pji_u + sU * Pij_u, si * si - sU * sU)
-        a = a.at[i].set(0.0)
-        Pij_v = P[i, :]  # (n,)
-        Pji_v = jnp.zeros((n,), A.dtype).at[: min(m, n)].set(P[: min(m, n), i])
-        b = safe_div(sV * Pji_v + si * Pij_v, si * si - sV * sV)
-        b = b.at[i].set(0.0)
-        dUs.append(U @ a)
-        dVs.append(V @ b)
-    ds = jnp.diagonal(P)[:k]
-    return (U[:, :k], s[:k], V[:, :k]), (jnp.stack(dUs, 1), ds, jnp.stack(dVs, 1))
+    P = U.T @ dA @ V  # (k, k)
+    gap = s[None, :] ** 2 - s[:, None] ** 2  # [j, i] = σ_i² - σ_j²
+    a = safe_div(s[None, :] * P + s[:, None] * P.T, gap)  # [j, i]: coefficient of u_j in du_i
+    b = safe_div(s[:, None] * P + s[None, :] * P.T, gap)
+    eye = jnp.eye(k, dtype=A.dtype)
+    a, b = jnp.where(eye > 0, 0, a), jnp.where(eye > 0, 0, b)
+    Ap = A - (U * s[None, :]) @ V.T
+    p = dA @ V
+    p = p - U @ (U.T @ p)  # (m, k)
+    q = dA.T @ U
+    q = q - V @ (V.T @ q)  # (n, k)
+    if m <= n:
+        G = Ap @ Ap.T
+        rhs = s[None, :] * p + Ap @ q
+
+        def solve(si, b_):
+            return cho_solve(cholesky(si * si * jnp.eye(m, dtype=A.dtype) - G), b_)
+
+        du = jax.vmap(solve, in_axes=(0, 1), out_axes=1)(s, rhs)
+        dv = safe_div(q + Ap.T @ du, s[None, :])
+    else:
+        G = Ap.T @ Ap
+        rhs = s[None, :] * q + Ap.T @ p
+
+        def solve(si, b_):
+            return cho_solve(cholesky(si * si * jnp.eye(n, dtype=A.dtype) - G), b_)
+
+        dv = jax.vmap(solve, in_axes=(0, 1), out_axes=1)(s, rhs)
+        du = safe_div(p + Ap @ dv, s[None, :])
+    dU = U @ a + du
+    dV = V @ b + dv
+    ds = jnp.diagonal(P)
+    return (U, s, V, r), (dU, ds, dV, jnp.zeros_like(r))
 
 
 top_svd = jax.custom_jvp(top_svd, nondiff_argnums=(1,))
@@ -173,7 +253,7 @@ def _complete(Y, finite, dtype):
     t = jnp.mean(Y, axis=1)
     Qc = Y - t[:, None, :]
     Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
-    U, s, V = top_svd(Q, 2)
+    U, s, V, ritz = top_svd(Q, 2)
     rs = jnp.sqrt(s)
     MA = (U * rs[None, :]).reshape(M, 2, 2)
     SA = V * rs[None, :]
@@ -181,7 +261,11 @@ def _complete(Y, finite, dtype):
     residual = jnp.sum(resid * resid)
     ones_v = jnp.ones((M,), bool)
     MA, SA = _normalise(MA, SA, ones_v)
-    result = first_failure((~finite, RESULTS.nonfinite_input), (_degenerate_sv(s, dtype), RESULTS.degenerate_points))
+    result = first_failure(
+        (~finite, RESULTS.nonfinite_input),
+        (_degenerate_sv(s, dtype), RESULTS.degenerate_points),
+        (~(ritz <= RITZ_TOLERANCE * eps(dtype) ** 0.5), RESULTS.max_steps_reached),
+    )
     V_ = jnp.ones((M, N), bool)
     return AffineFactorization(MA, SA, t, residual, s, ones_v, jnp.ones((N,), bool), V_, result)
 
@@ -230,23 +314,12 @@ def _masked_median(vals, mask):
     return jnp.where(cnt > 0, 0.5 * (a + b), 0.0)
 
 
-def _affine_gauge_complement(S0, wpt):
-    """Orthonormal basis (2N, 2N - 6) of structure updates orthogonal to the affine
-    motions of the plane at ``S0`` (restricted to the used points ``wpt``)."""
-    x, y = S0[:, 0] * wpt, S0[:, 1] * wpt
-    one, zero = wpt, jnp.zeros_like(wpt)
-    dirs = [(x, zero), (y, zero), (one, zero), (zero, x), (zero, y), (zero, one)]
-    G = jnp.stack([jnp.stack(d, -1).reshape(-1) for d in dirs], axis=1)  # (2N, 6)
-    Qf, _ = jnp.linalg.qr(G, mode="complete")
-    return Qf[:, 6:]
-
-
-def _missing_residuals(params, args):
-    S0, basis, Y, sw = args
-    S = S0 + (basis @ params["c"]).reshape(S0.shape)
-    F = params["F"]
-    proj = jnp.einsum("mab,nb->mna", F[:, :, :2], S) + F[:, None, :, 2]
-    return (sw[..., None] * (proj - Y)).reshape(-1)
+def _rank2_singular_values(MA, SA):
+    """The two singular values of ``Q = [MA_i SAᵀ]`` (2M × N, rank ≤ 2), accurately (two
+    2-column Jacobi SVDs, no LAPACK): ``MA`` stacked = ``U_m S_m V_mᵀ``, so
+    ``σ(Q) = σ(SA V_m S_m)``."""
+    _, sm, Vm = jacobi_svd(MA.reshape(-1, 2))
+    return jacobi_svd(SA @ (Vm * sm[None, :]))[1]
 
 
 def _missing(Y, V, finite, dtype, max_steps):
@@ -301,16 +374,12 @@ def _missing(Y, V, finite, dtype, max_steps):
     # 7. per-view LS affine fits
     F0, _, fit_ok = jax.vmap(_ls_affine, in_axes=(None, 0, 0))(S0, Y, Vu.astype(dtype))
     F0 = jnp.where(view_used[:, None, None], F0, eye)
-    # 8. joint LM refinement (the affine gauge of the plane is removed)
-    basis = _affine_gauge_complement(S0, wpt)
+    # 8. joint LM refinement (Levenberg–Marquardt, Schur complement on the points)
     sw = Vu.astype(dtype)
-    params0 = {"F": F0, "c": jnp.zeros((2 * N - 6,), dtype)}
-    args = (jax.lax.stop_gradient(S0), jax.lax.stop_gradient(basis), Y, sw)
-    rtol, atol = tolerances(dtype, None, None)
-    params, _, lm_result = least_squares(_missing_residuals, params0, args, rtol, atol, max_steps)
-    r = _missing_residuals(params, args)
-    F = params["F"]
-    SA = (S0 + (basis @ params["c"]).reshape(S0.shape)) * wpt[:, None]
+    rtol, _ = tolerances(dtype, None, None)
+    F, SA, _, converged = refine_affine(F0, jax.lax.stop_gradient(S0), Y, sw, max_steps, rtol)
+    r = residuals(F, SA, Y, sw)
+    SA = SA * wpt[:, None]
     MA = F[:, :, :2]
     t = F[:, :, 2]
     # re-centre on the used points
@@ -319,8 +388,7 @@ def _missing(Y, V, finite, dtype, max_steps):
     SA = (SA - c) * wpt[:, None]
     MA = jnp.where(view_used[:, None, None], MA, 0.0)
     MA, SA = _normalise(MA, SA, view_used)
-    Q = jnp.einsum("mab,nb->man", MA, SA).reshape(2 * M, N)
-    sv = jnp.linalg.svd(jax.lax.stop_gradient(Q), compute_uv=False)[:2]
+    sv = _rank2_singular_values(jax.lax.stop_gradient(MA), jax.lax.stop_gradient(SA))
     lost = jnp.any(view_obs & ~view_used) | jnp.any(point_obs & ~point_used)
     few = (jnp.sum(point_used) < 3) | (jnp.sum(view_used) < 2)
     bad_fit = jnp.any(view_used & ~fit_ok)
@@ -328,7 +396,7 @@ def _missing(Y, V, finite, dtype, max_steps):
         (~finite, RESULTS.nonfinite_input),
         (few | _degenerate_sv(sv, dtype) | bad_fit, RESULTS.degenerate_points),
         (lost, RESULTS.incomplete_data),
-        (lm_result != RESULTS.successful, lm_result),
+        (~converged, RESULTS.max_steps_reached),
     )
     return AffineFactorization(MA, SA, t, jnp.sum(r * r), sv, view_used, point_used, Vu, result)
 
@@ -352,7 +420,9 @@ def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFact
 
     Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free
     data, exact when the two leading singular values are distinct and the second
-    exceeds the third); missing data — optimistix's implicit adjoint of the refinement.
+    exceeds the third); missing data — the implicit-function tangent of the refinement's
+    minimum (exact for gauge-invariant outputs such as :meth:`AffineFactorization.predict`
+    and everything planar SfM computes from it).
     """
     Y, V, finite, dtype = _inputs(Y, visible)
     if visible is None:

@@ -647,3 +647,105 @@ def rank1_factor(M):
     col = jnp.einsum("...ij,...j->...i", M, sel)
     mjj = jnp.sum(diag * sel, axis=-1)
     return safe_div(col, safe_sqrt(mjj)[..., None])
+
+
+# ----------------------------------------------------------------------------------
+# fixed-loop factorisations of small dense matrices (n up to a few dozen)
+
+
+def cholesky(A):
+    """Lower Cholesky factor of a symmetric positive semi-definite ``(n, n)`` matrix, as a
+    fixed loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is
+    added to the diagonal so that semi-definite (rank-deficient) matrices give a finite
+    factor; pivots are floored at the smallest normal number."""
+    n = A.shape[-1]
+    dtype = A.dtype
+    tiny = jnp.finfo(dtype).tiny
+    ridge = 4 * n * jnp.finfo(dtype).eps * jnp.maximum(jnp.trace(A), tiny) / n
+    A = 0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)
+    idx = jnp.arange(n)
+
+    def body(j, L):
+        row = L[j]  # entries k < j are set, the rest are 0
+        s = A[j, j] - jnp.sum(row * row)
+        d = jnp.sqrt(jnp.maximum(s, tiny))
+        col = (A[:, j] - jnp.sum(L * row[None, :], axis=1)) / d
+        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0))
+        return L.at[:, j].set(col)
+
+    return jax.lax.fori_loop(0, n, body, jnp.zeros_like(A))
+
+
+def cho_solve(L, b):
+    """Solve ``L Lᵀ x = b`` by forward and back substitution (fixed loops)."""
+    n = L.shape[-1]
+    idx = jnp.arange(n)
+
+    def fwd(i, y):
+        yi = (b[i] - jnp.sum(jnp.where(idx < i, L[i] * y, 0))) / L[i, i]
+        return y.at[i].set(yi)
+
+    y = jax.lax.fori_loop(0, n, fwd, jnp.zeros_like(b))
+
+    def bwd(k, x):
+        i = n - 1 - k
+        xi = (y[i] - jnp.sum(jnp.where(idx > i, L[:, i] * x, 0))) / L[i, i]
+        return x.at[i].set(xi)
+
+    return jax.lax.fori_loop(0, n, bwd, jnp.zeros_like(b))
+
+
+JACOBI_SWEEPS = 10
+
+
+def jacobi_svd(A, sweeps: int = JACOBI_SWEEPS):
+    """The SVD of a small dense ``(m, n)`` matrix by one-sided (Hestenes) Jacobi: a fixed
+    number of cyclic sweeps of plane rotations ``A ← A J_pq`` that make every pair of
+    columns orthogonal (no LAPACK, no squaring of the condition number).
+
+    Returns ``(U (m, n), s (n,), V (n, n))`` with ``A = U diag(s) Vᵀ``, ``s`` descending
+    and ``>= 0``; columns of ``U`` for ``s = 0`` are 0. Use it with ``n ≤ m`` (pass
+    ``A.T`` otherwise); ``n`` is static and small (each sweep is ``n (n-1) / 2``
+    rotations in a fixed loop). Convergence is quadratic: 10 sweeps reach rounding for
+    ``n`` up to a few dozen. Each singular value is accurate to ``~eps · s₁``
+    (absolute), the small ones included, unlike the eigenvalues of ``AᵀA``.
+    Derivatives are those of the fixed iteration (finite; use it for values).
+    """
+    m, n = A.shape[-2:]
+    dtype = A.dtype
+    pairs = [(p, q) for p in range(n) for q in range(p + 1, n)]
+    if not pairs:
+        s = jnp.sqrt(jnp.sum(A * A, axis=0))
+        return safe_div(A, s[None, :]), s, jnp.ones((1, 1), dtype)
+    P = jnp.asarray([p for p, _ in pairs], jnp.int32)
+    Q = jnp.asarray([q for _, q in pairs], jnp.int32)
+    npairs = len(pairs)
+    e = jnp.finfo(dtype).eps
+
+    def rotate(k, state):
+        A, V = state
+        p, q = P[k % npairs], Q[k % npairs]
+        ap, aq = A[:, p], A[:, q]
+        alpha, beta, gamma = jnp.sum(ap * ap), jnp.sum(aq * aq), jnp.sum(ap * aq)
+        act = jnp.abs(gamma) > e * jnp.sqrt(alpha * beta)
+        zeta = (beta - alpha) / (2 * jnp.where(act, gamma, 1))
+        t = jnp.where(zeta >= 0, 1.0, -1.0) / (jnp.abs(zeta) + jnp.sqrt(1 + zeta * zeta))
+        c = jnp.where(act, 1 / jnp.sqrt(1 + t * t), 1)
+        s = jnp.where(act, c * t, 0)
+        A = A.at[:, p].set(c * ap - s * aq).at[:, q].set(s * ap + c * aq)
+        vp, vq = V[:, p], V[:, q]
+        V = V.at[:, p].set(c * vp - s * vq).at[:, q].set(s * vp + c * vq)
+        return A, V
+
+    A, V = jax.lax.fori_loop(0, sweeps * npairs, rotate, (A, jnp.eye(n, dtype=dtype)))
+    s = jnp.sqrt(jnp.sum(A * A, axis=0))
+    order = jnp.argsort(-s)
+    s, A, V = s[order], A[:, order], V[:, order]
+    return safe_div(A, s[None, :]), s, V
+
+
+def singular_values(A, sweeps: int = JACOBI_SWEEPS):
+    """The ``min(m, n)`` singular values of a small ``(m, n)`` matrix, descending, by
+    :func:`jacobi_svd` on ``A`` or ``Aᵀ`` (whichever has fewer columns)."""
+    m, n = A.shape[-2:]
+    return jacobi_svd(A if n <= m else A.T, sweeps)[1]

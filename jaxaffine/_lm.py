@@ -13,7 +13,8 @@ LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny matrices
 jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under sharding or the
 concurrent scheduler, they can deadlock the backend.
 
-This module imports nothing of the package except the result codes.
+This module imports nothing of the package except the result codes and the fixed-loop
+Cholesky of :mod:`jaxaffine._linalg`.
 """
 
 from __future__ import annotations
@@ -27,55 +28,13 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
+from ._linalg import cho_solve, cholesky
 from ._results import RESULTS
 
 POLISH_STEPS = 3
 
 # ----------------------------------------------------------------------------------
 # a LAPACK-free Cholesky solver for lineax
-
-
-def cholesky(A):
-    """Lower Cholesky factor of a symmetric positive semi-definite ``(n, n)`` matrix, as a
-    fixed loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is
-    added to the diagonal so that semi-definite (rank-deficient) matrices give a finite
-    factor; pivots are floored at the smallest normal number."""
-    n = A.shape[-1]
-    dtype = A.dtype
-    eps = jnp.finfo(dtype).eps
-    tiny = jnp.finfo(dtype).tiny
-    ridge = 4 * n * eps * jnp.maximum(jnp.trace(A), tiny) / n
-    A = 0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)
-    idx = jnp.arange(n)
-
-    def body(j, L):
-        row = L[j]  # entries k < j are set, the rest are 0
-        s = A[j, j] - jnp.sum(row * row)
-        d = jnp.sqrt(jnp.maximum(s, tiny))
-        col = (A[:, j] - jnp.sum(L * row[None, :], axis=1)) / d
-        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0))
-        return L.at[:, j].set(col)
-
-    return jax.lax.fori_loop(0, n, body, jnp.zeros_like(A))
-
-
-def cho_solve(L, b):
-    """Solve ``L Lᵀ x = b`` by forward and back substitution (fixed loops)."""
-    n = L.shape[-1]
-    idx = jnp.arange(n)
-
-    def fwd(i, y):
-        yi = (b[i] - jnp.sum(jnp.where(idx < i, L[i] * y, 0))) / L[i, i]
-        return y.at[i].set(yi)
-
-    y = jax.lax.fori_loop(0, n, fwd, jnp.zeros_like(b))
-
-    def bwd(k, x):
-        i = n - 1 - k
-        xi = (y[i] - jnp.sum(jnp.where(idx > i, L[:, i] * x, 0))) / L[i, i]
-        return x.at[i].set(xi)
-
-    return jax.lax.fori_loop(0, n, bwd, jnp.zeros_like(b))
 
 
 class ClosedCholesky(lx.AbstractLinearSolver):

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from .._factorization import affine_factorization
 from .._jit import public
-from .._linalg import det2, eigh_sym3, eps, inv2
+from .._linalg import cholesky, det2, eigh_sym3, eps, inv2, jacobi_svd
 from .._results import RESULTS, first_failure
 from .constraint import constraint_rows, upgrade_cost
 from .result import PSfMResult, assemble, resect_all, upgrade_result
@@ -58,11 +58,15 @@ def psfm_tk_factor(Y) -> PSfMResult:
     M, N = Yv.shape[:2]
     Qc = Yv - jnp.mean(Yv, axis=1, keepdims=True)
     Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
-    U, s, Vt = jnp.linalg.svd(Q, full_matrices=False)
+    # thin SVD by one-sided Jacobi on the side with fewer columns (no LAPACK)
+    if 2 * M <= N:
+        V_, s, U = jacobi_svd(Q.T)  # Qᵀ = V_ diag(s) Uᵀ
+    else:
+        U, s, V_ = jacobi_svd(Q)
     k = min(3, s.shape[0])
     s3 = jnp.zeros((3,), dtype).at[:k].set(s[:k])
     U3 = jnp.zeros((2 * M, 3), dtype).at[:, :k].set(U[:, :k])
-    V3 = jnp.zeros((3, N), dtype).at[:k].set(Vt[:k])
+    V3 = jnp.zeros((3, N), dtype).at[:k].set(V_[:, :k].T)
     rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
     rs = jnp.sqrt(s3)
     Ma = (U3 * rs).reshape(M, 2, 3)
@@ -75,18 +79,22 @@ def psfm_tk_factor(Y) -> PSfMResult:
     rows = jnp.concatenate([jnp.stack([sym_row(m[0], m[0]), sym_row(m[1], m[1]), sym_row(m[0], m[1])])
                             for m in [Ma[i] for i in range(M)]])
     rhs = jnp.tile(jnp.array([1.0, 1.0, 0.0], dtype), M)
-    A = rows.T @ rows
-    lamA, UA = jnp.linalg.eigh(A)
-    inv = jnp.where(lamA > 1e3 * eps(dtype) * lamA[-1], 1 / jnp.where(lamA > 0, lamA, 1), 0)
-    z = UA @ (inv * (UA.T @ (rows.T @ rhs)))
+    # least squares by the SVD of the (3M, 6) design (one-sided Jacobi: no LAPACK, the
+    # normal matrix's condition number is not squared)
+    Ur, sr, Vr = jacobi_svd(rows)
+    inv = jnp.where(sr * sr > 1e3 * eps(dtype) * sr[0] * sr[0], 1 / jnp.where(sr > 0, sr, 1), 0)
+    z = Vr @ (inv * (Ur.T @ rhs))
     Z = jnp.array([[z[0], z[1], z[2]], [z[1], z[3], z[4]], [z[2], z[4], z[5]]])
     lz, _ = eigh_sym3(Z)
     pd = lz[2] > 1e3 * eps(dtype) * jnp.abs(lz[0])
     Zs = jnp.where(pd, Z, jnp.eye(3, dtype=dtype))
-    L = jnp.linalg.cholesky(Zs)
-    S3 = jax.scipy.linalg.solve_triangular(L, Sa, lower=True)  # (3, N)
+    L = cholesky(Zs)
+    x0 = Sa[0] / L[0, 0]  # S3 = L⁻¹ Sa by forward substitution
+    x1 = (Sa[1] - L[1, 0] * x0) / L[1, 1]
+    x2 = (Sa[2] - L[2, 0] * x0 - L[2, 1] * x1) / L[2, 2]
+    S3 = jnp.stack([x0, x1, x2])  # (3, N)
     S3 = S3 - jnp.mean(S3, axis=1, keepdims=True)
-    Up, _, _ = jnp.linalg.svd(S3, full_matrices=False)
+    Up = jacobi_svd(S3.T)[2]  # left singular vectors of S3, descending
     S2 = (Up[:, :2].T @ S3).T  # (N, 2)
     ok = rank3 & pd & (fac.result == RESULTS.successful)
     S2 = jnp.where(ok, S2, fac.SA)

@@ -53,6 +53,23 @@ def grad_hess(w, B):
     return g, H, jnp.sum(r * r)
 
 
+def gram(B):
+    """``(BᵀB (4, 4), Bᵀ1 (4,))``: :func:`grad_hess` in O(1) per evaluation."""
+    return B.T @ B, B.T @ jnp.ones(B.shape[:1], B.dtype)
+
+
+def grad_hess_gram(w, G, b):
+    """``(∇C, ∇²C)`` from ``gram(B)``: with ``x = (w, w1 w3 - w2²)`` and ``J = ∂x/∂w``,
+    ``∇C = 2 Jᵀ (G x - b)``, ``∇²C = 2 (Jᵀ G J + (G x - b)₄ ∂²x₄)`` — the same as
+    :func:`grad_hess` to rounding (``G x - b`` cancels to ``~eps ||G|| ||x||``)."""
+    x = _lift_w(w)
+    gphi = jnp.stack([w[2], -2 * w[1], w[0]])
+    J = jnp.concatenate([jnp.eye(3, dtype=w.dtype), gphi[None, :]], axis=0)  # (4, 3)
+    e = G @ x - b
+    GJ = G @ J
+    return 2 * J.T @ e, 2 * (J.T @ GJ + e[3] * _HPHI.astype(w.dtype))
+
+
 
 
 def w_to_X(w):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool
 
 from .._jit import public
-from .._linalg import eps
+from .._linalg import eps, singular_values
 from .constraint import constraint_rows
 
 # ----------------------------------------------------------------------------------
@@ -50,10 +50,10 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     dtype = S.dtype
     tol = eps(dtype) ** 0.5 if tol is None else tol
     Sc = S - jnp.mean(S, axis=0)
-    sv = jnp.linalg.svd(Sc, compute_uv=False)
+    sv = singular_values(Sc)
     collinear = sv[1] <= tol * jnp.maximum(sv[0], jnp.finfo(dtype).tiny)
     a = R[:, 2, :2]  # in-plane part of the projection direction (third row of R)
-    sa = jnp.linalg.svd(a, compute_uv=False)
+    sa = singular_values(a)
     critical = sa[1] <= tol * jnp.maximum(sa[0], 1.0) if sa.shape[0] >= 2 else jnp.asarray(True)
     G = jnp.eye(2, dtype=dtype) - jnp.einsum("mi,mj->mij", a, a)
     diff = jnp.sqrt(jnp.sum((G[:, None] - G[None]) ** 2, axis=(-1, -2)))
@@ -62,7 +62,7 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     first = ~jnp.any(jnp.tril(same, -1), axis=1)
     D = jnp.sum(first)
     B = constraint_rows(R[:, :2, :2])
-    sb = jnp.linalg.svd(B, compute_uv=False)
+    sb = singular_values(B)
     rank_B = jnp.sum(sb > tol * sb[0])
     degenerate = collinear | critical | (D < 3)
     unique = (M >= 4) & (rank_B == 4) & ~degenerate

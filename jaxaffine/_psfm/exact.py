@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .._jit import public
-from .._linalg import adjugate_solve3, eps, safe_div, safe_sqrt
+from .._linalg import adjugate3, adjugate_solve3, eps, safe_div, safe_sqrt
 from .constraint import constraint_rows, is_pd, physical
 
 EXACT_SLOTS = 2
@@ -23,7 +23,7 @@ EXACT_SLOTS = 2
 def _null4(B3):
     """Unit null vector of a 3×4 matrix by the generalised cross product."""
     cols = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]
-    z = jnp.stack([(-1.0) ** k * jnp.linalg.det(B3[:, c]) for k, c in enumerate(cols)])
+    z = jnp.stack([(-1.0) ** k * adjugate3(B3[:, c])[1] for k, c in enumerate(cols)])
     n = jnp.sqrt(jnp.sum(z * z))
     return safe_div(z, n), n
 

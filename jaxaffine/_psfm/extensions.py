@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from .._jit import public
-from .._linalg import inv2, safe_div, sqrtm_psd2
+from .._linalg import adjugate3, inv2, safe_div, sqrtm_psd2
 from .orthographic import psfm_orthographic
 from .result import PSfMResult, resect_all
 
@@ -20,7 +20,8 @@ def _normalised(Y, K):
     K = jnp.asarray(K, Y.dtype)
     if K.shape != (3, 3):
         raise ValueError(f"`K` must have shape (3, 3), got {tuple(K.shape)}")
-    Kinv = jnp.linalg.inv(K)
+    adj, det = adjugate3(K)
+    Kinv = safe_div(adj, det)
     h = jnp.concatenate([Y, jnp.ones(Y.shape[:-1] + (1,), Y.dtype)], axis=-1)
     n = jnp.einsum("ij,mnj->mni", Kinv, h)
     return n[..., :2] / n[..., 2:3]

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 from .._factorization import affine_factorization
 from .._jit import public
-from .._linalg import eps
+from .._linalg import eps, singular_values
 from .._results import RESULTS
 from .approximate import approximate_upgrade
 from .baselines import mova_upgrade
@@ -21,7 +21,7 @@ from .result import PSfMResult, assemble, upgrade_result
 
 def _rank_b_at_least_3(MA, used, dtype):
     B = jax.lax.stop_gradient(jnp.where(used[:, None], constraint_rows(MA), 0))
-    s = jnp.linalg.svd(B, compute_uv=False)
+    s = singular_values(B)
     return s[2] > 1e3 * eps(dtype) ** 0.75 * s[0]
 
 
