@@ -7,6 +7,7 @@ import pytest
 from jax.test_util import check_grads
 
 from jaxaffine import _linalg as L
+from jaxaffine.linalg import top_svd
 
 TOL = 1e-12  # relative to the matrix norm, float64
 
@@ -292,3 +293,53 @@ def test_frozen_is_identity_with_identity_gradient():
     np.testing.assert_array_equal(jax.grad(lambda v: jnp.sum(L.frozen(v) ** 2))(x), 2 * x)
     b = jnp.asarray([True, False])
     np.testing.assert_array_equal(L.frozen(b), b)
+
+
+# ----------------------------------------------------------------------------------
+# fixed-loop dense factorisations: Jacobi SVD, Cholesky, truncated SVD (planar SfM)
+
+
+@pytest.mark.parametrize("shape", [(8, 4), (50, 2), (12, 6), (16, 16), (20, 3)])
+def test_jacobi_svd_matches_lapack(rng, shape):
+    A = rng.normal(size=shape)
+    A[:, -1] = A[:, 0] - 2 * A[:, 1]  # exactly rank-deficient
+    U, s, V = JSVD(jnp.asarray(A))
+    s0 = np.linalg.svd(A, compute_uv=False)
+    assert np.max(np.abs(np.asarray(s) - s0)) <= 64 * np.finfo(float).eps * s0[0]
+    np.testing.assert_allclose(np.asarray(U * s[None, :] @ V.T), A, atol=1e-13 * s0[0])
+    np.testing.assert_allclose(np.asarray(V.T @ V), np.eye(shape[1]), atol=1e-13)
+    assert np.all(np.diff(np.asarray(s)) <= 0)
+
+
+def test_jacobi_singular_values_keep_absolute_accuracy_where_the_gram_matrix_does_not(rng):
+    # σ₂/σ₁ = 1e-10: the eigenvalues of AᵀA lose it (rounding ~eps σ₁²); Jacobi keeps it
+    Q1, _ = np.linalg.qr(rng.normal(size=(30, 2)))
+    Q2, _ = np.linalg.qr(rng.normal(size=(2, 2)))
+    A = Q1 @ np.diag([1.0, 1e-10]) @ Q2.T
+    s = np.asarray(L.singular_values(jnp.asarray(A)))
+    assert abs(s[1] - 1e-10) <= 1e-14
+
+
+def test_cholesky_solve_matches_numpy(rng):
+    B = rng.normal(size=(12, 12))
+    A = B @ B.T + 0.1 * np.eye(12)
+    b = rng.normal(size=12)
+    x = jax.jit(lambda A, b: L.cho_solve(L.cholesky(A), b))(jnp.asarray(A), jnp.asarray(b))
+    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(A, b), rtol=1e-9)
+
+
+@pytest.mark.parametrize("m,n,noise", [(16, 50, 1e-2), (16, 50, 0.0), (24, 10, 1e-3), (6, 3, 0.1), (16, 50, 1.0)])
+def test_top_svd_matches_lapack_and_its_gradient_checks(rng, m, n, noise):
+    A = rng.normal(size=(m, 2)) @ rng.normal(size=(2, n)) + noise * rng.normal(size=(m, n))
+    U, s, V, ritz = TOP2(jnp.asarray(A))
+    U0, s0, _ = np.linalg.svd(A)
+    assert np.max(np.abs(np.asarray(s) - s0[:2])) <= 1e-14 * s0[0]
+    np.testing.assert_allclose(np.asarray(U @ U.T), U0[:, :2] @ U0[:, :2].T, atol=1e-12)
+    assert float(ritz) < 1e-12  # the accuracy check
+    # the rank-2 approximation U S Vᵀ (sign- and rotation-invariant), forward and reverse
+    check_grads(lambda A: (lambda o: (o[0] * o[1][None]) @ o[2].T)(top_svd(A, 2)), (jnp.asarray(A),), order=1,
+                modes=["fwd", "rev"], atol=1e-6, rtol=1e-6)
+
+
+JSVD = jax.jit(L.jacobi_svd)
+TOP2 = jax.jit(lambda A: top_svd(A, 2))

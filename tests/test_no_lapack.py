@@ -1,10 +1,14 @@
-"""No LAPACK kernel on the public resection, correction and refinement paths: the
-compiled forward pass, JVP and VJP under ``jit(vmap)`` hold no LAPACK custom call.
+"""No LAPACK kernel on the public resection, correction, refinement, affine
+factorisation and planar SfM paths: the forward pass, JVP and VJP under ``jit(vmap)``
+hold no LAPACK custom call.
 
 Batched LAPACK kernels are slow on tiny matrices, and jaxlib 0.10.x runs them on the
 CPU's shared intra-op pool, where they can deadlock the backend under sharding or the
-concurrent scheduler (docs/scaling.md). The check reads the optimised HLO that XLA
-actually runs; it fails on the first-wave implicit derivatives (``jnp.linalg.eigh``).
+concurrent scheduler (docs/scaling.md). The check reads the lowered program (StableHLO):
+LAPACK calls come from the lowering of JAX's linear-algebra primitives and XLA adds none,
+so this is at least as strict as the optimised HLO, and needs no compile. It fails on
+the first-wave implicit derivatives (``jnp.linalg.eigh``) and on the first-wave planar SfM
+(``svd``, ``qr``, ``eigh``, ``cholesky``).
 """
 
 import re
@@ -21,9 +25,9 @@ B, M = 4, 6
 
 
 def _lapack_calls(fn, *args):
-    text = jax.jit(fn).lower(*args).compile().as_text()
-    targets = set(re.findall(r'custom_call_target="([^"]+)"', text))
-    return sorted(t for t in targets if "lapack" in t.lower() or "potrf" in t or "gesdd" in t or "syevd" in t)
+    text = jax.jit(fn).lower(*args).as_text()
+    targets = set(re.findall(r"custom_call @([\w.]+)", text)) | set(re.findall(r'custom_call_target="([^"]+)"', text))
+    return sorted(t for t in targets if re.search(r"lapack|potrf|gesdd|gesvd|syevd|geqrf|getrf", t.lower()))
 
 
 def _programs(f, args):
@@ -72,10 +76,34 @@ def _refine_case(_):
     return f, (cam.R, cam.t, cam.scale, pb.X, pb.Y)
 
 
+def _psfm_case(name):
+    keys = jax.random.split(jax.random.key(4), B)
+    M3 = 3 if name == "psfm_orthographic_exact" else 4
+    sc = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=8, M=M3, sigma_n=0.5, missing=0.2))(keys)
+    K = jnp.asarray([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    best = lambda r: (r.S[0], r.R[0], r.t[0], r.cost[0])  # noqa: E731
+    f = {
+        "affine_factorization": lambda Y, V: (lambda a: (a.MA, a.SA, a.t, a.residual))(ja.affine_factorization(Y)),
+        "affine_factorization_missing": lambda Y, V: (lambda a: (a.MA, a.SA, a.t, a.residual))(ja.affine_factorization(Y, V)),
+        "psfm_orthographic": lambda Y, V: best(ja.psfm_orthographic(Y)),
+        "psfm_orthographic_missing": lambda Y, V: best(ja.psfm_orthographic(Y, V)),
+        "psfm_orthographic_exact": lambda Y, V: best(ja.psfm_orthographic(Y, method="exact")),
+        "psfm_mova": lambda Y, V: best(ja.psfm_mova(Y)),
+        "psfm_tk_factor": lambda Y, V: best(ja.psfm_tk_factor(Y)),
+        "psfm_paraperspective": lambda Y, V: best(ja.psfm_paraperspective(100 * Y + 300, K, V)),
+        "sfm_degeneracy": lambda Y, V: (ja.sfm_degeneracy(Y[0], jnp.tile(jnp.eye(3), (M3, 1, 1))).rank_B.astype(Y.dtype),),
+    }[name]
+    # visibility travels as a float (jvp/vjp take float tangents for every argument)
+    return (lambda Y, Vf: f(Y, Vf > 0.5)), (sc.Y, sc.visible.astype(sc.Y.dtype))
+
+
 CASES = {
     **{n: _resection_case for n in ("resect_weak_perspective", "resect_paraperspective", "resect_orthographic")},
     **{n: _correction_case for n in ("correct_orthographic", "correct_weak_perspective", "correct_paraperspective")},
     "refine_resection": _refine_case,
+    **{n: _psfm_case for n in ("affine_factorization", "affine_factorization_missing", "psfm_orthographic",
+                               "psfm_orthographic_missing", "psfm_orthographic_exact", "psfm_mova", "psfm_tk_factor",
+                               "psfm_paraperspective", "sfm_degeneracy")},
 }
 
 
@@ -89,4 +117,5 @@ def test_compiled_programs_hold_no_lapack_call(name):
 def test_the_check_detects_lapack():
     # the same check on a LAPACK-based function must fire (the test can fail)
     x = jnp.asarray(np.eye(3)[None].repeat(2, 0))
-    assert _lapack_calls(jax.vmap(jnp.linalg.eigh), x)
+    for f in (jnp.linalg.eigh, jnp.linalg.svd, jnp.linalg.cholesky, jnp.linalg.qr):
+        assert _lapack_calls(jax.vmap(f), x), f

@@ -1,6 +1,5 @@
 """Execute the notebooks at a small size."""
 
-import os
 import pathlib
 
 import nbformat

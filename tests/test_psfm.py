@@ -97,6 +97,33 @@ def test_affine_factorization_missing_data_is_exact_without_noise_and_ignores_hi
     np.testing.assert_allclose(np.c_[np.asarray(sc.S), np.ones(20)] @ A, fac.SA, atol=1e-8)
 
 
+MISSING_REF = np.load(pathlib.Path(__file__).parent / "data" / "psfm_missing_reference.npz")
+FACTOR = jax.jit(jax.vmap(ja.affine_factorization))
+
+
+@pytest.mark.parametrize("M", [8, 4])
+def test_missing_data_refinement_reaches_the_stored_optima(M):
+    """Algorithm 6 with the block-sparse LM, against scipy's LM started at the ground
+    truth (tests/data/make_psfm_missing_reference.py; 30 % missing, σ = 2): the same
+    minimum on every stored scene (the first-wave dense optimistix LM reached it to
+    2e-15 as well)."""
+    Y, V, ref = (jnp.asarray(MISSING_REF[f"m{M}_{k}"]) for k in ("Y", "V", "cost"))
+    fac = FACTOR(Y, V)
+    assert bool(jnp.all(fac.result == ja.RESULTS.successful))
+    rel = np.abs(np.asarray(fac.residual) - np.asarray(ref)) / np.asarray(ref)
+    assert rel.max() < 1e-10, rel.max()
+
+
+def test_missing_data_derivatives_match_finite_differences():
+    """The implicit-function JVP (and its transpose) of the missing-data factorisation,
+    on a gauge-invariant output (the predicted image points), against central
+    differences."""
+    sc = _take(_scenes(11, 1, N=12, M=4, sigma_n=1.0, missing=0.25), 0)
+    V = sc.visible
+    f = lambda Y: jnp.where(V[..., None], ja.affine_factorization(Y, V).predict(), 0)  # noqa: E731
+    check_grads(f, (jnp.where(V[..., None], sc.Y, 0),), order=1, modes=["fwd", "rev"], atol=1e-6, rtol=1e-6)
+
+
 def test_type2_visibility_pattern_is_flagged():
     sc = _take(_scenes(4, 1, N=12, M=4, sigma_n=0.5), 0)
     V = np.ones((4, 12), bool)

@@ -5,7 +5,10 @@
   at batch 10⁴ with jaxlib 0.10.x);
 * every public batched resection, correction and refinement solver and the gradient of
   a batch loss through it run under ``jax.jit`` with the problems sharded over 4 forced
-  host devices: they equal the single-device result and the outputs stay sharded.
+  host devices: they equal the single-device result and the outputs stay sharded;
+* planar SfM: 8 calls of ``jit(vmap(psfm_orthographic))`` on 2,000 scenes return, on one
+  device and with the scenes sharded over 4 forced host devices, with equal results (the
+  first-wave batched LAPACK SVD hung there without a process-wide scheduler flag).
 """
 
 import json
@@ -42,3 +45,12 @@ def test_sharded_solvers_and_gradients_equal_the_single_device_result():
         "correct_orthographic", "correct_weak_perspective", "correct_paraperspective", "refine_resection"}
     for r in rows:
         assert r["devices"] == 4 and r["outputs_sharded"] and r["max_abs_diff"] < 1e-8, r
+
+
+def test_planar_sfm_large_batches_return_on_one_and_four_devices_without_flags():
+    rows = _run("psfm_batches.py", [2000, 8], xla_flags="--xla_force_host_platform_device_count=4", timeout=400)
+    assert [r["config"] for r in rows] == ["one device", "sharded"]
+    one, four = rows
+    assert one["devices"] == 1 and four["devices"] == 4
+    assert all(r["calls"] == 8 and r["scenes"] == 2000 and r["finite"] for r in rows)
+    assert four["same_valid"] and four["max_rel_diff"] < 1e-9, four

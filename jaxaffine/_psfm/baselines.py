@@ -4,7 +4,6 @@ principal directions, then resection)."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from .._factorization import affine_factorization
