@@ -9,7 +9,7 @@ import time
 
 import jax
 
-from _timing import avoid_cpu_scheduler_deadlock, block, machine_info, time_jitted, time_pair  # noqa: F401
+from _timing import block, machine_info, time_jitted, time_pair  # noqa: F401
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 

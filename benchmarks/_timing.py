@@ -3,35 +3,11 @@ of repeats, interleaved pairs, ``block_until_ready``). Not part of the package."
 
 from __future__ import annotations
 
-import os
 import platform
 import statistics
 import time
 
 import jax
-
-CPU_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-
-
-def avoid_cpu_scheduler_deadlock() -> None:
-    """Append ``CPU_SCHEDULER_FLAG`` to ``XLA_FLAGS`` (unless the user set that flag).
-
-    With jaxlib 0.10.2 on the CPU backend, large batched programs (measured:
-    ``jit(vmap(psfm_orthographic))`` on 2,000 scenes) deadlock intermittently. The wait
-    for the outputs never returns. gdb shows jaxlib's batched LAPACK SVD kernel
-    (``SingularValueDecompositionKernel`` / ``dgesdd``, which splits the batch over the
-    intra-op pool) blocked in ``tsl::BlockUntilReady``, while every Eigen pool worker
-    idles in ``WaitForWork``. Default flags hung within 2–6 calls in each of 6 runs;
-    with this flag, 240 calls completed in 4 runs (``--xla_cpu_multi_thread_eigen=false``
-    and ``--xla_cpu_use_xnnpack=false`` still hung). XLA reads the variable when the
-    backend starts (the first computation; importing jaxaffine does not start it), so
-    call this before then. Only ``benchmarks/psfm.py`` calls it (planar SfM still uses
-    batched LAPACK kernels, docs/scaling.md); the library never changes process-wide
-    settings.
-    """
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_enable_concurrency_optimized_scheduler" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_SCHEDULER_FLAG}".strip()
 
 
 def block(tree):

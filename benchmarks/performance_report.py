@@ -4,7 +4,7 @@
 
 Reads results/gradients.json (benchmarks/gradients.py), results/throughput.json
 (benchmarks/throughput.py) and, when present, results/scaling.json
-(benchmarks/scaling.py); writes ../docs/performance.md. Nothing is measured here: rerun
+(benchmarks/scaling.py), results/eager.json and results/psfm_speed.json; writes ../docs/performance.md. Nothing is measured here: rerun
 the benchmarks first, then this script, so that the page always shows one run of each.
 """
 
@@ -165,9 +165,9 @@ python benchmarks/eager.py          # eager-call latency, first and later calls
 python benchmarks/performance_report.py
 ```
 
-No process-wide flag is set by any of them. None of the resection, correction or refinement
-programs contains a LAPACK custom call (`tests/test_no_lapack.py` checks the compiled
-forward, JVP and VJP).
+No process-wide flag is set by any of them. None of the resection, correction,
+refinement, factorisation or planar-SfM programs contains a LAPACK custom call
+(`tests/test_no_lapack.py` checks the forward, JVP and VJP).
 
 ## Derivatives
 
@@ -202,11 +202,41 @@ traces and compiles, later calls with the same shapes and dtypes only dispatch.
 
 ## Batch scaling
 
-Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it covers and
-the planar-SfM paths that still call LAPACK).
+Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it covers).
 
 {scaling}
+
+## Planar SfM
+
+Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
+
+{psfm}
 """
+
+
+def psfm_table(d) -> str:
+    if d is None:
+        return "_Not measured yet._"
+    out = [f"Measured {_machine(d)}; M = {d['M']} views, N = {d['N']} points, noise σ = {d['sigma']}; "
+           "median of later calls; the first call includes tracing and compilation.", ""]
+    out.append("| program | batch | scenes/s | first call (s) |")
+    out.append("|---|---:|---:|---:|")
+    for r in d["rows"]:
+        out.append(f"| {r['name']} | {r['batch']:,} | {r['scenes_per_s']:,.1f} | {r['first_call_s']:.1f} |")
+    out += ["", "| eager call | first (s) | later (ms) |", "|---|---:|---:|"]
+    for e in d["eager"]:
+        out.append(f"| `{e['name']}` | {e['first_call_s']:.1f} | {e['later_call_ms']:.2f} |")
+    t, m, ok, fw = d["targets"], d["measured"], d["met"], d["first_wave"]
+    out += ["", "| target | measured | target | met | first wave |", "|---|---:|---:|:-:|---:|",
+            f"| complete data, scenes/s (batch 1,000) | {m['complete_scenes_per_s']:,.0f} | "
+            f"≥ {t['complete_scenes_per_s']:,.0f} | {'yes' if ok['complete_scenes_per_s'] else '**no**'} | "
+            f"{fw['complete_scenes_per_s']:,.0f} (batch {fw['complete_batch']}) |",
+            f"| 30 % missing, scenes/s (batch 200) | {m['missing_scenes_per_s']:,.0f} | "
+            f"≥ {t['missing_scenes_per_s']:,.0f} | {'yes' if ok['missing_scenes_per_s'] else '**no**'} | "
+            f"{fw['missing_scenes_per_s']} (batch {fw['missing_batch']}) |",
+            f"| eager later call, ms | {m['eager_ms']:.1f} | ≤ {t['eager_ms']:.0f} | "
+            f"{'yes' if ok['eager_ms'] else '**no**'} | {1e3 * fw['eager_later_call_s']:,.0f} |"]
+    return "\n".join(out)
 
 
 def main():
@@ -218,6 +248,7 @@ def main():
         limits=limits(thr) if thr else "",
         eager=eager_table(_load("eager.json")),
         scaling=scaling_tables(scal),
+        psfm=psfm_table(_load("psfm_speed.json")),
     )
     DOCS.parent.mkdir(exist_ok=True)
     DOCS.write_text(text)

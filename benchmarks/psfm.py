@@ -34,11 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _timing import avoid_cpu_scheduler_deadlock
-
-avoid_cpu_scheduler_deadlock()  # planar SfM still calls batched LAPACK kernels (docs/scaling.md)
-
-from _common import RESULTS, enable_x64, pyplot, save_json, time_jitted  # noqa: E402
+from _common import RESULTS, enable_x64, pyplot, save_json, time_jitted
 
 enable_x64()
 

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from ._linalg import cho_solve, cholesky, inv2
 
 _MU0 = 1e-3
-POLISH_STEPS = 1
+POLISH_STEPS = 2
 
 
 def _h(S):
@@ -137,9 +137,13 @@ def _solve_gn(F, S, w, gF, gS, mu, floor, fixed):
     Cd = C + mu * jax.vmap(jnp.diag)(dC + floor)
     Pinv = _points_inverse(P + mu * jax.vmap(jnp.diag)(dP + floor), w)
     AP = jnp.einsum("mab,nbc->mnac", A, Pinv)  # A_i P_j⁻¹
-    T = jnp.einsum("mnac,kbc->mknab", AP, A)  # A_i P_j⁻¹ A_kᵀ
     wh = w2[:, :, None] * h[None]  # (M, N, 3)
-    off = jnp.einsum("mnp,knq,mknab->mapkbq", wh, wh, T)
+    # Z[i,p,c,d,k,q] = Σ_j wh_ijp (P_j⁻¹)_cd wh_kjq as one (12M × N) @ (N × 3M) product,
+    # then off = A_i Z A_kᵀ over (c, d)
+    X = (wh[:, :, :, None, None] * Pinv[None, :, None, :, :]).transpose(0, 2, 3, 4, 1).reshape(12 * M, -1)
+    Z = (X @ wh.transpose(1, 0, 2).reshape(-1, 3 * M)).reshape(M, 3, 2, 2, M, 3)
+    off = jnp.einsum("mac,mpcdkq->mapdkq", A, Z)
+    off = jnp.einsum("mapdkq,kbd->mapkbq", off, A)
     eye2 = jnp.eye(2, dtype=dtype)
     U = jnp.einsum("mk,ab,mpq->mapkbq", jnp.eye(M, dtype=dtype), eye2, Cd)
     Sc = (U - off).reshape(6 * M, 6 * M)
@@ -165,6 +169,8 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
     tiny = jnp.finfo(dtype).tiny
     fixed = fixed_cameras(F, w)
 
+    FLAT_TOLERANCE = jnp.finfo(dtype).eps ** 0.625
+
     def cost(F, S):
         r = residuals(F, S, Y, w)
         return jnp.sum(r * r)
@@ -187,9 +193,11 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         step = jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS))
         size = jnp.sqrt(jnp.sum(F * F) + jnp.sum(S * S))
         small = step <= rtol * (size + rtol)
-        # nothing left to gain: the accepted decrease, or the model's predicted one, is at
-        # the cost's rounding level
-        flat = (accept & (c - cn <= 16 * jnp.finfo(dtype).eps * c)) | ((pred <= 16 * jnp.finfo(dtype).eps * c) & (mu < 1))
+        # little left to gain: the accepted decrease, or the model's predicted one, is below
+        # eps^(5/8) of the cost (1.6e-10 in float64); the Newton polish below takes the
+        # parameters from there (~eps^(5/16) relative) to rounding in two steps
+        ftol = FLAT_TOLERANCE * c
+        flat = (accept & (c - cn <= ftol)) | ((pred <= ftol) & (mu < 1))
         stuck = ~(mu < 1e20)  # no decrease in any damped direction: a minimum to rounding
         F = jnp.where(accept, Fn, F)
         S = jnp.where(accept, Sn, S)

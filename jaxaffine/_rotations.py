@@ -155,7 +155,7 @@ def complete_rotation(Rbar):
 
 
 # numpy, not jnp: a module-level jax array would start the backend on import, before a
-# user (or ``avoid_cpu_scheduler_deadlock``) can set XLA_FLAGS or the platform
+# user can set XLA_FLAGS (e.g. a forced host device count) or the platform
 FLIP = np.array([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 

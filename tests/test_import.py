@@ -1,5 +1,5 @@
-"""Importing the package must not start a JAX backend: users (and
-``avoid_cpu_scheduler_deadlock``) set ``XLA_FLAGS`` or the platform after ``import``."""
+"""Importing the package must not start a JAX backend: users set ``XLA_FLAGS`` (e.g. a
+forced host device count) or the platform after ``import``."""
 
 import subprocess
 import sys

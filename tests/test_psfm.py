@@ -317,6 +317,26 @@ def test_bundle_adjustment_from_the_approximate_solution_reaches_the_reference()
     np.testing.assert_allclose(out.cost, REF[f"ba{M}_cost"][:8], rtol=1e-6)
 
 
+def test_refine_polishes_every_slot_to_the_bundle_adjustment_optimum():
+    """``refine=True``: on 12 stored M = 4 scenes the best slot reaches the cost of BA from
+    the ground truth (to 1e-6 relative; over all 100 + 100 stored scenes: 99 % at M = 8,
+    97 of the 99 well-conditioned at M = 4, docs/psfm.md), no slot gets worse, and the
+    slots stay sorted."""
+    M = 4
+    Y = jnp.asarray(REF[f"ba{M}_Y"][:12])
+    ba = REF[f"ba{M}_cost"][:12]
+    plain = APPROX(Y)
+    ref = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True)))(Y)
+    assert ref.method == "approximate_refined"
+    cost, c0 = np.asarray(ref.cost), np.asarray(plain.cost)
+    assert np.all(cost[:, 0] <= ba * (1 + 1e-6)), (cost[:, 0] - ba) / ba
+    np.testing.assert_array_equal(np.asarray(ref.valid).sum(1), np.asarray(plain.valid).sum(1))
+    # per scene, the k-th best refined cost is no higher than the k-th best algebraic one
+    assert np.all(np.sort(cost, axis=1) <= np.sort(c0, axis=1) * (1 + 1e-12))
+    assert np.all(np.diff(np.where(np.isfinite(cost), cost, 1e300), axis=1) >= 0)
+    assert _no_nan(ref)
+
+
 # ----------------------------------------------------------------------------------
 # degeneracies
 

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from .._jit import public
 from .._linalg import adjugate3, inv2, safe_div, sqrtm_psd2
 from .orthographic import psfm_orthographic
+from .refine import refine_slots
 from .result import PSfMResult, resect_all
 
 # ----------------------------------------------------------------------------------
@@ -29,7 +30,7 @@ def _normalised(Y, K):
 
 @public
 def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
-                          max_steps: int = 100) -> PSfMResult:
+                          max_steps: int = 100, refine: bool = False) -> PSfMResult:
     """Weak-perspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 7
     case 1 via Theorem 8).
 
@@ -41,18 +42,21 @@ def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fa
     normalised points; every view is then resected with the weak-perspective solver, so
     ``scale[k, i]`` is view i's magnification relative to the common one. Structure in
     normalised-image units (the absolute scale is unrecoverable); cameras map the plane
-    to normalised coordinates. ``Y`` (M, N, 2) in pixels.
+    to normalised coordinates. ``Y`` (M, N, 2) in pixels. ``refine=True`` polishes every
+    valid slot by weak-perspective bundle adjustment in normalised coordinates (see
+    :func:`psfm_orthographic`).
     """
     Yn = _normalised(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     if visible is not None:
         Yn = jnp.where(jnp.asarray(visible)[..., None], Yn, 0)
     res = psfm_orthographic(Yn, visible, method=method, fallback=fallback, max_steps=max_steps)
-    return _reresect(res, Yn, "weak_perspective", None, "weak_perspective_" + method)
+    res = _reresect(res, Yn, "weak_perspective", None, "weak_perspective_" + method)
+    return refine_slots(res, Yn, "weak_perspective", max_steps=max_steps) if refine else res
 
 
 @public
 def psfm_paraperspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
-                         max_steps: int = 100) -> PSfMResult:
+                         max_steps: int = 100, refine: bool = False) -> PSfMResult:
     """Paraperspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 8,
     Table IV).
 
@@ -62,7 +66,8 @@ def psfm_paraperspective(Y, K, visible=None, *, method: str = "approximate", fal
     centroid, :func:`paraperspective_direction` ``d_i = -v_i``); the points are mapped
     by ``Â_i⁻¹`` (symmetric square root; any other root only re-rotates the image),
     PSfM-O runs on them, and every view is resected with the paraperspective solver and
-    ``d_i``. Units and outputs as :func:`psfm_weak_perspective`.
+    ``d_i``. Units and outputs as :func:`psfm_weak_perspective`; ``refine=True``
+    polishes every valid slot by paraperspective bundle adjustment (``d_i`` fixed).
     """
     Yn = _normalised(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     M, N = Yn.shape[:2]
@@ -76,7 +81,8 @@ def psfm_paraperspective(Y, K, visible=None, *, method: str = "approximate", fal
     Ainv = jax.vmap(inv2)(A)
     Yt = jnp.einsum("mab,mnb->mna", Ainv, Yn)
     res = psfm_orthographic(Yt, visible, method=method, fallback=fallback, max_steps=max_steps)
-    return _reresect(res, Yn, "paraperspective", d, "paraperspective_" + method)
+    res = _reresect(res, Yn, "paraperspective", d, "paraperspective_" + method)
+    return refine_slots(res, Yn, "paraperspective", d=d, max_steps=max_steps) if refine else res
 
 
 def _reresect(res, Yn, model, d, method):

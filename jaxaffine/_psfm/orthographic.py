@@ -16,6 +16,7 @@ from .approximate import approximate_upgrade
 from .baselines import mova_upgrade
 from .constraint import constraint_rows, upgrade_cost
 from .exact import exact_upgrade
+from .refine import refine_slots
 from .result import PSfMResult, assemble, upgrade_result
 
 
@@ -38,7 +39,7 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
 
 @public
 def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback: bool = False,
-                      max_steps: int = 100) -> PSfMResult:
+                      max_steps: int = 100, refine: bool = False) -> PSfMResult:
     """Planar structure-from-motion with orthographic cameras — paper 002 PSfM-O.
 
     Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
@@ -55,7 +56,13 @@ def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback:
             affine residual — Theorem 6 — so it is a global optimum of eq. 6).
         fallback: fill slot 0 with MOVA's structure when no admissible upgrade exists (the
             paper's evaluation protocol); ``fallback`` in the result records it.
-        max_steps: LM steps of the missing-data affine refinement.
+        max_steps: LM steps of the missing-data affine refinement (and of the bundle
+            adjustment with ``refine=True``).
+        refine: polish every valid slot by orthographic bundle adjustment (OBA, paper 002
+            §IV) from its structure and poses, resect every view again and re-sort the
+            slots (a slot keeps its algebraic solution where BA does not lower eq. 6).
+            Not the paper's method, which is the default; the method name gets
+            ``"_refined"``.
 
     Returns: a :class:`PSfMResult`; slots sorted by reprojection error, so slot 0 is the
     paper's "Approximate PSfM-O (LRE)" choice (see :func:`select_lowest_reprojection`).
@@ -84,7 +91,8 @@ def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback:
     valid = valid & full_rank & (fac.result == RESULTS.successful)
     result = upgrade_result(fac, full_rank, jnp.any(valid))
     W, valid, Cw, fill = _with_fallback(W, valid, Cw, fac, fallback)
-    return assemble(W, valid, Cw, fac, Y, method, result, fill)
+    res = assemble(W, valid, Cw, fac, Y, method, result, fill)
+    return refine_slots(res, Y, "orthographic", max_steps=max_steps) if refine else res
 
 
 @public

@@ -1,0 +1,56 @@
+"""Refined planar SfM solutions (``refine=True``): every valid slot polished by bundle
+adjustment — paper 002's OBA (orthographic) or its weak-/paraperspective counterparts —
+then every view resected again and the slots re-sorted. Not the paper's method (the paper
+evaluates its algebraic solutions as they are and BA separately): an option for users who
+want the maximum-likelihood solution nearest to each algebraic one.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
+from .._refine import bundle_adjust
+from .._results import RESULTS
+from .result import PSfMResult, resect_all
+
+
+def _cameras(model, R, t, k, d):
+    if model == "orthographic":
+        return OrthographicCamera(R, t, k)
+    if model == "weak_perspective":
+        return WeakPerspectiveCamera(R, t, k)
+    return ParaperspectiveCamera(R, t, k, d)
+
+
+def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_steps: int = 100) -> PSfMResult:
+    """Bundle-adjust every valid slot of ``res`` from its structure and the first pose of
+    every view (the two poses of a view project the plane identically), re-resect every
+    view on the refined structure (both poses again), keep a refined slot only where its
+    reprojection error (eq. 6) is not higher than before, and sort the slots again.
+    ``Y`` (M, N, 2) in the coordinates the cameras of ``res`` map to; ``d`` (M, 2) for
+    paraperspective."""
+    fac = res.affine
+    V = fac.visible & fac.view_used[:, None]
+    dtype = res.S.dtype
+    M = V.shape[0]
+    dd = jnp.zeros((M, 2), dtype) if d is None else d
+
+    def one(S, R, t, k):
+        ba = bundle_adjust(S, _cameras(model, R[:, 0], t, k, dd), Y, V, max_steps=max_steps)
+        ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
+        return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
+
+    S_ba = jax.vmap(one)(res.S, res.R, res.t, res.scale)
+    S_ba = jnp.where(fac.point_used[None, :, None], S_ba, 0)
+    R, t, k, costs, _ = resect_all(S_ba, Y, V, model, d=d)
+    total = jnp.where(res.valid, jnp.sum(jnp.where(fac.view_used[None], costs, 0), axis=1), jnp.inf)
+    better = res.valid & (total <= res.cost)
+    pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)  # noqa: E731
+    S, R, t, k = pick(S_ba, res.S), pick(R, res.R), pick(t, res.t), pick(k, res.scale)
+    cost = jnp.where(better, total, res.cost)
+    order = jnp.argsort(jnp.where(res.valid, cost, jnp.inf), stable=True)
+    take = lambda a: a[order]  # noqa: E731
+    return PSfMResult(take(S), take(R), take(t), take(k), take(cost), take(res.w), take(res.upgrade_cost),
+                      take(res.valid), res.fallback, fac, res.result, res.method + "_refined")
