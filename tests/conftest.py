@@ -2,22 +2,23 @@
 float32 tests set their dtypes explicitly; strict dtype promotion; the package's jaxtyping
 annotations checked at run time (``--jaxtyping-packages`` in pyproject.toml).
 
-A persistent compilation cache under ``.jax_cache/`` (git-ignored) makes a second run of
-the suite, and the subprocesses it starts (demo, notebooks, sharding), reuse compiled
-programs; it changes no result and no XLA setting. Delete the folder (or set
-``JAX_COMPILATION_CACHE_DIR=`` to an empty value) for a cold run.
+A persistent compilation cache is opt-in, for repeated local runs: set
+``JAXAFFINE_TEST_CACHE=1`` and compiled programs are kept under ``.jax_cache/``
+(git-ignored; also used by the subprocesses the suite starts). It is off by default: on a
+fresh clone it cannot pay for itself, and with jaxlib 0.10.2 a worker aborted once inside
+the cache's executable write (``compilation_cache.put_executable_and_time``) during a
+clean-clone run.
 """
 
 import os
 import pathlib
 
-_CACHE = pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))  # inherited by subprocesses
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+import jax
 
-import jax  # noqa: E402
-
-if os.environ["JAX_COMPILATION_CACHE_DIR"]:
+if os.environ.get("JAXAFFINE_TEST_CACHE") == "1":
+    _CACHE = pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))  # inherited by subprocesses
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
     jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs",
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
