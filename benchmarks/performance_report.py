@@ -211,6 +211,13 @@ Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it co
 Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
 
 {psfm}
+
+## Planar SfM: the Table III experiments
+
+Produced by `benchmarks/psfm.py` (paper 002 §IV-C; see [psfm.md](psfm.md) for the protocol
+and the gaps to the paper).
+
+{table3}
 """
 
 
@@ -239,6 +246,34 @@ def psfm_table(d) -> str:
     return "\n".join(out)
 
 
+def table3(d) -> str:
+    if d is None:
+        return "_Not run yet (`python benchmarks/psfm.py --trials T`)._"
+    names = [("exact", "Exact"), ("approximate", "Approx."), ("approximate_lre", "LRE"), ("tk_factor", "TK"),
+             ("mova", "MOVA"), ("best_oba", "Best+OBA")]
+    state = "complete" if d.get("complete") else "**incomplete** (the run was interrupted)"
+    out = [f"{d['trials_per_value']} accepted scenes per value (the paper: 1,000), noise σ = {d['sigma_n']} px; "
+           f"run {state}" + (f", {d['total_s'] / 60:.0f} min in all" if "total_s" in d else "") + ".",
+           "Success rate (%) / mean E_S per method; a method without a solution counts MOVA's errors "
+           "(§IV-B). The paper's success rates: " + "; ".join(f"{k}: {v}" for k, v in d["paper_success"].items()) + ".",
+           "", "| exp | M | varied | value | kept | " + " | ".join(n for _, n in names) + " |",
+           "|---|---:|---|---:|---:|" + "---:|" * len(names)]
+    for exp, data in sorted(d["experiments"].items(), key=lambda kv: int(kv[0])):
+        spec = data["spec"]
+        for v in data["values"]:
+            cells = []
+            for key, _ in names:
+                r = v.get(key)
+                cells.append("—" if r is None else f"{r['success_rate']:.0f} / {r['E_S_mean']:.2f}")
+            out.append(f"| {exp} | {spec['M']} | {spec['vary']} | {v['param']} | {v['kept']} | " + " | ".join(cells) + " |")
+    if d.get("throughput"):
+        out += ["", "| throughput | M | N | batch | scenes/s | compile (s) |", "|---|---:|---:|---:|---:|---:|"]
+        for r in d["throughput"]:
+            out.append(f"| {r['method']} | {r['M']} | {r['N']} | {r['batch']:,} | {r['scenes_per_s']:,.0f} | "
+                       f"{r['compile_s']:.1f} |")
+    return "\n".join(out)
+
+
 def main():
     grads, thr, scal = _load("gradients.json"), _load("throughput.json"), _load("scaling.json")
     text = TEMPLATE.format(
@@ -249,6 +284,7 @@ def main():
         eager=eager_table(_load("eager.json")),
         scaling=scaling_tables(scal),
         psfm=psfm_table(_load("psfm_speed.json")),
+        table3=table3(_load("psfm.json")),
     )
     DOCS.parent.mkdir(exist_ok=True)
     DOCS.write_text(text)

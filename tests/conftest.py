@@ -37,3 +37,31 @@ import pytest  # noqa: E402
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)
+
+
+# Every compiled CPU program keeps its machine code in its own memory mappings (one
+# orthographic resection inside a program adds ~500), and a Linux process may hold at
+# most vm.max_map_count of them (65,530 by default). A test worker that compiles a few
+# hundred programs reaches it; LLVM then fails to "materialize symbols" and Python raises
+# MemoryError in whatever test runs next. Dropping JAX's compilation caches when a worker
+# nears the limit frees the mappings; below it, tests keep sharing compiled programs.
+_MAPS = "/proc/self/maps"
+_MAX_MAPS = "/proc/sys/vm/max_map_count"
+
+
+def _map_count():
+    with open(_MAPS) as f:
+        return sum(1 for _ in f)
+
+
+@pytest.fixture(autouse=True)
+def _bounded_memory_mappings():
+    yield
+    if os.path.exists(_MAPS) and os.path.exists(_MAX_MAPS):
+        with open(_MAX_MAPS) as f:
+            limit = int(f.read())
+        if _map_count() > limit // 2:
+            import gc
+
+            jax.clear_caches()
+            gc.collect()
