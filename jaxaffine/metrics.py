@@ -92,7 +92,7 @@ def structure_error(S_est, S_true, valid=None):
 
     def one(S):
         sim = absor_2d(S, S_true)
-        return jnp.mean(jnp.linalg.norm(sim.apply(S) - S_true, axis=-1))
+        return jnp.mean(jnp.sqrt(jnp.sum((sim.apply(S) - S_true) ** 2, axis=-1)))
 
     errs = jnp.stack([one(S_est[k]) for k in range(S_est.shape[0])])
     masked = jnp.where(valid, errs, jnp.inf)
@@ -125,7 +125,7 @@ def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=Non
     Rb = jnp.take_along_axis(Rg, best[:, None, None, None], axis=1)[:, 0]
     t3 = jnp.concatenate([alignment.t, jnp.zeros((1,), alignment.t.dtype)])
     t_g = t_est - (k / alignment.scale)[:, None] * jnp.einsum("mij,j->mi", Rb[:, :2, :], t3)
-    e_t = jnp.linalg.norm(t_g - t_true, axis=-1)
+    e_t = jnp.sqrt(jnp.sum((t_g - t_true) ** 2, axis=-1))
     return jnp.mean(e_rot), jnp.mean(e_t), e_rot
 
 

@@ -312,7 +312,7 @@ def affine_camera_problem(
     P_clean = ParaperspectiveCamera(R, jnp.zeros(2, dtype), scale, d).matrix
     N = jax.random.normal(kn, (2, 3), dtype)
     noise = jnp.asarray(noise, dtype)
-    P = P_clean + noise * jnp.linalg.norm(P_clean) * N / jnp.linalg.norm(N)
+    P = P_clean + noise * jnp.sqrt(jnp.sum(P_clean**2)) * N / jnp.sqrt(jnp.sum(N**2))
     return CorrectionProblem(P, P_clean, R, scale, d, noise)
 
 
