@@ -19,11 +19,7 @@ eager 34 s first / 5.9 s later calls.
 
 from __future__ import annotations
 
-import statistics
-import time
-
 import jax
-import jax.numpy as jnp
 
 from _common import enable_x64, save_json, time_jitted
 
@@ -52,15 +48,7 @@ def row(name, fn, args, batch, repeats=5):
 
 
 def eager(name, fn, *args, repeats=10):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        ts.append(time.perf_counter() - t0)
-    med = statistics.median(ts)
+    first, med, _ = time_jitted(fn, *args, repeats=repeats)
     print(f"{name:44s} eager: first {first:6.2f} s  later {1e3 * med:8.2f} ms", flush=True)
     return {"name": name, "first_call_s": round(first, 3), "later_call_ms": 1e3 * med}
 

@@ -87,14 +87,17 @@ def _linalg_rows(key, n, dtype):
     B = jax.random.normal(k3, (n, 3, 3), dtype)
     S3 = B + jnp.swapaxes(B, -1, -2)
     cases = [
-        ("svd2 (2x2 SVD)", _linalg.svd2, A2, lambda o, x: o[1] - jnp.linalg.svd(x, compute_uv=False)),
+        ("svd2 (2x2 SVD)", _linalg.svd2, A2, lambda o, x: o[1] - np.linalg.svd(x, compute_uv=False)),
         ("polar2 (2x2 polar)", _linalg.polar2, A2, lambda o, x: o - _lapack_polar(x)),
-        ("svd2x3 (thin 2x3 SVD)", _linalg.svd2x3, P, lambda o, x: o[1] - jnp.linalg.svd(x, compute_uv=False)),
-        ("eigh_sym3 (3x3 symmetric)", _linalg.eigh_sym3, S3, lambda o, x: o[0] - jnp.linalg.eigvalsh(x)[..., ::-1]),
+        ("svd2x3 (thin 2x3 SVD)", _linalg.svd2x3, P, lambda o, x: o[1] - np.linalg.svd(x, compute_uv=False)),
+        ("eigh_sym3 (3x3 symmetric)", _linalg.eigh_sym3, S3, lambda o, x: o[0] - np.linalg.eigvalsh(x)[..., ::-1]),
     ]
     for name, fn, x, check in cases:
         first, med, out = time_jitted(jax.jit(fn), x, repeats=5)
-        err = float(jnp.max(jnp.abs(check(out, x))))
+        # the reference is numpy's LAPACK on the host (batched XLA LAPACK kernels can hang
+        # the CPU backend at this batch size, docs/scaling.md)
+        out_np = jax.tree.map(np.asarray, out)
+        err = float(np.max(np.abs(check(out_np, np.asarray(x)))))
         rows.append(Row("closed-form linalg", name, n, "max |value - LAPACK|", err, first - med, med))
     return rows
 
@@ -189,7 +192,7 @@ def _psfm_rows(key, n, dtype):
 
 
 def _lapack_polar(x):
-    U, _, Vh = jnp.linalg.svd(x)
+    U, _, Vh = np.linalg.svd(x)
     return U @ Vh
 
 
