@@ -8,7 +8,7 @@ vectorise over any leading batch dimensions.
 
 Conventions: matrices are the last two axes (``(..., n, n)``); leading axes are batch
 axes. Singular values and eigenvalues are returned in **descending** order (λ₁ ≥ λ₂,
-as in the papers; note that ``jnp.linalg.eigh`` is ascending). Thresholds derive from
+as in the papers; note that numpy's and JAX's ``eigh`` are ascending). Thresholds derive from
 ``jnp.finfo(dtype)``. Gradients are finite everywhere the value is finite; where the
 quantity is smooth at repeated singular / eigen values (polar factor, matrix square
 root, eigenvalues, the projector onto an eigen-subspace) the gradient is the correct
@@ -301,7 +301,7 @@ def eigh_sym2(M):
 def svd2(A):
     """Singular value decomposition of ``(..., 2, 2)``: ``A = U diag(s) Vh``.
 
-    Returns ``(U, s, Vh)`` as ``jnp.linalg.svd`` does, ``s`` descending and ``>= 0``,
+    Returns ``(U, s, Vh)`` as numpy's ``svd`` does, ``s`` descending and ``>= 0``,
     ``U``, ``Vh`` in O(2). Closed form: with ``E, F, G, H = (a+d)/2, (a-d)/2, (c+b)/2,
     (c-b)/2`` and the angles ``α₁ = atan2(G, F)``, ``α₂ = atan2(H, E)``,
     ``A = Rot(φ) diag(hypot(E, H) + hypot(F, G), hypot(E, H) - hypot(F, G)) Rot(θ)`` with

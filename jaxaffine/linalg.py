@@ -3,7 +3,7 @@
 Every routine is elementwise ``jnp`` that broadcasts over leading axes (batch with
 ``vmap`` or just pass ``(..., n, n)`` arrays), is differentiable with finite derivatives
 at repeated or zero singular values / eigenvalues, and follows the input's dtype.
-Singular values and eigenvalues are in **descending** order (``jnp.linalg.eigh`` is
+Singular values and eigenvalues are in **descending** order (numpy's and JAX's ``eigh`` are
 ascending). Accuracy and the reasons for each closed form: ``docs/design.md``.
 
 * :func:`svd2` — ``A = U diag(s) Vᵀ`` of a (…, 2, 2) matrix.
