@@ -41,6 +41,9 @@ from ._resection_core import ResectionResult as ResectionResult
 from ._resection import resect_paraperspective as resect_paraperspective
 from ._resection import resect_weak_perspective as resect_weak_perspective
 from ._resection_or import resect_orthographic as resect_orthographic
+from ._covariance import PoseCovariance as PoseCovariance
+from ._covariance import pose_covariance as pose_covariance
+from ._pose_loss import ambiguity_loss as ambiguity_loss
 from ._factorization import AffineFactorization as AffineFactorization
 from ._factorization import affine_factorization as affine_factorization
 from ._psfm import PSfMResult as PSfMResult
