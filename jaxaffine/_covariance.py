@@ -68,11 +68,6 @@ class PoseCovariance(eqx.Module):
     result: RESULTS
 
 
-def _vee_skew(A):
-    """``vee(½(A - Aᵀ))`` of (..., 3, 3)."""
-    return 0.5 * jnp.stack([A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]], -1)
-
-
 @public(arrays=("sigma", "scale"))
 def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None) -> PoseCovariance:
     """First-order covariance of the resection pose under isotropic image noise.
@@ -126,36 +121,49 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
         Rl, gamma, fr = solve(mo.C, K, dpair, s, floor, mo.finite)
         Rn = [[list(row) for row in Ri] for Ri in Rl]
         t = [_translation_l(_projection_l(Rn[i], gamma[i], dl), mo.x_mean, list(ym)) for i in range(2)]
-        R = jnp.stack([jnp.stack([jnp.stack(row, -1) for row in Ri], -2) for Ri in Rn])
-        return (R, jnp.stack(gamma), jnp.stack([jnp.stack(ti) for ti in t])), (Rl, gamma, fr)
+        return (Rn, list(gamma), t), (Rl, gamma, fr)
 
+    # Everything below is on scalars (nested lists of batch arrays), as in the solvers:
+    # XLA fuses it into elementwise loops (stacked 3×3 blocks contracted over a middle
+    # axis cost ~8x more on CPU here).
     primals = (tuple(mo.K), tuple(mo.y_mean))
-    basis = jnp.eye(n_dir, dtype=X.dtype)
-    tangents = (tuple(basis[:, i] for i in range(2 * k)), tuple(basis[:, 2 * k + i] for i in range(2)))
-    # the primal is unbatched under the vmap over tangent directions: computed once
-    (out, aux), (dout, _) = jax.vmap(
-        lambda tK, ty: jax.jvp(pose, primals, (tK, ty)), in_axes=(0, 0), out_axes=((None, None), 0)
-    )(*tangents)
-    R, gamma, t = out
-    dR, dgamma, dt = dout  # (n_dir, 2, ...)
-    # right perturbation: dω = vee(Rᵀ dR)
-    domega = _vee_skew(jnp.einsum("iab,niac->nibc", R, dR))  # (n_dir, 2, 3)
-    cols = [domega, dt] + ([] if model == "orthographic" else [dgamma[..., None]])
-    J = jnp.concatenate(cols, axis=-1)  # (n_dir, 2, kp)
+    (R, _, _), pose_lin, aux = jax.linearize(pose, *primals, has_aux=True)
+    # one linear map applied to the 2k unit tangents of K, unrolled (a vmap over the
+    # directions is ~20x slower on CPU here: it batches every residual of the tangent map)
+    zero = jnp.zeros_like(mo.W)
+    one = jnp.ones_like(mo.W)
+    J = []  # J[n][slot]: the k_p derivatives of θ along direction n
+    for j in range(2 * k):
+        u = tuple(one if i == j else zero for i in range(n_dir))
+        dR, dg, dt = pose_lin(u[: 2 * k], u[2 * k:])
+        row = []
+        for i in range(2):
+            # right perturbation: dω = vee(Rᵀ dR), A = Rᵀ dR skew to first order
+            A = [[sum(R[i][a][b] * dR[i][a][c] for a in range(3)) for c in range(3)] for b in range(3)]
+            om = [0.5 * (A[2][1] - A[1][2]), 0.5 * (A[0][2] - A[2][0]), 0.5 * (A[1][0] - A[0][1])]
+            row.append(om + list(dt[i]) + ([] if model == "orthographic" else [dg[i]]))
+        J.append(row)
+    kp = len(J[0][0])
     C = _upper_to_lists(mo.C, k)
-    Cm = jnp.stack([jnp.stack(row) for row in C])
-    W = mo.W
-    inv_W = 1 / jnp.where(W > 0, W, 1)
-    # Λ = blockdiag(I₂ ⊗ C, I₂ / W) over the directions (vec K row-major, then ȳ)
-    JK = J[: 2 * k].reshape(2, k, 2, -1)  # (a, i, slot, p)
-    Jy = J[2 * k:]  # (a, slot, p)
-    cov_K = jnp.einsum("aisp,ij,ajsq->spq", JK, Cm, JK)
-    cov_y = jnp.einsum("asp,asq->spq", Jy, Jy) * inv_W
-    full = sigma * sigma * (cov_K + cov_y)
+    inv_W = 1 / jnp.where(mo.W > 0, mo.W, 1)
+    # Λ = blockdiag(I₂ ⊗ C, I₂ / W) over the directions (vec K row-major, then ȳ);
+    # the ȳ part adds I₂ / W to Cov(t)
+    cov = []
+    for i in range(2):
+        CJ = [[sum(C[r][c] * J[a * k + r][i][q] for r in range(k)) for q in range(kp)] for a in range(2) for c in range(k)]
+        Si = [[None] * kp for _ in range(kp)]
+        for p in range(kp):
+            for q in range(p, kp):
+                v = sum(J[n][i][p] * CJ[n][q] for n in range(2 * k))
+                if p == q and p in (3, 4):  # ȳ enters t only (eq. 3: t = ȳ - P x̄): ∂t/∂ȳ = I
+                    v = v + inv_W
+                Si[p][q] = Si[q][p] = v
+        cov.append(jnp.stack([jnp.stack(r, -1) for r in Si], -2))
+    cov = jnp.stack(cov, -3)
+    full = sigma * sigma * cov
     Rl, gamma_l, fr = aux
     sol = finish_resection(X, Y, w, mo, d_arr if para else None, Rl, gamma_l, fr, finite, model,
                            s=s if model == "orthographic" else None)
     full = jnp.where(sol.valid[:, None, None], full, 0)
-    full = 0.5 * (full + jnp.swapaxes(full, -1, -2))
     var_scale = jnp.zeros((2,), X.dtype) if model == "orthographic" else full[:, 5, 5]
     return PoseCovariance(full[:, :3, :3], full[:, 3:5, 3:5], var_scale, full, sol, sol.result)

@@ -133,7 +133,7 @@ def test_covariance_errors_name_the_argument():
 
 
 def _two_rotations(key):
-    k1, k2, k3 = jax.random.split(key, 3)
+    k1, k2 = jax.random.split(key)
     return ja.random_rotation(k1, (2,)), ja.random_rotation(k2)
 
 

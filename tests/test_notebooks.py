@@ -7,6 +7,11 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+# a line each notebook prints only when its last section ran to the end
+MARKERS = {
+    "quickstart.ipynb": "max |project(X) - Y_clean| =",
+    "learning_pipeline.ipynb": "exactly frontal: first order",
+}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
@@ -17,8 +22,12 @@ def test_notebook_executes(path, monkeypatch):
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     text = "".join(o.get("text", "") for o in outputs)
-    assert "max |project(X) - Y_clean| =" in text
+    assert MARKERS[path.name] in text
+    if path.name == "learning_pipeline.ipynb":
+        # gradients were finite at every step (the notebook asserts it) and training ran
+        assert "training cut the mean rotation error" in text and "(finite: True)" in text
 
 
 def test_there_are_notebooks():
     assert NOTEBOOKS, "notebooks/*.ipynb missing"
+    assert {p.name for p in NOTEBOOKS} == set(MARKERS)
