@@ -26,10 +26,9 @@ from jaxtyping import Array, Float
 
 from ._jit import public
 from ._resection import _solve_pp, _solve_wp
+from ._implicit import PlaneMap, PoseMap, materialize, _add, _dot, _hat, _mul, _mv, _neg, _recip, _sub, mm, stack_mat, tr_
 from ._resection_core import (
     ResectionResult,
-    _projection_l,
-    _translation_l,
     _upper_to_lists,
     as_pair,
     degeneracy_floor,
@@ -90,11 +89,15 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     ``resect_*`` call (its ``solutions``).
 
     Fronto-parallel views: there the two branches meet and the tilt is the norm of a
-    2-vector of the data, so the pose is not differentiable; the covariance is that of
-    the implicit tangents (finite), which describes the in-plane rotation, translation
-    and scale but under-states the out-of-plane part, whose noise distribution is folded
-    onto both branches. Near frontal views (tilt within a few standard deviations of 0)
-    the out-of-plane variance is only indicative; see docs/covariance.md.
+    2-vector of the data, so the pose is not differentiable. Approaching them, the
+    direction of the tilt becomes ill-conditioned and the first-order out-of-plane
+    variance grows like ``1/tilt²``, while the true spread of the closer solution stays
+    bounded (the noise folds onto the two branches): within a few noise standard
+    deviations of frontal the out-of-plane part over-states the uncertainty. At an exactly
+    frontal view the reduced Hessian is singular in the out-of-plane directions and its
+    pseudo-inverse gives them 0: the covariance is finite, the in-plane rotation,
+    translation and scale parts are right, the out-of-plane part is not meaningful.
+    docs/learning.md shows both against Monte Carlo.
     """
     if model not in _MODELS:
         raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
@@ -115,55 +118,165 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     solve = {"orthographic": _solve_or_jvp, "weak_perspective": _solve_wp, "paraperspective": _solve_pp}[model]
     dl = list(dpair) if para else None
     k = X.shape[-1]
-    n_dir = 2 * k + 2
 
-    def pose(K, ym):
-        Rl, gamma, fr = solve(mo.C, K, dpair, s, floor, mo.finite)
-        Rn = [[list(row) for row in Ri] for Ri in Rl]
-        t = [_translation_l(_projection_l(Rn[i], gamma[i], dl), mo.x_mean, list(ym)) for i in range(2)]
-        return (Rn, list(gamma), t), (Rl, gamma, fr)
-
-    # Everything below is on scalars (nested lists of batch arrays), as in the solvers:
-    # XLA fuses it into elementwise loops (stacked 3×3 blocks contracted over a middle
-    # axis cost ~8x more on CPU here).
-    primals = (tuple(mo.K), tuple(mo.y_mean))
-    (R, _, _), pose_lin, aux = jax.linearize(pose, *primals, has_aux=True)
-    # one linear map applied to the 2k unit tangents of K, unrolled (a vmap over the
-    # directions is ~20x slower on CPU here: it batches every residual of the tangent map)
-    zero = jnp.zeros_like(mo.W)
-    one = jnp.ones_like(mo.W)
-    J = []  # J[n][slot]: the k_p derivatives of θ along direction n
-    for j in range(2 * k):
-        u = tuple(one if i == j else zero for i in range(n_dir))
-        dR, dg, dt = pose_lin(u[: 2 * k], u[2 * k:])
-        row = []
-        for i in range(2):
-            # right perturbation: dω = vee(Rᵀ dR), A = Rᵀ dR skew to first order
-            A = [[sum(R[i][a][b] * dR[i][a][c] for a in range(3)) for c in range(3)] for b in range(3)]
-            om = [0.5 * (A[2][1] - A[1][2]), 0.5 * (A[0][2] - A[2][0]), 0.5 * (A[1][0] - A[0][1])]
-            row.append(om + list(dt[i]) + ([] if model == "orthographic" else [dg[i]]))
-        J.append(row)
-    kp = len(J[0][0])
-    C = _upper_to_lists(mo.C, k)
-    inv_W = 1 / jnp.where(mo.W > 0, mo.W, 1)
-    # Λ = blockdiag(I₂ ⊗ C, I₂ / W) over the directions (vec K row-major, then ȳ);
-    # the ȳ part adds I₂ / W to Cov(t)
-    cov = []
-    for i in range(2):
-        CJ = [[sum(C[r][c] * J[a * k + r][i][q] for r in range(k)) for q in range(kp)] for a in range(2) for c in range(k)]
-        Si = [[None] * kp for _ in range(kp)]
-        for p in range(kp):
-            for q in range(p, kp):
-                v = sum(J[n][i][p] * CJ[n][q] for n in range(2 * k))
-                if p == q and p in (3, 4):  # ȳ enters t only (eq. 3: t = ȳ - P x̄): ∂t/∂ȳ = I
-                    v = v + inv_W
-                Si[p][q] = Si[q][p] = v
-        cov.append(jnp.stack([jnp.stack(r, -1) for r in Si], -2))
-    cov = jnp.stack(cov, -3)
+    Rl, gamma, fr = solve(mo.C, mo.K, dpair, s, floor, mo.finite)
+    # the primal solution carries no derivative here: the covariance is a function of
+    # the data through the solution's own first-order map (differentiate it by autodiff
+    # of the formulas below)
+    cov = _covariance_lists(mo, Rl, gamma, fr, dl, k, model == "orthographic")
     full = sigma * sigma * cov
-    Rl, gamma_l, fr = aux
-    sol = finish_resection(X, Y, w, mo, d_arr if para else None, Rl, gamma_l, fr, finite, model,
+    sol = finish_resection(X, Y, w, mo, d_arr if para else None, Rl, gamma, fr, finite, model,
                            s=s if model == "orthographic" else None)
     full = jnp.where(sol.valid[:, None, None], full, 0)
     var_scale = jnp.zeros((2,), X.dtype) if model == "orthographic" else full[:, 5, 5]
     return PoseCovariance(full[:, :3, :3], full[:, 3:5, 3:5], var_scale, full, sol, sol.result)
+
+
+def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
+    """``Σ/σ²`` (2, kp, kp) from the moments and the solutions, on scalars.
+
+    The solvers' implicit tangent map (:class:`~jaxaffine._implicit.PoseMap`) is
+    ``(dφ, dγ) = A b`` with ``b = ∂_data ∇F`` the mixed derivative and ``A = -H⁺`` (its
+    Schur-complement form); image noise moves only ``K̃ = K Π``, and
+    ``b(dK̃) = -2 (γ ax(Dᵀ dK̃ Rᵀ), tr(Dᵀ dK̃ Rᵀ))`` is linear with
+    ``Cov(dK̃_a·) = σ² C̃`` (``C̃ = Π C Π``, the plane moments), so
+    ``Cov(φ, γ) = A F Aᵀ`` with ``F = Σ_a Σ_ij C̃_ij L_ai L_ajᵀ``,
+    ``L_ai = b(e_a e_iᵀ) = -2 (γ ax(D_a R_iᵀ) , D_a · R_i)`` (``D_a`` row ``a`` of ``D``,
+    ``R_i`` column ``i`` of ``R``). The translation ``t = ȳ - γ D R x̄`` moves by
+    ``dt = dȳ + γ D [R x̄]× dφ - dγ D R x̄``, with ``Cov(dȳ) = σ²/W I`` independent of
+    ``dK``. Finally ``ω = Rᵀ φ`` (``R = exp([φ]×) R* = R* exp([ω]×)``). The same formulas
+    as ``jax.jacfwd`` of the solver (the tests compare them), at a fraction of the cost.
+    """
+    one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
+    Cl = _upper_to_lists(mo.C, k)
+    Kl = [list(mo.K[:k]), list(mo.K[k:])]
+    if k == 3:
+        plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
+        Ct, Kt = plane.Ct, plane.Kt
+    else:
+        Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
+        Kt = [row + [0.0] for row in Kl]
+    Rn = [[list(row) for row in Ri] for Ri in Rl]
+    # points on z = 0 and d = 0: the second solution's tangents are the mirror image of
+    # the first's, (dφ₋, dγ₋) = (-M dφ₊, dγ₊) (PoseMap), so Cov(φ, γ) is mirrored too
+    mirror = k == 2 and d is None
+    pm = PoseMap(Rn, gamma[0], Ct, Kt, d, known_scale, mirror=mirror)
+    D = pm.D
+    # H⁺ of the reduced Hessian: the same pseudo-inverse as the solvers' tangents wherever
+    # H is well conditioned, at a tenth of the cost (no eigen-decomposition; see _pinv_psd3)
+    S0 = materialize(_pinv_psd3(materialize(pm.H, one)), one)
+    Sinv = [S0, S0 if mirror else mm(mm(pm.M, S0), pm.M)]
+    g = gamma[0]
+    inv_W = _recip(mo.W, mo.W)
+    out = []
+    for i in range(2):
+        R = Rn[i]
+        if i == 1 and mirror:
+            Mm = pm.M  # diag(1, 1, -1): the sign flips of -M ⊕ 1
+            sgn = [-Mm[r][r] for r in range(3)] + ([] if known_scale else [1.0])
+            Sth = [[_mul(sgn[r] * sgn[c], Sth[r][c]) for c in range(len(sgn))] for r in range(len(sgn))]
+        else:
+            Sth = materialize(_slot_cov(pm.slots[i], Sinv[i], R, D, g, Ct, known_scale, one), one)
+        # translation rows: dt = T (dφ, dγ) + dȳ
+        pvec = _mv(R, mo.x_mean)
+        Dp = _mv(D, pvec)
+        px = _hat(pvec)
+        T = [[_mul(g, x) for x in row] for row in mm(D, px)]
+        if not known_scale:
+            T = [row + [_neg(Dp[a])] for a, row in enumerate(T)]
+        TS = mm(T, Sth)
+        Stt = mm(TS, tr_(T))
+        Stt = [[_add(Stt[a][b], inv_W) if a == b else Stt[a][b] for b in range(2)] for a in range(2)]
+        # φ -> ω = Rᵀ φ
+        RT = tr_(R)
+        Sphi = [row[:3] for row in Sth[:3]]
+        Som = mm(mm(RT, Sphi), R)
+        Sto = mm([row[:3] for row in TS], R)  # Cov(t, ω)
+        blocks = [[Som[r][c] for c in range(3)] + [Sto[0][r], Sto[1][r]] for r in range(3)]
+        blocks += [[Sto[a][c] for c in range(3)] + [Stt[a][0], Stt[a][1]] for a in range(2)]
+        if not known_scale:
+            Sog = _mv(RT, [Sth[r][3] for r in range(3)])
+            for r in range(3):
+                blocks[r].append(Sog[r])
+            for a in range(2):
+                blocks[3 + a].append(TS[a][3])
+            blocks.append(Sog + [TS[0][3], TS[1][3], Sth[3][3]])
+        out.append(stack_mat(blocks, g))
+    return jnp.stack(out, -3)
+
+
+def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
+    """``Cov(φ[, γ]) / σ² = A F Aᵀ`` of one solution (see :func:`_covariance_lists`);
+    ``sl`` its :class:`~jaxaffine._implicit.PoseMap` slot."""
+    # L_ai (4 entries, or 3 with the known scale), a = 0, 1; i = 0..2
+    L = {}
+    for a in range(2):
+        u = D[a]
+        for c in range(3):
+            v = [R[0][c], R[1][c], R[2][c]]
+            ax = [_sub(_mul(u[2], v[1]), _mul(u[1], v[2])), _sub(_mul(u[0], v[2]), _mul(u[2], v[0])),
+                  _sub(_mul(u[1], v[0]), _mul(u[0], v[1]))]  # ax(u vᵀ)
+            entry = [_mul(-2.0, _mul(g, x)) for x in ax]
+            if not known_scale:
+                entry.append(_mul(-2.0, _dot(u, v)))
+            L[a, c] = entry
+    nb = len(L[0, 0])
+    F = [[0.0] * nb for _ in range(nb)]
+    for a in range(2):
+        for c in range(3):
+            CL = [_add(*[_mul(Ct[r][c], L[a, r][q]) for r in range(3)]) for q in range(nb)]
+            for p_ in range(nb):
+                for q in range(p_, nb):
+                    F[p_][q] = _add(F[p_][q], _mul(L[a, c][p_], CL[q]))
+    for p_ in range(nb):
+        for q in range(p_):
+            F[p_][q] = F[q][p_]
+    # materialised: each is read by many consumers (XLA would otherwise duplicate the
+    # scalar graphs that produce them into every one; _implicit._freeze)
+    F = materialize(F, one)
+    # A = -H⁺ in the Schur form of PoseMap.__call__
+    hpg, inv_h = sl["hpg"], sl["inv_h"]
+    if known_scale:
+        A = [[_neg(x) for x in row] for row in Sinv]
+    else:
+        Sh = _mv(Sinv, hpg)
+        Aphig = [_mul(x, inv_h) for x in Sh]
+        hSh = _dot(hpg, Sh)
+        A = [[_neg(Sinv[r][c]) for c in range(3)] + [Aphig[r]] for r in range(3)]
+        A.append(Aphig + [_neg(_add(inv_h, _mul(_mul(inv_h, inv_h), hSh)))])
+    A = materialize(A, one)
+    Sth = mm(mm(A, F), tr_(A))  # Cov(φ[, γ]) / σ²
+    return Sth
+
+
+def _adj_sym3(S):
+    """Adjugate and determinant of a symmetric 3×3 (nested lists)."""
+    a, b, c = S[0][0], S[0][1], S[0][2]
+    d, e, f = S[1][1], S[1][2], S[2][2]
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    return [[A, B, C], [B, D, E], [C, E, F]], a * A + b * B + c * C
+
+
+def _pinv_psd3(H):
+    """Pseudo-inverse of the symmetric positive semi-definite 3×3 ``H`` (nested lists).
+
+    Well conditioned (``det H > 1e3 eps (tr H)³``): ``adj(H) / det H``. Otherwise the damped
+    form ``(H² + μ² I)⁻¹ H`` with ``μ = 1e3 eps tr H`` — the eigenvalues ``λ ≫ μ`` give
+    ``1/λ``, a null direction gives 0 (as the eigen-decomposition pseudo-inverse of the
+    solvers' tangents, :func:`~jaxaffine._implicit.pinv_sym3`, does at fronto-parallel
+    views), and in between the value stays below ``1/(2μ)``: finite everywhere.
+    """
+    like = H[0][0]
+    e = jnp.finfo(like.dtype).eps
+    tr = H[0][0] + H[1][1] + H[2][2]
+    adj, det = _adj_sym3(H)
+    good = det > 1e3 * e * tr * tr * tr
+    inv_det = 1 / jnp.where(good, det, 1)
+    mu2 = (1e3 * e * tr) ** 2
+    H2 = mm(H, H)
+    H2 = [[H2[r][c] + (mu2 if r == c else 0) for c in range(3)] for r in range(3)]
+    adj2, det2 = _adj_sym3(H2)
+    damped = mm(adj2, H)
+    inv_det2 = 1 / jnp.where(det2 > 0, det2, 1)
+    return [[jnp.where(good, adj[r][c] * inv_det, damped[r][c] * inv_det2) for c in range(3)] for r in range(3)]

@@ -306,6 +306,7 @@ class PoseMap:
                 )
                 if self.free:
                     Hpp = _lin((1.0, Hpp), (-inv_h, _outer(hpg, hpg)))
+                self.H = Hpp  # the reduced Hessian (after the Schur step), for covariances
                 S_plus = _freeze(pinv_sym3(Hpp), self.one)
                 Sinv = S_plus
             else:
