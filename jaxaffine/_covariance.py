@@ -156,27 +156,26 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     else:
         Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
         Kt = [row + [0.0] for row in Kl]
-    Rn = [[list(row) for row in Ri] for Ri in Rl]
-    # points on z = 0 and d = 0: the second solution's tangents are the mirror image of
-    # the first's, (dφ₋, dγ₋) = (-M dφ₊, dγ₊) (PoseMap), so Cov(φ, γ) is mirrored too
-    mirror = k == 2 and d is None
+    Rn = materialize([[list(row) for row in Ri] for Ri in Rl], one)
+    # points on z = 0 (data tangents in the model plane) and d held fixed: the second
+    # solution's tangents are the mirror image of the first's, (dφ₋, dγ₋) = (-M dφ₊, dγ₊)
+    # (PoseMap; M the reflection along the projection direction (-d, 1)), so
+    # Cov₋ = Q Cov₊ Qᵀ with Q = (-M) ⊕ 1
+    mirror = k == 2
     pm = PoseMap(Rn, gamma[0], Ct, Kt, d, known_scale, mirror=mirror)
-    D = pm.D
+    D, Mm = pm.D, pm.M
     # H⁺ of the reduced Hessian: the same pseudo-inverse as the solvers' tangents wherever
     # H is well conditioned, at a tenth of the cost (no eigen-decomposition; see _pinv_psd3)
     S0 = materialize(_pinv_psd3(materialize(pm.H, one)), one)
-    Sinv = [S0, S0 if mirror else mm(mm(pm.M, S0), pm.M)]
     g = gamma[0]
     inv_W = _recip(mo.W, mo.W)
     out = []
-    for i in range(2):
+    for i in range(1 if mirror else 2):
         R = Rn[i]
-        if i == 1 and mirror:
-            Mm = pm.M  # diag(1, 1, -1): the sign flips of -M ⊕ 1
-            sgn = [-Mm[r][r] for r in range(3)] + ([] if known_scale else [1.0])
-            Sth = [[_mul(sgn[r] * sgn[c], Sth[r][c]) for c in range(len(sgn))] for r in range(len(sgn))]
-        else:
-            Sth = materialize(_slot_cov(pm.slots[i], Sinv[i], R, D, g, Ct, known_scale, one), one)
+        if i == 0:
+            Sth = materialize(_slot_cov(pm.slots[0], S0, R, D, g, Ct, known_scale, one), one)
+        else:  # 3D points: slot 1's own map, with S₋ = M S₊ M
+            Sth = materialize(_slot_cov(pm.slots[1], mm(mm(Mm, S0), Mm), R, D, g, Ct, known_scale, one), one)
         # translation rows: dt = T (dφ, dγ) + dȳ
         pvec = _mv(R, mo.x_mean)
         Dp = _mv(D, pvec)
@@ -201,8 +200,16 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
             for a in range(2):
                 blocks[3 + a].append(TS[a][3])
             blocks.append(Sog + [TS[0][3], TS[1][3], Sth[3][3]])
-        out.append(stack_mat(blocks, g))
-    return jnp.stack(out, -3)
+        out.append(blocks)
+    if mirror:
+        # R₋ = M R₊ T (T = diag(1, 1, -1), the reflection about the model plane z = 0) and
+        # (dφ₋, dγ₋) = (-M dφ₊, dγ₊) give ω₋ = R₋ᵀ φ₋ = -T ω₊; t₋ = t₊ (D M = D, T x̄ = x̄)
+        # and γ₋ = γ₊: the second solution's covariance is the first's with the signs of
+        # (ω₁, ω₂) flipped
+        sgn = [-1.0, -1.0, 1.0] + [1.0] * (len(out[0]) - 3)
+        out.append([[_mul(sgn[r] * sgn[c], x) for c, x in enumerate(row)] for r, row in enumerate(out[0])])
+    return jnp.stack([stack_mat(b, g) for b in out], -3)
+
 
 
 def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):

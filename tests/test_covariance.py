@@ -63,17 +63,21 @@ def test_covariance_matches_monte_carlo(i):
 
 
 @pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("dtype, general_plane", [(jnp.float64, False), (jnp.float32, True)])
-def test_moment_reduction_equals_the_full_jacobian(model, dtype, general_plane):
+@pytest.mark.parametrize("dtype, points", [(jnp.float64, "z=0 (m, 2)"), (jnp.float32, "z=0 (m, 2)"),
+                                           (jnp.float64, "general plane (m, 3)")])
+def test_moment_reduction_equals_the_full_jacobian(model, dtype, points):
     """Σ from the moments equals σ² J diag(1/w) Jᵀ with J = jacfwd of the public solver
-    with respect to all image coordinates (non-uniform weights, one padded point)."""
+    with respect to all image coordinates (non-uniform weights, one padded point), every
+    entry of both slots (the z = 0 path mirrors slot 0 into slot 1)."""
+    general = points.startswith("general")
     pb = synth.resection_problem(jax.random.key(3), m=11, model=model, sigma=0.5, min_tilt_deg=25,
-                                 max_tilt_deg=50, general_plane=general_plane, dtype=dtype)
+                                 max_tilt_deg=50, general_plane=general, translation_sigma=20.0, dtype=dtype)
+    X = pb.X if general else pb.X[:, :2]
     d = pb.camera.d if model == "paraperspective" else None
     w = jnp.linspace(0.5, 2.0, 11, dtype=dtype).at[4].set(0)
     sigma = 0.7
-    cov = ja.pose_covariance(pb.X, pb.Y, model=model, sigma=sigma, weights=w, **_kw(model, d))
-    solve = _solver(model, pb.X, d, w)
+    cov = ja.pose_covariance(X, pb.Y, model=model, sigma=sigma, weights=w, **_kw(model, d))
+    solve = _solver(model, X, d, w)
     res = solve(pb.Y)
     JR, Jt, Js = jax.jacfwd(lambda Y: (solve(Y).R, solve(Y).t, solve(Y).scale))(pb.Y)
     A = jnp.einsum("sab,sac...->sbc...", res.R, JR)
@@ -82,9 +86,9 @@ def test_moment_reduction_equals_the_full_jacobian(model, dtype, general_plane):
     inv_var = jnp.where(w > 0, 1 / jnp.where(w > 0, w, 1), 0)
     full = sigma**2 * jnp.einsum("spja,sqja,j->spq", J, J, inv_var)
     tol = 2e-4 if dtype == jnp.float32 else 1e-9
-    for blk in (slice(0, 3), slice(3, 5)):
-        ref = full[:, blk, blk]
-        assert jnp.max(jnp.abs(cov.full[:, blk, blk] - ref)) <= tol * jnp.max(jnp.abs(ref)), (model, blk)
+    sd = jnp.sqrt(jnp.diagonal(full, axis1=-2, axis2=-1))
+    scale = sd[:, :, None] * sd[:, None, :]  # entries relative to sqrt(Σ_pp Σ_qq)
+    assert jnp.max(jnp.abs(cov.full - full) / scale) <= tol, (model, points)
     assert cov.full.dtype == dtype
     np.testing.assert_allclose(cov.solutions.R, res.R, atol=1e-5 if dtype == jnp.float32 else 1e-12)
 
