@@ -24,9 +24,24 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._implicit import (
+    PlaneMap,
+    PoseMap,
+    _add,
+    _dot,
+    _hat,
+    _mul,
+    _mv,
+    _neg,
+    _recip,
+    _sub,
+    materialize,
+    mm,
+    stack_mat,
+    tr_,
+)
 from ._jit import public
 from ._resection import _solve_pp, _solve_wp
-from ._implicit import PlaneMap, PoseMap, materialize, _add, _dot, _hat, _mul, _mv, _neg, _recip, _sub, mm, stack_mat, tr_
 from ._resection_core import (
     ResectionResult,
     _upper_to_lists,
