@@ -12,9 +12,10 @@ cross-moment ``K = Σ_j w_j (y_j - ȳ)(x_j - x̄)ᵀ`` and the centroid ``ȳ``
 
     ``Σ = σ² (J_K (I₂ ⊗ C) J_Kᵀ + J_ȳ J_ȳᵀ / W)``,
 
-with ``J_K``, ``J_ȳ`` the forward-mode derivatives of the solver with respect to ``K``
-and ``ȳ`` — 2k + 2 tangents (k = 2 or 3, the model points' dimension) of the same
-closed-form implicit tangents as ``jax.jacfwd`` of the solver, independent of m.
+with ``J_K``, ``J_ȳ`` the derivatives of the solver with respect to ``K`` and ``ȳ``:
+the solvers' own implicit map (:class:`~jaxaffine._implicit.PoseMap`), contracted in
+closed form on scalars (:func:`_covariance_lists`), independent of m. The tests compare
+every entry with ``jax.jacfwd`` of the public solver and with Monte Carlo.
 """
 
 from __future__ import annotations
