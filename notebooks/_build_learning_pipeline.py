@@ -7,9 +7,7 @@ full run's figures and numbers).
         --output /tmp/learning_full.ipynb notebooks/learning_pipeline.ipynb   # the full run
 """
 
-import pathlib
-
-import nbformat as nbf
+from _nbwrite import write_notebook
 
 cells = []
 
@@ -411,9 +409,4 @@ print(f"exactly frontal: first order {np.rad2deg(np.sqrt(float(jnp.trace(S0)))):
       f" {np.rad2deg(np.sqrt(float(S0[2, 2]))):.3f}°, Monte Carlo {np.rad2deg(np.std(om0[:, 2])):.3f}°")
 """)
 
-nb = nbf.v4.new_notebook()
-nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src) for kind, src in cells]
-nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-path = pathlib.Path(__file__).with_name("learning_pipeline.ipynb")
-nbf.write(nb, path)
-print(f"wrote {path}")
+write_notebook(cells, "learning_pipeline.ipynb")

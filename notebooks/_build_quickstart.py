@@ -1,9 +1,7 @@
 """Regenerate notebooks/quickstart.ipynb from the cells below (outputs are not stored;
 the test suite executes the notebook)."""
 
-import pathlib
-
-import nbformat as nbf
+from _nbwrite import write_notebook
 
 cells = [
     ("md", "# jaxaffine quickstart\n\nMetric affine cameras in JAX: build synthetic problems, "
@@ -60,9 +58,4 @@ cells = [
      "print(\"median E_S (scene scale 100):\", float(jnp.median(E_S)), \" median E_R (deg):\", float(jnp.median(E_R)))"),
 ]
 
-nb = nbf.v4.new_notebook()
-nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src) for kind, src in cells]
-nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-path = pathlib.Path(__file__).with_name("quickstart.ipynb")
-nbf.write(nb, path)
-print(f"wrote {path}")
+write_notebook(cells, "quickstart.ipynb")
