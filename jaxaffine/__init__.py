@@ -44,6 +44,8 @@ from ._resection_or import resect_orthographic as resect_orthographic
 from ._covariance import PoseCovariance as PoseCovariance
 from ._covariance import pose_covariance as pose_covariance
 from ._pose_loss import ambiguity_loss as ambiguity_loss
+from ._patches import PatchResult as PatchResult
+from ._patches import resect_patches as resect_patches
 from ._factorization import AffineFactorization as AffineFactorization
 from ._factorization import affine_factorization as affine_factorization
 from ._psfm import PSfMResult as PSfMResult

@@ -17,6 +17,9 @@ Generators
     General affine cameras near metric ones (paper 001 §6).
 :func:`planar_sfm_scene`
     Planar multi-view scenes (paper 002 §IV-C, Table III).
+:func:`deformed_sheet`
+    A flat template bent isometrically (cylinder, folds) and cut into local patches, for
+    :func:`jaxaffine.resect_patches`.
 
 Point distribution of the resection generators (paper 000 §6.2.1)
 ------------------------------------------------------------------
@@ -56,6 +59,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._cameras import (
@@ -65,7 +69,12 @@ from ._cameras import (
     WeakPerspectiveCamera,
     paraperspective_direction,
 )
-from ._rotations import euler_zyx, random_rotation, random_rotation_with_tilt
+from ._rotations import (
+    euler_zyx,
+    random_rotation,
+    random_rotation_with_tilt,
+    rotation_with_tilt,
+)
 
 MEAN_CENTROID_DISTANCE = 50.0 * math.sqrt(2.0)
 """Mean distance of the resection model points to their centroid (px), paper 000 §6.2.1."""
@@ -379,3 +388,192 @@ def planar_sfm_scene(
     ranks = jnp.argsort(jnp.argsort(jax.random.uniform(km, (M, N)), axis=1), axis=1)
     visible = ranks >= n_missing
     return SfMScene(S, R, t, k, Y, Y_clean, visible)
+
+
+_SURFACES = ("flat", "cylinder", "folds")
+_SHEET_CAMERAS = ("orthographic", "weak_perspective", "perspective")
+
+
+class DeformedSheet(eqx.Module):
+    """A flat template bent isometrically and cut into local patches, with ground truth.
+
+    Fields (``P = ny · nx`` patches of ``m`` points, patch ``p = iy · nx + ix``):
+        X: (P, m, 2) template points of each patch (template units).
+        Y: (P, m, 2) noisy image points (pixels, principal point at 0).
+        Y_clean: (P, m, 2) noise-free image points.
+        points: (P, m, 3) the bent points in the camera frame (template units).
+        depth: (P, m) their depths ``points[..., 2]``.
+        normal: (P, 3) the true unit surface normal at each patch centre, camera frame
+            (the image of the template's ``+z`` axis).
+        R: (P, 3, 3) the true local rotation at each patch centre (template to camera).
+        centre: (P, 2) the patch centres on the template.
+        centre_points: (P, 3) the bent patch centres in the camera frame.
+        neighbors: (P, 4) int32 4-adjacency on the patch grid (left, right, down, up;
+            -1 at the border).
+        d: (P, 2) the paraperspective direction of each patch's (noisy) image centroid
+            for the intrinsics ``K``.
+        K: (3, 3) intrinsics ``diag(f, f, 1)``, ``f = magnification · distance``.
+        scale: () the magnification ``f / Z₀`` (pixels per template unit at the sheet's
+            centre depth).
+        sigma: () the image noise standard deviation (px).
+        grid: (ny, nx) (static).
+    """
+
+    X: Float[Array, "P m 2"]
+    Y: Float[Array, "P m 2"]
+    Y_clean: Float[Array, "P m 2"]
+    points: Float[Array, "P m 3"]
+    depth: Float[Array, "P m"]
+    normal: Float[Array, "P 3"]
+    R: Float[Array, "P 3 3"]
+    centre: Float[Array, "P 2"]
+    centre_points: Float[Array, "P 3"]
+    neighbors: Array
+    d: Float[Array, "P 2"]
+    K: Float[Array, "3 3"]
+    scale: Float[Array, ""]
+    sigma: Float[Array, ""]
+    grid: tuple = eqx.field(static=True)
+
+
+def _grid_neighbors(ny: int, nx: int):
+    iy, ix = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    p = iy * nx + ix
+    left = np.where(ix > 0, p - 1, -1)
+    right = np.where(ix < nx - 1, p + 1, -1)
+    down = np.where(iy > 0, p - nx, -1)
+    up = np.where(iy < ny - 1, p + nx, -1)
+    return jnp.asarray(np.stack([left, right, down, up], -1).reshape(-1, 4), jnp.int32)
+
+
+def _bend_profile(surface, u, kappa, folds, half_length, dtype):
+    """Tangent angle θ(u) and the arc-length parametrised profile (x(u), z(u)) of the
+    generator curve, with θ(0) = x(0) = z(0) = 0 (isometric: |(x', z')| = 1)."""
+    if surface == "flat":
+        return jnp.zeros_like(u), u, jnp.zeros_like(u)
+    if surface == "cylinder":
+        a = kappa * u
+        return a, u * jnp.sinc(a / jnp.pi), u * jnp.sin(a / 2) * jnp.sinc(a / (2 * jnp.pi))
+    # folds: θ(u) = A sin(ω u), curvature at most A ω = κ; profile by the trapezoid rule
+    omega = jnp.pi * folds / half_length
+    amp = kappa / omega
+    n = 4097
+    g = jnp.linspace(-1.05, 1.05, n, dtype=dtype) * half_length
+    th = amp * jnp.sin(omega * g)
+    h = g[1] - g[0]
+
+    def cumtrapz(f):
+        c = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum((f[1:] + f[:-1]) * h / 2)])
+        return c - jnp.interp(jnp.zeros((), dtype), g, c)
+
+    xs, zs = cumtrapz(jnp.cos(th)), cumtrapz(jnp.sin(th))
+    return amp * jnp.sin(omega * u), jnp.interp(u, g, xs), jnp.interp(u, g, zs)
+
+
+@eqx.filter_jit
+def deformed_sheet(
+    key,
+    grid=(8, 8),
+    m: int = 16,
+    surface: str = "cylinder",
+    camera: str = "weak_perspective",
+    patch_size=40.0,
+    bend_deg=5.0,
+    folds: int = 2,
+    tilt_deg=40.0,
+    magnification=1.0,
+    distance=4000.0,
+    sigma=0.0,
+    dtype=None,
+) -> DeformedSheet:
+    """A flat template bent isometrically, seen by one camera, cut into local patches.
+
+    The template is the rectangle of ``ny × nx`` square patches of side ``patch_size``
+    centred at the origin of the plane ``z = 0``; each patch holds ``m`` points uniform in
+    its square. The sheet bends about a random in-plane axis ``a⊥`` (a generalised
+    cylinder, developable hence isometric): with ``u`` the template coordinate along
+    ``a``, the point ``(u, v)`` goes to ``x(u) a + v a⊥ + z(u) e₃``, where the generator
+    curve ``(x(u), z(u))`` has arc length ``u`` and tangent angle θ(u):
+
+    - ``surface="cylinder"``: θ = κ u (a circular cylinder of radius 1/κ);
+    - ``surface="folds"``: θ = (κ/ω) sin(ω u), ``folds`` half-waves across the sheet
+      (curvature at most κ);
+    - ``surface="flat"``: θ = 0.
+
+    ``κ = bend_deg / patch_size`` (radians per template unit): the normal turns by at most
+    ``bend_deg`` across one patch. The camera rotation has tilt ``tilt_deg`` relative to
+    the flat template (random azimuth and spin), the sheet's centre lies at depth
+    ``distance`` on the optical axis, and the images are, with ``s = magnification``:
+
+    - "orthographic" and "weak_perspective": ``y = s (R p)[:2]`` (the same images; the
+      orthographic solver is told ``s``, the weak-perspective one estimates it);
+    - "perspective": ``y = f (R p + Z₀ e₃)[:2] / (R p + Z₀ e₃)[2]``, ``f = s Z₀``: the
+      affine models' bias grows with the sheet's extent over ``distance``;
+
+    plus i.i.d. ``N(0, sigma²)`` pixel noise. Deterministic given the key, jit and vmap
+    clean (``grid``, ``m``, ``surface``, ``camera`` and ``folds`` are static); compiled
+    (``equinox.filter_jit``), so an eager call costs one compilation per configuration.
+    """
+    if surface not in _SURFACES:
+        raise ValueError(f"`surface` must be one of {_SURFACES}, got {surface!r}")
+    if camera not in _SHEET_CAMERAS:
+        raise ValueError(f"`camera` must be one of {_SHEET_CAMERAS}, got {camera!r}")
+    ny, nx = (int(g) for g in grid)
+    if ny < 1 or nx < 1:
+        raise ValueError(f"`grid` must be two positive integers, got {grid}")
+    if m < 1:
+        raise ValueError(f"`m` must be positive, got {m}")
+    if int(folds) < 1:
+        raise ValueError(f"`folds` must be a positive integer, got {folds}")
+    dtype = _dtype(dtype)
+    ka, kc, kp, kn = jax.random.split(key, 4)
+    h = jnp.asarray(patch_size, dtype)
+    kappa = jnp.deg2rad(jnp.asarray(bend_deg, dtype)) / h
+    iy, ix = jnp.meshgrid(jnp.arange(ny, dtype=dtype), jnp.arange(nx, dtype=dtype), indexing="ij")
+    centre = jnp.stack([(ix.reshape(-1) - (nx - 1) / 2) * h, (iy.reshape(-1) - (ny - 1) / 2) * h], -1)
+    X = centre[:, None, :] + (jax.random.uniform(kp, (ny * nx, m, 2), dtype) - 0.5) * h
+
+    alpha = jax.random.uniform(ka, (), dtype, 0.0, 2 * jnp.pi)
+    a = jnp.stack([jnp.cos(alpha), jnp.sin(alpha)])
+    a_perp = jnp.stack([-a[1], a[0]])
+    half = 0.5 * h * (nx * jnp.abs(a[0]) + ny * jnp.abs(a[1]))
+    e3 = jnp.asarray([0.0, 0.0, 1.0], dtype)
+    a3 = jnp.concatenate([a, jnp.zeros((1,), dtype)])
+    ap3 = jnp.concatenate([a_perp, jnp.zeros((1,), dtype)])
+
+    def bend(q):
+        u, v = q @ a, q @ a_perp
+        th, xu, zu = _bend_profile(surface, u, kappa, folds, half, dtype)
+        p = xu[..., None] * a3 + v[..., None] * ap3 + zu[..., None] * e3
+        tangent = jnp.cos(th)[..., None] * a3 + jnp.sin(th)[..., None] * e3
+        normal = jnp.cos(th)[..., None] * e3 - jnp.sin(th)[..., None] * a3
+        return p, tangent, normal
+
+    k1, k2 = jax.random.split(kc)
+    azimuth = jax.random.uniform(k1, (), dtype, 0.0, 2 * jnp.pi)
+    spin = jax.random.uniform(k2, (), dtype, 0.0, 2 * jnp.pi)
+    Rc = rotation_with_tilt(jnp.deg2rad(jnp.asarray(tilt_deg, dtype)), azimuth, spin)
+    Z0 = jnp.asarray(distance, dtype)
+    s = jnp.asarray(magnification, dtype)
+    f = s * Z0
+
+    p, _, _ = bend(X)
+    pts = p @ Rc.T + Z0 * e3
+    pc, tc, nc = bend(centre)
+    # template axes e₁, e₂ at the centre: a₁ T - a₂ a⊥ and a₂ T + a₁ a⊥
+    ex = a[0] * tc - a[1] * ap3
+    ey = a[1] * tc + a[0] * ap3
+    R_local = jnp.stack([ex, ey, nc], axis=-1)  # (P, 3, 3) template -> world
+    R = Rc @ R_local
+    if camera == "perspective":
+        Y_clean = f * pts[..., :2] / pts[..., 2:3]
+    else:
+        Y_clean = s * pts[..., :2]
+    Y = Y_clean + jnp.asarray(sigma, dtype) * jax.random.normal(kn, Y_clean.shape, dtype)
+    K = jnp.diag(jnp.stack([f, f, jnp.ones((), dtype)]))
+    d = paraperspective_direction(jnp.mean(Y, axis=1), K)
+    return DeformedSheet(
+        X=X, Y=Y, Y_clean=Y_clean, points=pts, depth=pts[..., 2], normal=R[:, :, 2], R=R,
+        centre=centre, centre_points=pc @ Rc.T + Z0 * e3, neighbors=_grid_neighbors(ny, nx),
+        d=d, K=K, scale=s, sigma=jnp.asarray(sigma, dtype), grid=(ny, nx),
+    )

@@ -1,4 +1,4 @@
-"""No LAPACK kernel on the public resection, correction, refinement, affine
+"""No LAPACK kernel on the public resection (also by patches), correction, refinement, affine
 factorisation and planar SfM paths: the forward pass, JVP and VJP under ``jit(vmap)``
 hold no LAPACK custom call.
 
@@ -97,7 +97,18 @@ def _psfm_case(name):
     return (lambda Y, Vf: f(Y, Vf > 0.5)), (sc.Y, sc.visible.astype(sc.Y.dtype))
 
 
+def _patches_case(_):
+    sh = jax.vmap(lambda k: synth.deformed_sheet(k, grid=(3, 3), m=M, sigma=0.3))(jax.random.split(jax.random.key(5), B))
+
+    def f(X, Y):
+        r = ja.resect_patches(X, Y, neighbors=synth._grid_neighbors(3, 3))
+        return r.R, r.t, r.scale
+
+    return f, (sh.X, sh.Y)
+
+
 CASES = {
+    "resect_patches": _patches_case,
     **{n: _resection_case for n in ("resect_weak_perspective", "resect_paraperspective", "resect_orthographic")},
     **{n: _correction_case for n in ("correct_orthographic", "correct_weak_perspective", "correct_paraperspective")},
     "refine_resection": _refine_case,
