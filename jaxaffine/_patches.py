@@ -126,11 +126,15 @@ def _jump(parent, rel, max_jumps):
         i, code, done = c
         return (i < max_jumps) & ~done
 
-    def body(c):
-        i, code, _ = c
+    def step(code):
         up = code[code >> 1]  # bit ops, not // and %: floor division is several ops
-        new = (up & ~1) | (1 - ((code ^ up) & 1))
-        return i + 1, new, jnp.all((up >> 1) == (code >> 1))
+        return (up & ~1) | (1 - ((code ^ up) & 1)), up
+
+    def body(c):  # two jumps per test of convergence (extra jumps at a root are no-ops)
+        i, code, _ = c
+        code, _ = step(code)
+        new, up = step(code)
+        return i + 2, new, jnp.all((up >> 1) == (code >> 1))
 
     code = parent * 2 + (rel > 0).astype(jnp.int32)
     _, code, _ = jax.lax.while_loop(cond, body, (jnp.asarray(0), code, jnp.asarray(False)))
@@ -138,21 +142,28 @@ def _jump(parent, rel, max_jumps):
 
 
 def _edge_keys(w, nbs):
-    """One int32 key per listed edge, ordered by reliability then by edge index, with
-    every undirected edge kept once (-1: absent, or the duplicate of an edge listed at
-    both ends).
+    """One int32 key per undirected edge, ordered by reliability then by edge index.
 
-    The key is ``q(w) · 2^nb + (2^nb - 1 - e)`` for the edge's flat index ``e < P k`` (nb
-    bits): ``q`` quantises ``log₂ w`` on ``31 - nb`` bits over the 38 octaves below the largest reliability (smaller ones and 0 map to 0), so a
-    component's most reliable edge is one ``segment_max``; edges whose reliabilities
-    agree to the quantisation step (≤ 5.5 % relative for P k ≤ 2²²) are ordered by index:
-    an approximately maximum spanning forest, still with a strict order.
+    The key is ``q(w) · 2^nb + (2^nb - 1 - e)`` with ``e < P k`` (nb bits) the flat index
+    of the edge's canonical entry (the one at its lower end where it is listed at both
+    ends): ``q`` quantises ``log₂ w`` on ``31 - nb`` bits over the 38 octaves below the
+    largest reliability (smaller ones and 0 map to 0), so a component's most reliable edge
+    is one ``segment_max``; edges whose reliabilities agree to the quantisation step
+    (≤ 5.5 % relative for P k ≤ 2²²) are ordered by index: an approximately maximum
+    spanning forest, still with a strict order.
+
+    Returns ``(key, one_way, nb)``: (P, k) the key of each listed entry's edge (-1 for
+    absent ones; both entries of an edge listed at both ends carry the same key), (P, k)
+    bool the entries whose reverse is not listed, and ``nb``.
     """
     P, k = nbs.shape
     ids = jnp.arange(P, dtype=jnp.int32)
     present = w >= 0
-    back = jnp.any((nbs[nbs] == ids[:, None, None]) & present[nbs], axis=-1)  # (P, k)
-    keep = present & ((ids[:, None] < nbs) | ~back)
+    hit = (nbs[nbs] == ids[:, None, None]) & present[nbs]  # (P, k, k): q's slot j lists p
+    back = jnp.any(hit, axis=-1)
+    rev = nbs * k + jnp.argmax(hit, axis=-1).astype(jnp.int32)  # the reverse entry
+    e = jnp.arange(P * k, dtype=jnp.int32).reshape(P, k)
+    canon = jnp.where(back & (nbs < ids[:, None]), rev, e)
     nb = max(1, int(math.ceil(math.log2(P * k))))
     if nb > 24:
         raise ValueError(f"too many edges for the patch graph: P·k = {P * k} ≥ 2^24")
@@ -161,8 +172,8 @@ def _edge_keys(w, nbs):
     top = jnp.max(w32)
     lw = jnp.log2(jnp.maximum(w32 / jnp.where(top > 0, top, 1.0), 2.0**-38))
     q = jnp.round(jnp.clip((lw + 38.0) / 38.0, 0.0, 1.0) * levels).astype(jnp.int32)
-    e = jnp.arange(P * k, dtype=jnp.int32).reshape(P, k)
-    return jnp.where(keep, q * 2**nb + (2**nb - 1 - e), -1), nb
+    key = jnp.where(present, q * 2**nb + (2**nb - 1 - canon), -1)
+    return key, present & ~back, nb
 
 
 def spanning_forest_labels(r, w, nbs):
@@ -176,7 +187,8 @@ def spanning_forest_labels(r, w, nbs):
     Every edge is used from both ends (lists need not be symmetric; an edge listed at
     both ends counts once). Each round, every component hooks onto the far end of its
     best edge in the strict order of :func:`_edge_keys` — one ``segment_max`` over the
-    2 P k edge ends — so the hooks form trees with one mutual pair each; the pair's
+    P k listed entries, plus one over the entries listed at one end only when there are
+    any (``lax.cond``) — so the hooks form trees with one mutual pair each; the pair's
     lower index becomes the root and pointer jumping composes the relative labels.
 
     Returns ``(x, component)``: (P,) int32 labels ±1 (the lowest index of every component
@@ -185,12 +197,12 @@ def spanning_forest_labels(r, w, nbs):
     P, k = r.shape
     r, nbs = jnp.asarray(r, jnp.int32), jnp.asarray(nbs, jnp.int32)
     ids = jnp.arange(P, dtype=jnp.int32)
-    key, nb = _edge_keys(w, nbs)
-    key = key.reshape(-1)
-    ea = jnp.repeat(ids, k)  # edge e joins ea[e] and eb[e]
-    eb = nbs.reshape(-1).astype(jnp.int32)
+    key, one_way, nb = _edge_keys(w, nbs)
+    key, one_way = key.reshape(-1), one_way.reshape(-1)
+    any_one_way = jnp.any(one_way)
+    ea = jnp.repeat(ids, k)  # entry e joins ea[e] and eb[e]
+    eb = nbs.reshape(-1)
     er = r.reshape(-1)
-    key2 = jnp.concatenate([key, key])
     mask = 2**nb - 1
     bound = int(math.ceil(math.log2(max(P, 2)))) + 1
 
@@ -201,9 +213,13 @@ def spanning_forest_labels(r, w, nbs):
     def body(c):
         i, comp, sgn, cb, _ = c
         ca = jnp.repeat(comp, k)
-        ends = jnp.concatenate([ca, cb])  # the component of each edge end
-        active = jnp.concatenate([ca != cb, ca != cb]) & (key2 >= 0)
-        best = jax.ops.segment_max(jnp.where(active, key2, -1), ends, num_segments=P)
+        cand = jnp.where((ca != cb) & (key >= 0), key, -1)
+        best = jax.ops.segment_max(cand, ca, num_segments=P)
+        best = jax.lax.cond(  # the far ends of entries listed at one end only
+            any_one_way,
+            lambda: jnp.maximum(best, jax.ops.segment_max(jnp.where(one_way, cand, -1), cb, num_segments=P)),
+            lambda: best,
+        )
         hooks = (best >= 0) & (comp == ids)
         # barriers: a gather from a fused intermediate recomputes it per gathered index
         e, hooks = _stored((jnp.where(hooks, mask - (best & mask), 0), hooks))
