@@ -161,6 +161,7 @@ def plot(thr, acc, path):
         ax.plot(xs, [r["weak_perspective"]["ippe_oracle"] for r in sweep["rows"]], "+:", label="IPPE, oracle")
         if name == "extent_ratio":
             ax.set_xscale("log")
+        ax.set_yscale("log")  # IPPE's own choice (a coin flip per patch) is far above
         ax.set_xlabel(sweep["label"])
         ax.set_ylabel("median normal error (deg)")
         ax.set_title(f"normal error vs {name}")
@@ -170,7 +171,14 @@ def plot(thr, acc, path):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="redraw results/patches.png from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        import json
+
+        saved = json.loads((RESULTS / "patches.json").read_text())
+        plot(saved["throughput"], saved["accuracy"], RESULTS / "patches.png")
+        return
     thr = throughput(args.quick)
     acc = accuracy(args.quick)
     at_1e4 = [r["speedup"] for r in thr if r["P"] == 10_000]

@@ -36,8 +36,12 @@ remove. By default the lowest-index patch of each component keeps slot 0; a ``pr
 normal field (or one direction) fixes the reversal instead, per component, by the sign of
 ``Σ_p (n_p(x_p) - n_p(-x_p)) · prior_p``. A surface that passes through a fronto-parallel
 orientation (a cylinder seen along its crest) is a further case: there the two solutions
-meet, first-order consistency cannot tell a smooth bend from a crease, and each side keeps
-its own reversal (use ``prior``).
+of a patch meet, and first-order consistency prefers a *crease* to the smooth bend (on
+either side of the crest, the mirrored normal of one side agrees with the other side's
+better than the true one does), so one component folds at the crest and a ``prior`` cannot
+repair it by a global flip. ``min_separation_deg`` cuts the graph at such patches (those
+whose two solutions nearly coincide), so that each side becomes its own component; a
+``prior`` then fixes each side's reversal (notebooks/nonrigid_patches.ipynb shows both).
 """
 
 from __future__ import annotations
@@ -108,13 +112,6 @@ def _edge_relations(N, nb, usable):
     r = jnp.where(diff >= 0, 1, -1).astype(jnp.int32)
     w = jnp.where(present, jnp.abs(diff), -1.0)
     return r, w, nbs
-
-
-def _stored(tree):
-    """Materialise integer intermediates (``optimization_barrier``): XLA:CPU fuses a
-    gather ``v[idx]`` with the producer of ``v`` and then recomputes that producer at
-    every gathered index."""
-    return jax.lax.optimization_barrier(tree)
 
 
 def _jump(parent, rel, max_jumps):
@@ -221,17 +218,16 @@ def spanning_forest_labels(r, w, nbs):
             lambda: best,
         )
         hooks = (best >= 0) & (comp == ids)
-        # barriers: a gather from a fused intermediate recomputes it per gathered index
-        e, hooks = _stored((jnp.where(hooks, mask - (best & mask), 0), hooks))
+        e = jnp.where(hooks, mask - (best & mask), 0)
         a, b = ea[e], eb[e]
         far = jnp.where(comp[a] == ids, b, a)
         rel = jnp.where(hooks, sgn[a] * er[e] * sgn[b], 1)  # x_self = rel · x_far
-        parent, rel = _stored((jnp.where(hooks, comp[far], ids), rel))
+        parent = jnp.where(hooks, comp[far], ids)
         # the chosen edges form trees of components with one mutual pair each
         mutual = hooks & (parent[parent] == ids) & (ids < parent)
         parent = jnp.where(mutual, ids, parent)
         rel = jnp.where(mutual, 1, rel)
-        parent, rel = _jump(*_stored((parent, rel)), bound)
+        parent, rel = _jump(parent, rel, bound)
         sgn = sgn * rel[comp]
         comp = parent[comp]
         cb = comp[eb]
@@ -256,9 +252,18 @@ def _solve_patches(X, Y, w, model, d, scale):
     return jax.vmap(resect_paraperspective, (0, 0, 0, w_axis))(X, Y, d, w)
 
 
-@public(arrays=("scale",))
+@public(arrays=("scale", "min_separation_deg"))
 def resect_patches(
-    X, Y, weights=None, *, model: str = "weak_perspective", neighbors=None, d=None, scale=None, prior=None
+    X,
+    Y,
+    weights=None,
+    *,
+    model: str = "weak_perspective",
+    neighbors=None,
+    d=None,
+    scale=None,
+    prior=None,
+    min_separation_deg=0.0,
 ) -> PatchResult:
     """Resect every local patch of a bending surface and choose the ambiguity jointly.
 
@@ -283,6 +288,11 @@ def resect_patches(
         prior: optional (3,) or (P, 3) prior normals (camera frame) that fix each
             component's global reversal (module docstring); by default the lowest-index
             patch of each component keeps slot 0.
+        min_separation_deg: patches whose two solutions' normals differ by less than
+            this (degrees; near fronto-parallel ones) take part in no edge: they cut the
+            graph, so that each side of a fronto-parallel crest gets its own component
+            (and its own reversal, which ``prior`` can then fix). Default 0: every solved
+            patch takes part.
 
     Returns a :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
     gathers and segment reductions of the ``P·k`` edges.
@@ -327,6 +337,9 @@ def resect_patches(
     sol = _solve_patches(X, Y, w, model, d, s)
     N = jax.lax.stop_gradient(sol.R[:, :, :, 2])  # (P, 2, 3)
     usable = jnp.asarray(sol.result == RESULTS.successful)
+    # ‖n⁰ - n¹‖ = 2 sin(separation / 2)
+    floor = 2 * jnp.sin(jnp.deg2rad(jnp.asarray(min_separation_deg, dtype)) / 2)
+    usable = usable & (jnp.sqrt(jnp.sum((N[:, 0] - N[:, 1]) ** 2, axis=-1)) >= floor)
     ids = jnp.arange(P, dtype=jnp.int32)
     if neighbors is None or neighbors.shape[1] == 0:
         x = jnp.ones((P,), jnp.int32)

@@ -11,6 +11,7 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").g
 MARKERS = {
     "quickstart.ipynb": "max |project(X) - Y_clean| =",
     "learning_pipeline.ipynb": "exactly frontal: first order",
+    "nonrigid_patches.ipynb": "crest section done",
 }
 
 

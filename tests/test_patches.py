@@ -343,3 +343,22 @@ def test_resect_patches_errors():
         ja.resect_patches(sh.X, sh.Y, neighbors=sh.neighbors, prior=jnp.ones(2))
     with pytest.raises(ValueError, match="`weights`"):
         ja.resect_patches(sh.X, sh.Y, weights=jnp.ones((9, 8)))
+
+
+def test_min_separation_cuts_the_crest_and_the_prior_fixes_each_side():
+    """A cylinder whose crest faces the camera: the default labeling folds at the crest
+    (far from the oracle, and no global flip repairs it); cutting the graph at patches
+    whose solutions nearly coincide and a prior (a previous frame, bent 20 % less) give
+    the oracle."""
+    kw = {"grid": (12, 12), "m": 16, "surface": "cylinder", "camera": "weak_perspective", "tilt_deg": 0.0}
+    sh = ja.synth.deformed_sheet(jax.random.key(2), bend_deg=5.0, sigma=0.3, **kw)
+    previous = ja.synth.deformed_sheet(jax.random.key(2), bend_deg=4.0, **kw).normal
+    truth = np.asarray(sh.normal)
+    plain = ja.resect_patches(sh.X, sh.Y, neighbors=sh.neighbors, prior=previous)
+    cut = ja.resect_patches(sh.X, sh.Y, neighbors=sh.neighbors, prior=previous, min_separation_deg=20.0)
+    oracle = np.median(_angle(np.asarray(cut.solutions.R)[:, :, :, 2], truth[:, None]).min(1))
+    e_plain = np.median(_angle(np.asarray(plain.normal), truth))
+    e_cut = np.median(_angle(np.asarray(cut.normal), truth))
+    assert e_cut <= 1.05 * oracle + 0.1, (e_cut, oracle)
+    assert e_plain > 2 * oracle, (e_plain, oracle)
+    assert len(np.unique(np.asarray(cut.component))) > 1 == len(np.unique(np.asarray(plain.component)))
