@@ -46,6 +46,8 @@ from ._covariance import pose_covariance as pose_covariance
 from ._pose_loss import ambiguity_loss as ambiguity_loss
 from ._patches import PatchResult as PatchResult
 from ._patches import resect_patches as resect_patches
+from ._ransac import RansacResult as RansacResult
+from ._ransac import ransac_resection as ransac_resection
 from ._factorization import AffineFactorization as AffineFactorization
 from ._factorization import affine_factorization as affine_factorization
 from ._psfm import PSfMResult as PSfMResult

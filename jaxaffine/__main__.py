@@ -1,4 +1,4 @@
-"""Command line: ``python -m jaxaffine {demo,info} ...`` (``--help`` on each)."""
+"""Command line: ``python -m jaxaffine {demo,resect,info} ...`` (``--help`` on each)."""
 
 from __future__ import annotations
 
@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--dtype", choices=["float32", "float64", "both"], default="both",
         help="which precision(s) to run; float64 needs JAX_ENABLE_X64=1 (default: both if available)",
     )
+    from ._cli_resect import add_parser as add_resect
+
+    add_resect(sub)
     sub.add_parser(
         "info",
         help="print versions, the JAX backend and whether float64 is enabled",
@@ -50,6 +53,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    if args.command == "resect":
+        from ._cli_resect import run
+
+        return run(args)
     import jax
     import jax.numpy as jnp
 

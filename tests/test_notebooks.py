@@ -12,6 +12,7 @@ MARKERS = {
     "quickstart.ipynb": "max |project(X) - Y_clean| =",
     "learning_pipeline.ipynb": "exactly frontal: first order",
     "nonrigid_patches.ipynb": "crest section done",
+    "real_template.ipynb": "real template section done",
 }
 
 

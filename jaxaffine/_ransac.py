@@ -1,0 +1,246 @@
+"""Robust planar resection: batched RANSAC over minimal 3-point closed forms (paper 000).
+
+Every hypothesis is the globally optimal resection of a random 3-point sample (for three
+points the affine models fit exactly, and both solutions are kept), so hypothesis
+generation is one vmapped closed form and scoring is one vmapped projection of all points:
+``H`` hypotheses cost ``O(H m)`` elementwise work, with no sequential loop.
+
+Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
+
+1. **Sample.** ``H`` samples of 3 distinct present points (``weights > 0``), by Gumbel
+   top-k (uniform over present points).
+2. **Solve.** The model's resection on each sample, two solutions each. For
+   ``"perspective"``, a paraperspective solve in normalised coordinates ``K⁻¹ y`` with
+   ``d`` the sample centroid's sightline, lifted to a perspective pose: depth
+   ``Z₀ = 1 / γ``, ``t = Z₀ (ĉ, 1) - R x̄`` (``ĉ`` the normalised sample centroid, ``x̄``
+   the model centroid of the sample), so that the sample centroid is seen exactly.
+3. **Score.** MSAC, ``Σ_j min(r_j², τ²)`` over the present points, with ``r_j`` the
+   reprojection residual in pixels (perspective reprojection for ``"perspective"``).
+   Solutions of a degenerate sample (colinear or coincident points) score ``+∞``.
+4. **Local optimisation** (one step). The affine model refit on the best hypothesis's
+   inliers (``r < τ``): both slots, returned as ``solutions``; the slot with the lower
+   MSAC score becomes the camera. For the affine models this refit is already the global
+   optimum on the inliers (closed form), so ``refine`` changes nothing there.
+5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined by
+   :func:`jaxaffine.refine_resection` (perspective Levenberg–Marquardt) on the inliers;
+   the lower MSAC score wins. Perspective resolves the planar two-fold ambiguity that the
+   affine models leave.
+6. **Inliers.** ``r < τ`` under the final camera.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._cameras import (
+    OrthographicCamera,
+    ParaperspectiveCamera,
+    PerspectiveCamera,
+    WeakPerspectiveCamera,
+    lift_points,
+    paraperspective_direction,
+)
+from ._check import check_points, check_shape, check_weights, float_dtype
+from ._jit import public
+from ._refine import refine_resection
+from ._resection import resect_paraperspective, resect_weak_perspective
+from ._resection_core import ResectionResult
+from ._resection_or import resect_orthographic
+from ._results import RESULTS
+
+_MODELS = ("orthographic", "weak_perspective", "paraperspective", "perspective")
+
+
+class RansacResult(eqx.Module):
+    """Result of :func:`ransac_resection`.
+
+    Fields:
+        camera: the selected pose as a camera module (``PerspectiveCamera(R, t, K)`` for
+            "perspective"; otherwise the affine model's camera).
+        solutions: the affine model refit on the best hypothesis's inliers, both slots (a
+            :class:`ResectionResult`; paraperspective in normalised coordinates for
+            "perspective").
+        inliers: (m,) bool, ``r_j < threshold`` under ``camera`` (present points only).
+        n_inliers: () int32.
+        score: () the best hypothesis's MSAC score ``Σ_j min(r_j², τ²)``.
+        result: ``successful``, ``degenerate_points`` (no non-degenerate sample, or fewer
+            than 3 inliers) or ``nonfinite_input``.
+    """
+
+    camera: eqx.Module
+    solutions: ResectionResult
+    inliers: Bool[Array, " m"]
+    n_inliers: Int[Array, ""]
+    score: Float[Array, ""]
+    result: RESULTS
+
+
+def _normalise(Y, K):
+    """``K⁻¹ (y, 1)`` for upper-triangular ``K``, by back-substitution (no LAPACK)."""
+    c2 = (Y[:, 1] - K[1, 2]) / K[1, 1]
+    c1 = (Y[:, 0] - K[0, 1] * c2 - K[0, 2]) / K[0, 0]
+    return jnp.stack([c1, c2], -1) / K[2, 2]
+
+
+def _solve(model, X, Y, w, d, s):
+    if model == "orthographic":
+        return resect_orthographic(X, Y, w, s)
+    if model == "weak_perspective":
+        return resect_weak_perspective(X, Y, w)
+    return resect_paraperspective(X, Y, d, w)
+
+
+def _lift(sol, X3, Yn, w, K):
+    """Both paraperspective slots (normalised coordinates) as perspective cameras."""
+    W = jnp.maximum(jnp.sum(w), jnp.finfo(X3.dtype).tiny)
+    xbar = jnp.sum(w[:, None] * X3, 0) / W
+    cbar = jnp.sum(w[:, None] * Yn, 0) / W
+    Z0 = 1 / jnp.maximum(sol.scale, jnp.finfo(X3.dtype).tiny)  # (2,)
+    ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
+    t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", sol.R, xbar)
+    return PerspectiveCamera(sol.R, t, jnp.broadcast_to(K, (2, 3, 3)))
+
+
+def _residual2(camera, X3, Y):
+    r = camera.project(X3) - Y
+    return jnp.sum(r * r, -1)
+
+
+@public(arrays=("threshold", "scale"))
+def ransac_resection(
+    X,
+    Y,
+    key,
+    *,
+    model: str,
+    threshold,
+    K=None,
+    d=None,
+    weights=None,
+    scale=None,
+    hypotheses: int = 256,
+    refine: bool = True,
+    max_steps: int = 50,
+) -> RansacResult:
+    """Robust planar resection by RANSAC over minimal 3-point closed forms (module
+    docstring: sampling, MSAC scoring, one local-optimisation refit, perspective LM).
+
+    Args:
+        X: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``; m ≥ 3.
+        Y: (m, 2) image points (pixels).
+        key: a ``jax.random`` key (the result is deterministic given it).
+        model: "orthographic", "weak_perspective", "paraperspective" or "perspective".
+        threshold: the inlier threshold τ on the reprojection residual (pixels).
+        K: (3, 3) upper-triangular intrinsics: required for "perspective"; for
+            "paraperspective" without ``d``, the direction of each sample (and of the
+            refit) comes from its image centroid and ``K``.
+        d: (2,) a fixed paraperspective direction ("paraperspective" only).
+        weights: optional (m,) ≥ 0; 0 marks padding (never sampled, never an inlier).
+        scale: the known magnification ("orthographic" only; default 1).
+        hypotheses: the number of samples H (static).
+        refine: run the perspective refinement ("perspective" only; see step 4 for the
+            affine models).
+        max_steps: Levenberg–Marquardt steps of the refinement.
+
+    Returns a :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``, ``Y``,
+    ``key``, …). Not differentiable through the sampling; differentiate the refit or
+    refinement on the returned inliers instead.
+    """
+    if model not in _MODELS:
+        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
+    if model == "perspective" and K is None:
+        raise ValueError("`K` (3, 3) is required for model='perspective'")
+    if model == "paraperspective" and K is None and d is None:
+        raise ValueError("model='paraperspective' needs `d` (2,) or `K` (3, 3)")
+    if d is not None and model != "paraperspective":
+        raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
+    if scale is not None and model != "orthographic":
+        raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
+    if not isinstance(hypotheses, int) or hypotheses < 1:
+        raise ValueError(f"`hypotheses` must be a positive int, got {hypotheses!r}")
+    dtype = float_dtype(X, Y, weights, K, d)
+    X = check_points(X, "X", (2, 3), dtype, min_points=3)
+    m = X.shape[0]
+    Y = check_shape(Y, "Y", (m, 2), dtype)
+    w = check_weights(weights, m, dtype)
+    # absent points (weight 0) may hold anything; a present non-finite point is an error
+    rows_finite = jnp.all(jnp.isfinite(Y), -1) & jnp.all(jnp.isfinite(X), -1)
+    wpos = jnp.isfinite(w) & (w > 0)
+    finite = jnp.all(jnp.isfinite(w)) & jnp.all(rows_finite | ~wpos)
+    present = wpos & rows_finite
+    w = jnp.where(present, w, 0)
+    Xs = jnp.where(present[:, None], X, 0)
+    Ys = jnp.where(present[:, None], Y, 0)
+    X3 = lift_points(Xs)
+    if K is not None:
+        K = check_shape(K, "K", (3, 3), dtype)
+    if d is not None:
+        d = check_shape(d, "d", (2,), dtype)
+    s = jnp.ones((), dtype) if scale is None else check_shape(jnp.asarray(scale, dtype), "scale", (), dtype)
+    tau2 = jnp.asarray(threshold, dtype) ** 2
+    persp = model == "perspective"
+    affine_model = "paraperspective" if persp else model
+    Yfit = _normalise(Ys, K) if persp else Ys  # the coordinates the affine model fits
+
+    def direction(wv):
+        """The paraperspective direction for the points weighted by ``wv``."""
+        if persp:
+            W = jnp.maximum(jnp.sum(wv), jnp.finfo(dtype).tiny)
+            return -jnp.sum(wv[:, None] * Yfit, 0) / W
+        if affine_model == "paraperspective" and d is None:
+            W = jnp.maximum(jnp.sum(wv), jnp.finfo(dtype).tiny)
+            return paraperspective_direction(jnp.sum(wv[:, None] * Ys, 0) / W, K)
+        return d
+
+    def cameras(sol, wv):
+        """Both slots as cameras whose ``project`` gives pixels."""
+        if persp:
+            return _lift(sol, X3, Yfit, wv, K)
+        if model == "orthographic":
+            return OrthographicCamera(sol.R, sol.t, sol.scale)
+        if model == "weak_perspective":
+            return WeakPerspectiveCamera(sol.R, sol.t, sol.scale)
+        return ParaperspectiveCamera(sol.R, sol.t, sol.scale, jnp.broadcast_to(sol.d, (2, 2)))
+
+    def scores(cams):
+        r2 = jax.vmap(lambda c: _residual2(c, X3, Ys))(cams)  # (2, m)
+        return jnp.sum(jnp.where(present, jnp.minimum(r2, tau2), 0), -1), r2
+
+    # 1-3: sample, solve, score all hypotheses in one vmapped pass
+    keys = jax.random.split(key, hypotheses)
+
+    def hypothesis(k):
+        g = jax.random.gumbel(k, (m,), dtype)
+        _, idx = jax.lax.top_k(jnp.where(present, g, -jnp.inf), 3)
+        ws = jnp.zeros((m,), dtype).at[idx].set(1.0) * present.astype(dtype)
+        sol = _solve(affine_model, Xs, Yfit, ws, direction(ws) if affine_model == "paraperspective" else None, s)
+        sc, _ = scores(cameras(sol, ws))
+        ok = jnp.asarray(sol.result == RESULTS.successful) & sol.valid
+        return jnp.where(ok, sc, jnp.inf), sol, ws
+
+    sc_h, sol_h, ws_h = jax.vmap(hypothesis)(keys)  # (H, 2)
+    flat = jnp.argmin(sc_h.reshape(-1))
+    h, slot = flat // 2, flat % 2
+    best_score = sc_h.reshape(-1)[flat]
+    best = jax.tree.map(lambda a: a[h], sol_h)
+    cam_h = jax.tree.map(lambda a: a[slot], cameras(best, ws_h[h]))
+    inl0 = present & (_residual2(cam_h, X3, Ys) < tau2)
+
+    # 4: one local-optimisation step, the affine refit on the inliers (both slots)
+    w_in = w * inl0.astype(dtype)
+    sol = _solve(affine_model, Xs, Yfit, w_in, direction(w_in) if affine_model == "paraperspective" else None, s)
+    cams = cameras(sol, w_in)
+    if persp and refine:  # 5: perspective LM from both lifted slots
+        cams = jax.vmap(lambda c: refine_resection(c, X3, Ys, w_in, max_steps=max_steps).camera)(cams)
+    sc_final, r2 = scores(cams)
+    pick = jnp.argmin(jnp.where(jnp.isfinite(sc_final), sc_final, jnp.inf))
+    camera = jax.tree.map(lambda a: a[pick], cams)
+    inliers = present & (r2[pick] < tau2)  # 6
+    n_in = jnp.sum(inliers).astype(jnp.int32)
+    ok = jnp.isfinite(best_score) & (n_in >= 3) & jnp.asarray(sol.result == RESULTS.successful)
+    result = RESULTS.where(finite, RESULTS.where(ok, RESULTS.successful, RESULTS.degenerate_points),
+                           RESULTS.nonfinite_input)
+    return RansacResult(camera, sol, inliers, n_in, best_score, result)
