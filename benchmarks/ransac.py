@@ -6,7 +6,8 @@ against OpenCV ``solvePnPRansac(..., SOLVEPNP_IPPE)`` in a Python loop.
 Problems: ``synth.perspective_resection_problem`` (m = 30 points, 0.5 px noise), 40 % of
 the image points replaced by gross outliers (uniform ±150 px), threshold 2 px, float32.
 jaxaffine: ``jit(vmap(ransac_resection))`` over the whole batch, 256 hypotheses each;
-OpenCV: ``solvePnPRansac`` (IPPE minimal solver, 256 iterations, the same threshold)
+OpenCV: ``solvePnPRansac`` (IPPE minimal solver, at most 256 iterations with its adaptive
+stop at confidence 0.99999, the same threshold)
 per problem on the first 500 problems (linear in the batch). Also reported: inlier
 precision and recall against the true outlier mask.
 
@@ -53,7 +54,7 @@ def main():
     cv_inl = np.zeros((n_cv, m), bool)
     for i in range(n_cv):
         ok, _, _, idx = cv2.solvePnPRansac(X3[i], Y[i].astype(np.float64), Kn[i], None, iterationsCount=H,
-                                           reprojectionError=thr, confidence=1.0, flags=cv2.SOLVEPNP_IPPE)
+                                           reprojectionError=thr, confidence=0.99999, flags=cv2.SOLVEPNP_IPPE)
         if ok and idx is not None:
             cv_inl[i, idx.ravel()] = True
     cv_per = (time.perf_counter() - t0) / n_cv
