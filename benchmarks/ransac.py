@@ -68,17 +68,17 @@ def main():
           f"precision {p_cv:.3f}, recall {r_cv:.3f}", flush=True)
     for model in ("perspective", "paraperspective", "weak_perspective", "orthographic"):
         kw = {"K": K} if model in ("perspective", "paraperspective") else {}
-        axes = (0, 0, 0, 0) if kw else (0, 0, 0, None)
+        axes = (0, 0, 0, 0 if kw else None, 0)
 
-        def one(X, Y, k, K, model=model, use_k=bool(kw)):
+        def one(X, Y, k, K, s, model=model, use_k=bool(kw)):
             extra = {"K": K} if use_k else {}
             if model == "orthographic":
-                extra["scale"] = 1.0
+                extra["scale"] = s  # the known magnification f / Z₀ of each problem
             return ja.ransac_resection(X, Y, k, model=model, threshold=thr, hypotheses=H, **extra)
 
         fn = jax.jit(jax.vmap(one, in_axes=axes))
         kk = K if kw else None
-        first, med, res = time_jitted(fn, pb.X, Yj, keys, kk, repeats=2 if args.quick else 3)
+        first, med, res = time_jitted(fn, pb.X, Yj, keys, kk, pb.scale, repeats=2 if args.quick else 3)
         p, r = pr(np.asarray(res.inliers), truth)
         row = {"model": model, "batch": B, "hypotheses": H, "m": m, "seconds": med, "compile_s": first - med,
                "problems_per_s": B / med, "hypotheses_per_s": B * H / med, "opencv_loop_s": cv_per * B,
