@@ -5,17 +5,10 @@ full run's figures and numbers).
     python notebooks/_build_nonrigid_patches.py
 """
 
-from _nbwrite import write_notebook
+from _nbwrite import Cells, write_notebook
 
-cells = []
-
-
-def md(s):
-    cells.append(("md", s.strip()))
-
-
-def code(s):
-    cells.append(("code", s.strip()))
+cells = Cells()
+md, code = cells.md, cells.code
 
 
 md("""

@@ -5,17 +5,10 @@ run's figures and table).
     python notebooks/_build_real_template.py
 """
 
-from _nbwrite import write_notebook
+from _nbwrite import Cells, write_notebook
 
-cells = []
-
-
-def md(s):
-    cells.append(("md", s.strip()))
-
-
-def code(s):
-    cells.append(("code", s.strip()))
+cells = Cells()
+md, code = cells.md, cells.code
 
 
 md("""
