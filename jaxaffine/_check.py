@@ -79,3 +79,22 @@ def sanitize(x):
     """Replace non-finite entries by zero (so that a flagged problem still produces
     finite outputs and gradients)."""
     return jnp.where(jnp.isfinite(x), x, jnp.zeros_like(x))
+
+
+AFFINE_MODELS = ("orthographic", "weak_perspective", "paraperspective")
+
+
+def check_model_args(model, d, scale, d_shape: str) -> bool:
+    """Trace-time checks of ``model`` and the arguments that belong to one model: ``d``
+    (shape ``d_shape`` in the message) to "paraperspective", ``scale`` to "orthographic".
+    Returns whether the model is paraperspective."""
+    if model not in AFFINE_MODELS:
+        raise ValueError(f"`model` must be one of {AFFINE_MODELS}, got {model!r}")
+    para = model == "paraperspective"
+    if para and d is None:
+        raise ValueError(f"`d` {d_shape} is required for model='paraperspective'")
+    if not para and d is not None:
+        raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
+    if model != "orthographic" and scale is not None:
+        raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
+    return para

@@ -41,6 +41,7 @@ from ._implicit import (
     stack_mat,
     tr_,
 )
+from ._check import check_model_args
 from ._jit import public
 from ._resection import _solve_pp, _solve_wp
 from ._resection_core import (
@@ -55,7 +56,6 @@ from ._resection_core import (
 from ._resection_or import _solve_or_jvp
 from ._results import RESULTS
 
-_MODELS = ("orthographic", "weak_perspective", "paraperspective")
 
 
 class PoseCovariance(eqx.Module):
@@ -115,15 +115,7 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     translation and scale parts are right, the out-of-plane part is not meaningful.
     docs/learning.md shows both against Monte Carlo.
     """
-    if model not in _MODELS:
-        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
-    para = model == "paraperspective"
-    if para and d is None:
-        raise ValueError("`d` (2,) is required for model='paraperspective'")
-    if not para and d is not None:
-        raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
-    if model != "orthographic" and scale is not None:
-        raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
+    para = check_model_args(model, d, scale, "(2,)")
     X, Y, w, d_arr, s, finite = resection_inputs(X, Y, weights, d, 1.0 if scale is None else scale, para)
     sigma = jnp.asarray(sigma, X.dtype)
     if sigma.shape != ():

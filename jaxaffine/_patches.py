@@ -53,7 +53,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from ._check import check_shape, float_dtype
+from ._check import check_model_args, check_shape, float_dtype
 from ._jit import public
 from ._linalg import barrier
 from ._resection import resect_paraperspective, resect_weak_perspective
@@ -61,7 +61,6 @@ from ._resection_core import ResectionResult
 from ._resection_or import resect_orthographic
 from ._results import RESULTS
 
-_MODELS = ("orthographic", "weak_perspective", "paraperspective")
 
 
 class PatchResult(eqx.Module):
@@ -297,15 +296,7 @@ def resect_patches(
     Returns a :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
     gathers and segment reductions of the ``P·k`` edges.
     """
-    if model not in _MODELS:
-        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
-    para = model == "paraperspective"
-    if para and d is None:
-        raise ValueError("`d` (P, 2) is required for model='paraperspective'")
-    if not para and d is not None:
-        raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
-    if model != "orthographic" and scale is not None:
-        raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
+    para = check_model_args(model, d, scale, "(P, 2)")
     dtype = float_dtype(X, Y, weights, d, prior)
     X = jnp.asarray(X, dtype)
     if X.ndim != 3 or X.shape[-1] not in (2, 3):
