@@ -172,18 +172,16 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     mirror = k == 2
     pm = PoseMap(Rn, gamma[0], Ct, Kt, d, known_scale, mirror=mirror)
     D, Mm = pm.D, pm.M
-    # H⁺ of the reduced Hessian: the same pseudo-inverse as the solvers' tangents wherever
-    # H is well conditioned, at a tenth of the cost (no eigen-decomposition; see _pinv_psd3)
-    S0 = materialize(_pinv_psd3(materialize(pm.H, one)), one)
+    # H⁺ of the reduced Hessian: the solvers' own pseudo-inverse (PoseMap), S₋ = M S₊ M
     g = gamma[0]
     inv_W = _recip(mo.W, mo.W)
     out = []
     for i in range(1 if mirror else 2):
         R = Rn[i]
         if i == 0:
-            Sth = materialize(_slot_cov(pm.slots[0], S0, R, D, g, Ct, known_scale, one), one)
+            Sth = materialize(_slot_cov(pm.slots[0], pm.slots[0]["Sinv"], R, D, g, Ct, known_scale, one), one)
         else:  # 3D points: slot 1's own map, with S₋ = M S₊ M
-            Sth = materialize(_slot_cov(pm.slots[1], mm(mm(Mm, S0), Mm), R, D, g, Ct, known_scale, one), one)
+            Sth = materialize(_slot_cov(pm.slots[1], pm.slots[1]["Sinv"], R, D, g, Ct, known_scale, one), one)
         # translation rows: dt = T (dφ, dγ) + dȳ
         pvec = _mv(R, mo.x_mean)
         Dp = _mv(D, pvec)
@@ -262,36 +260,3 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
     A = materialize(A, one)
     Sth = mm(mm(A, F), tr_(A))  # Cov(φ[, γ]) / σ²
     return Sth
-
-
-def _adj_sym3(S):
-    """Adjugate and determinant of a symmetric 3×3 (nested lists)."""
-    a, b, c = S[0][0], S[0][1], S[0][2]
-    d, e, f = S[1][1], S[1][2], S[2][2]
-    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
-    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
-    return [[A, B, C], [B, D, E], [C, E, F]], a * A + b * B + c * C
-
-
-def _pinv_psd3(H):
-    """Pseudo-inverse of the symmetric positive semi-definite 3×3 ``H`` (nested lists).
-
-    Well conditioned (``det H > 1e3 eps (tr H)³``): ``adj(H) / det H``. Otherwise the damped
-    form ``(H² + μ² I)⁻¹ H`` with ``μ = 1e3 eps tr H`` — the eigenvalues ``λ ≫ μ`` give
-    ``1/λ``, a null direction gives 0 (as the eigen-decomposition pseudo-inverse of the
-    solvers' tangents, :func:`~jaxaffine._implicit.pinv_sym3`, does at fronto-parallel
-    views), and in between the value stays below ``1/(2μ)``: finite everywhere.
-    """
-    like = H[0][0]
-    e = jnp.finfo(like.dtype).eps
-    tr = H[0][0] + H[1][1] + H[2][2]
-    adj, det = _adj_sym3(H)
-    good = det > 1e3 * e * tr * tr * tr
-    inv_det = 1 / jnp.where(good, det, 1)
-    mu2 = (1e3 * e * tr) ** 2
-    H2 = mm(H, H)
-    H2 = [[H2[r][c] + (mu2 if r == c else 0) for c in range(3)] for r in range(3)]
-    adj2, det2 = _adj_sym3(H2)
-    damped = mm(adj2, H)
-    inv_det2 = 1 / jnp.where(det2 > 0, det2, 1)
-    return [[jnp.where(good, adj[r][c] * inv_det, damped[r][c] * inv_det2) for c in range(3)] for r in range(3)]

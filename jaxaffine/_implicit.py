@@ -25,15 +25,15 @@ formula evaluated on the data tangents (it is linear in ``C'``, ``K'`` and bilin
 ``G``, ``D``).
 
 The 4×4 system is reduced to 3×3 by the Schur complement on ``γ`` (``∂²_γγ F > 0``), and
-the symmetric 3×3 system is solved through its closed-form eigen-decomposition
-(:func:`~jaxaffine._linalg.eigh_sym3`) as a pseudo-inverse: eigenvalues below
-``1e3 eps`` of the largest contribute zero. At fronto-parallel views the tilt enters the
+the symmetric positive semi-definite 3×3 system through its adjugate, or where it is
+singular to working precision through a damped pseudo-inverse (:func:`pinv_psd3`): a
+null direction contributes zero. At fronto-parallel views the tilt enters the
 cost only at fourth order, two solution branches meet and the true derivative does not
 exist; this gives a finite, conventional one there (and the exact one for the in-plane
 rotation, scale and translation). The two solutions of a problem are mirror images,
 ``R₋ = M R₊ T`` (``M`` the reflection along the projection direction ``(-d, 1)``, ``T``
 the reflection about the model plane), so their reduced Hessians are ``S₋ = M S₊ M`` and
-one eigen-decomposition serves both.
+one pseudo-inverse serves both.
 
 For model points given in 3D the plane moves with the data: its normal ``n`` (the
 eigenvector of the smallest eigenvalue ``λ₃`` of the centred scatter ``C``) has the
@@ -52,7 +52,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._linalg import eigh_sym3_primal, barrier, eps
+from ._linalg import barrier, eps
 
 # ----------------------------------------------------------------------------------
 # scalar-list algebra with trace-time folding of Python 0 / 1 / -1
@@ -207,19 +207,41 @@ def _mirror(d):
     return _lin((1.0, _eye3()), (c, _outer(m, m)))
 
 
-def pinv_sym3(S, rel: float = 1e3):
-    """Pseudo-inverse of a symmetric 3×3 (nested lists of batch arrays) through the
-    closed-form eigen-decomposition: eigenvalues with ``|λ| ≤ rel · eps · max|λ|``
-    count as zero (finite everywhere; ``S = 0`` gives 0)."""
+def _adj_sym3(S):
+    """Adjugate and determinant of a symmetric 3×3 (nested lists)."""
+    a, b, c = S[0][0], S[0][1], S[0][2]
+    d, e, f = S[1][1], S[1][2], S[2][2]
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    return [[A, B, C], [B, D, E], [C, E, F]], a * A + b * B + c * C
+
+
+def pinv_psd3(S, rel: float = 1e3):
+    """Pseudo-inverse of a symmetric positive semi-definite 3×3 (nested lists of batch
+    arrays), without an eigen-decomposition.
+
+    On ``Sn = S / tr S`` (unit trace: no overflow below): where the smallest eigenvalue,
+    ``≈ det Sn / tr adj Sn``, exceeds ``rel · eps``, the exact inverse
+    ``adj(Sn) / det Sn``; otherwise the damped form ``(Sn² + μ² I)⁻¹ Sn``,
+    ``μ = rel · eps``, in which an eigenvalue ``λ ≫ μ`` gives ``1/λ`` and a null direction
+    gives 0 (as the eigen-decomposition pseudo-inverse that cuts eigenvalues below
+    ``rel · eps`` of the largest does), and which stays below ``1/(2μ)`` in between:
+    finite everywhere (``S = 0`` gives 0)."""
     like = S[0][0]
-    A = stack_mat(S, like)
-    w, V = eigh_sym3_primal(A)
-    wl = [w[..., i] for i in range(3)]
-    big = jnp.maximum(jnp.abs(wl[0]), jnp.abs(wl[2]))  # descending: the extremes
-    thr = rel * eps(like.dtype) * big
-    inv = [jnp.where(jnp.abs(x) > thr, 1 / jnp.where(jnp.abs(x) > thr, x, 1), 0) for x in wl]
-    Vl = mat(V, 3, 3)
-    return [[_add(*[Vl[i][k] * inv[k] * Vl[j][k] for k in range(3)]) for j in range(3)] for i in range(3)]
+    e = eps(like.dtype)
+    tr = S[0][0] + S[1][1] + S[2][2]
+    pos = tr > 0
+    inv_tr = jnp.where(pos, 1 / jnp.where(pos, tr, 1), 0)
+    Sn = [[x * inv_tr for x in row] for row in S]
+    adj, det = _adj_sym3(Sn)
+    good = det > rel * e * (adj[0][0] + adj[1][1] + adj[2][2])
+    mu2 = (rel * e) ** 2
+    S2 = mm(Sn, Sn)
+    S2 = [[S2[r][c] + (mu2 if r == c else 0.0) for c in range(3)] for r in range(3)]
+    adj2, det2 = _adj_sym3(S2)
+    damped = mm(adj2, Sn)
+    scale = inv_tr / jnp.where(good, det, jnp.where(det2 > 0, det2, 1))
+    return [[jnp.where(good, adj[r][c], damped[r][c]) * scale for c in range(3)] for r in range(3)]
 
 
 # ----------------------------------------------------------------------------------
@@ -307,7 +329,7 @@ class PoseMap:
                 if self.free:
                     Hpp = _lin((1.0, Hpp), (-inv_h, _outer(hpg, hpg)))
                 self.H = Hpp  # the reduced Hessian (after the Schur step), for covariances
-                S_plus = _freeze(pinv_sym3(Hpp), self.one)
+                S_plus = _freeze(pinv_psd3(Hpp), self.one)
                 Sinv = S_plus
             else:
                 Sinv = mm(mm(Mm, S_plus), Mm)

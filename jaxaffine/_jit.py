@@ -6,6 +6,14 @@ dtype and then dispatches the compiled program in well under a millisecond, inst
 re-tracing hundreds of small operations on every call. Inside a user's ``jax.jit`` /
 ``jax.vmap`` the wrapper is an inner ``jit`` that XLA inlines: it changes nothing there.
 
+A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) compiles
+with :data:`EAGER_COMPILER_OPTIONS`: XLA:CPU's loop emitters and one code-generation
+module instead of the fusion emitters and a split into parallel modules. For the small
+programs of one problem this compiles 2–3× faster and maps a tenth of the memory regions
+(see docs/performance.md, "Compile time"); the run time of one problem is unchanged.
+Inside a user's transformation the plain inner ``jit`` is used, which XLA inlines into
+the user's program: its options are the user's.
+
 Arrays are traced; every other argument (strings, ``None``, ints such as
 ``max_steps``) is static. Arguments named in ``arrays`` are converted from Python
 numbers to (weakly typed) arrays first, so that a new value — ``scale=0.8`` after
@@ -28,6 +36,7 @@ import functools
 import inspect
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from ._results import RESULTS
@@ -54,12 +63,26 @@ def _returns_result(fn) -> bool:
     return name.endswith(("Result", "Factorization"))
 
 
+# Per-program XLA options of eager calls (jax.jit(..., compiler_options=...)): they change
+# nothing process-wide and never apply inside a user's own jit.
+EAGER_COMPILER_OPTIONS = {
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_parallel_codegen_split_count": 1,
+}
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
+
+
 def public(fn=None, *, arrays: tuple[str, ...] = ()):
     """Decorator: ``eqx.filter_jit(fn)``, with the Python-number arguments named in
-    ``arrays`` turned into arrays before the call."""
+    ``arrays`` turned into arrays before the call; a call on concrete arrays compiles
+    with :data:`EAGER_COMPILER_OPTIONS` on the CPU."""
     if fn is None:
         return functools.partial(public, arrays=arrays)
-    jitted = eqx.filter_jit(fn)
+    traced_jit = eqx.filter_jit(fn)
+    eager_jit = eqx.filter_jit(fn, compiler_options=EAGER_COMPILER_OPTIONS)
     sig = inspect.signature(fn)
     throws = _returns_result(fn)
 
@@ -74,7 +97,10 @@ def public(fn=None, *, arrays: tuple[str, ...] = ()):
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
                     bound.arguments[name] = jnp.asarray(v)
             args, kwargs = bound.args, bound.kwargs
-        out = jitted(*args, **kwargs)
+        if _traced((args, kwargs)) or jax.default_backend() != "cpu":
+            out = traced_jit(*args, **kwargs)
+        else:
+            out = eager_jit(*args, **kwargs)
         return raise_on_failure(out) if throw else out
 
     if throws:

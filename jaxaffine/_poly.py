@@ -32,6 +32,16 @@ def polyval(c, x):
     return acc
 
 
+def polyval_der(c, x):
+    """``(p(x), p'(x))`` in one Horner pass; shapes as :func:`polyval`."""
+    p = jnp.broadcast_to(c[..., -1:], jnp.broadcast_shapes(c[..., -1:].shape, jnp.shape(x)))
+    dp = jnp.zeros_like(p)
+    for i in range(c.shape[-1] - 2, -1, -1):
+        dp = dp * x + p
+        p = p * x + c[..., i : i + 1]
+    return p, dp
+
+
 def polyder(c):
     """Ascending coefficients of the derivative."""
     n = c.shape[-1]
@@ -64,24 +74,31 @@ def _quadratic_roots(c, lo, hi):
     return roots, valid
 
 
+def _stored(x):
+    """``x`` (a pytree) divided by a runtime 1 of its own shape: a value XLA computes once
+    and stores, instead of recomputing it inside each consumer (each carried value of a
+    loop is its own kernel); exactly the identity."""
+    return jax.tree.map(lambda a: a / jnp.where(jnp.isfinite(a), 1 + 0 * jax.lax.stop_gradient(a), 1), x)
+
+
 def _loop(n, body, state):
     return jax.lax.fori_loop(0, n, body, state)
 
 
-def _solve_pieces(c, left, right, iters, tiny):
-    """The root of ``p`` in each monotone piece ``[left, right]`` (``(..., k)``) with a
-    sign change; bracketed Newton, geometric bisection as the fallback."""
-    fl = polyval(c, left)
-    fr = polyval(c, right)
+def _solve_pieces(c, pts, iters, tiny):
+    """The root of ``p`` in each monotone piece ``[pts[i], pts[i + 1]]`` with a sign
+    change; bracketed Newton, geometric bisection as the fallback."""
+    left, right = pts[..., :-1], pts[..., 1:]
+    fp = polyval(c, pts)  # p at every piece boundary, once
+    fl, fr = fp[..., :-1], fp[..., 1:]
     has = (fl * fr <= 0) & (right >= left)
     # split a bracket that straddles 0 at 0
     straddle = (left < 0) & (right > 0)
-    f0 = polyval(c, jnp.zeros_like(left))
+    f0 = c[..., 0:1]  # p(0)
     go_left = (fl * f0) <= 0
     a = jnp.where(straddle & ~go_left, 0.0, left)
     b = jnp.where(straddle & go_left, 0.0, right)
     fa = jnp.where(straddle & ~go_left, f0, fl)
-    dc = polyder(c)
 
     def gmean(a, b):
         # geometric mean of a bracket on one side of 0 (|endpoint| floored at `tiny`)
@@ -91,20 +108,19 @@ def _solve_pieces(c, left, right, iters, tiny):
         g = s * jnp.sqrt(ma * mb)
         return jnp.clip(g, jnp.minimum(a, b), jnp.maximum(a, b))
 
-    def shrink(a, b, fa, x):
-        fx = polyval(c, x)
+    def shrink(a, b, fa, x, fx):
         same = (fx * fa) > 0
-        return jnp.where(same, x, a), jnp.where(same, b, x), jnp.where(same, fx, fa), fx
+        return jnp.where(same, x, a), jnp.where(same, b, x), jnp.where(same, fx, fa)
 
     def bisect(_, state):
         a, b, fa = state
-        a, b, fa, _ = shrink(a, b, fa, gmean(a, b))
-        return a, b, fa
+        x, fx = _stored((lambda x: (x, polyval(c, x)))(gmean(a, b)))
+        return shrink(a, b, fa, x, fx)
 
     def newton(_, state):
         a, b, fa, x = state
-        a, b, fa, fx = shrink(a, b, fa, x)
-        dfx = polyval(dc, x)
+        fx, dfx = _stored(polyval_der(c, x))
+        a, b, fa = shrink(a, b, fa, x, fx)
         ok = dfx != 0
         xn = x - fx / jnp.where(ok, dfx, 1)
         inside = ok & (xn >= jnp.minimum(a, b)) & (xn <= jnp.maximum(a, b))
@@ -146,5 +162,5 @@ def real_roots(c, lo, hi, iters: int = 24, tiny=None):
     pts = jnp.concatenate([jnp.broadcast_to(lo, shape), crit, jnp.broadcast_to(hi, shape)], axis=-1)
     if tiny is None:  # roots closer to 0 than this are resolved only in absolute terms
         tiny = 1e-30 if c.dtype == jnp.float64 else 1e-18
-    roots, valid = _solve_pieces(c, pts[..., :-1], pts[..., 1:], iters, tiny)
+    roots, valid = _solve_pieces(c, pts, iters, tiny)
     return roots, valid, crit, crit_valid

@@ -34,10 +34,11 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, safe_sqrt, sign_nonneg, svd2
+from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
 from ._resection_core import (
     ResectionResult,
@@ -167,10 +168,10 @@ def _beta_candidates(Zn, sn, beta, valid):
     """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centred
     ellipse ``qᵀ Ē q = 1`` ∩ unit circle (robust eigen form, appendix F), ``M = β q qᵀ``,
     ``b_j = σ_j (M + σ_j² I)⁻¹ z_j`` (Sherman–Morrison), projected onto SS(2,2).
-    Returns ``[(entries, valid)]`` for the first and the second intersection: the four
-    entries ``(b00, b01, b10, b11)`` of the candidates, each ``(..., k)``, and their
-    validity — kept as separate arrays (stacking or concatenating them into candidate
-    matrices costs more than the arithmetic)."""
+    Returns ``(entries, valid)``: the four entries ``(b00, b01, b10, b11)`` of the
+    candidates, each ``(..., 2k)`` (every β with the first intersection, then every β
+    with the second), and their validity — kept as separate arrays (stacking them into
+    candidate matrices costs more than the arithmetic)."""
     s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalised units)
     tiny = jnp.finfo(beta.dtype).eps * 16
     den = [sj * sj + beta for sj in s]
@@ -196,20 +197,23 @@ def _beta_candidates(Zn, sn, beta, valid):
     fy = jnp.where(use_hi, hy, ly)
     f = [beta * i for i in inv_den]
     inv_s = (1.0, 1 / sn)
-    entries, vs = [], []
-    for sgn in (1.0, -1.0):
-        qx = jnp.where(cross_ok, ca * lx + sgn * cb * hx, fx)
-        qy = jnp.where(cross_ok, ca * ly + sgn * cb * hy, fy)
-        cols = []
-        for j in range(2):
-            zx, zy = z[0, j], z[1, j]
-            fq = f[j] * (qx * zx + qy * zy)
-            cols.append(((zx - fq * qx) * inv_s[j], (zy - fq * qy) * inv_s[j]))
-        (b00, b10), (b01, b11) = cols
-        e, ok = _project_ss22(b00, b01, b10, b11)
-        entries.append(e)
-        vs.append(valid & ok_den & ok & jnp.isfinite(e[0] + e[1] + e[2] + e[3]))
-    return list(zip(entries, vs))
+    # both intersections at once, on a leading axis of size 2 (one body, not a copy each)
+    sgn = jnp.asarray([[1.0], [-1.0]], beta.dtype)
+    expand = lambda x: jnp.asarray(x)[..., None, :]  # noqa: E731  (..., k) -> (..., 1, k)
+    cross_ok, ca, cb, lx, ly, hx, hy, fx, fy = map(expand, (cross_ok, ca, cb, lx, ly, hx, hy, fx, fy))
+    qx = jnp.where(cross_ok, ca * lx + sgn * cb * hx, fx)
+    qy = jnp.where(cross_ok, ca * ly + sgn * cb * hy, fy)
+    cols = []
+    for j in range(2):
+        zx, zy = z[0, j], z[1, j]
+        fq = expand(f[j]) * (qx * zx + qy * zy)
+        cols.append(((zx - fq * qx) * inv_s[j], (zy - fq * qy) * inv_s[j]))
+    (b00, b10), (b01, b11) = cols
+    e, ok = _project_ss22(b00, b01, b10, b11)
+    v = expand(valid & ok_den) & ok & jnp.isfinite(e[0] + e[1] + e[2] + e[3])
+    # (..., 2, k) -> (..., 2k): the first intersection's candidates, then the second's
+    flat = lambda x: x.reshape(x.shape[:-2] + (-1,))  # noqa: E731
+    return tuple(flat(x) for x in e), flat(v)
 
 
 def _cost_B(entries, Zn, sn):
@@ -268,20 +272,28 @@ def _polish_terms(Q, Zn, W):
 
 def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
     """Safeguarded Newton steps on ``J(ω) = ||[Q exp([ω]×)]₂ₓ₂ W - Z||²`` (exact
-    gradient and Hessian in closed form); a step is kept only if it lowers the cost."""
+    gradient and Hessian in closed form); a step is kept only if it lowers the cost.
+
+    One loop iteration evaluates the cost terms of a candidate rotation, keeps it if it
+    is better than the best so far, and proposes the next candidate by a Newton step from
+    the best: ``steps + 1`` iterations (the first evaluates ``Q`` itself), one copy of the
+    terms in the program."""
     W = (jnp.ones_like(sn), sn)
-    J, g, H = _polish_terms(Q, Zn, W)
-    for _ in range(steps):
+    dtype = Q.dtype
+
+    def body(_, state):
+        Qb, Jb, gb, Hb, Qc = state
+        Jc, gc, Hc = _polish_terms(Qc, Zn, W)
+        better = Jc < Jb
+        Qb, Jb, gb, Hb = (jnp.where(better, a, b) for a, b in ((Qc, Qb), (Jc, Jb), (gc, gb), (Hc, Hb)))
         # solve H w = -g by the adjugate (H is 3×3); only for a positive definite H
-        x, det = adjugate_solve3(H, g)
-        pd = (H[0, 0] > 0) & (H[0, 0] * H[1, 1] - H[0, 1] ** 2 > 0) & (det > 0)
-        step = -jnp.where(pd, x, 0)
-        Qn = Q @ so3_exp(step)
-        Jn, gn, Hn = _polish_terms(Qn, Zn, W)
-        better = Jn < J
-        Q = jnp.where(better, Qn, Q)
-        J, g, H = (jnp.where(better, a, b) for a, b in ((Jn, J), (gn, g), (Hn, H)))
-    return Q
+        x, det = adjugate_solve3(Hb, gb)
+        pd = (Hb[0, 0] > 0) & (Hb[0, 0] * Hb[1, 1] - Hb[0, 1] ** 2 > 0) & (det > 0)
+        Qc = mm(Qb, so3_exp(-jnp.where(pd, x, 0)))
+        return Qb, Jb, gb, Hb, Qc
+
+    init = (Q, jnp.full((), jnp.inf, dtype), jnp.zeros((3,), dtype), jnp.eye(3, dtype=dtype), Q)
+    return jax.lax.fori_loop(0, steps + 1, body, init)[0]
 
 
 def _solve_or(Cu, Ku, d, s, floor, finite):
@@ -308,15 +320,13 @@ def _solve_or(Cu, Ku, d, s, floor, finite):
     single = jnp.ones_like(best_cost, dtype=bool)
     # the best of all candidates, in the order O(2), every β with the first
     # intersection, every β with the second (ties keep the earlier one, as one argmin
-    # over the concatenated candidates would; no concatenation)
-    for entries, vc in _beta_candidates(Zn, sn, beta, valid):
-        costs = jnp.where(vc, _cost_B(entries, Zn, sn), jnp.inf)
-        i = jnp.argmin(costs)
-        c = costs[i]
-        better = c < best_cost
-        best = tuple(jnp.where(better, e[i], b) for e, b in zip(entries, best))
-        best_cost = jnp.where(better, c, best_cost)
-        single = single & ~better
+    # over the concatenated candidates would)
+    entries, vc = _beta_candidates(Zn, sn, beta, valid)
+    costs = jnp.where(vc, _cost_B(entries, Zn, sn), jnp.inf)
+    i = jnp.argmin(costs)
+    better = costs[i] < best_cost
+    best = tuple(jnp.where(better, e[i], b) for e, b in zip(entries, best))
+    single = ~better
     B = jnp.stack(best).reshape(2, 2)
     # O(2) winner: Q = diag(B, det B) (one solution); else complete and polish
     detB = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
