@@ -232,7 +232,7 @@ def pinv_psd3(S, rel: float = 1e3):
     tr = S[0][0] + S[1][1] + S[2][2]
     pos = tr > 0
     inv_tr = jnp.where(pos, 1 / jnp.where(pos, tr, 1), 0)
-    Sn = [[x * inv_tr for x in row] for row in S]
+    Sn = _freeze([[x * inv_tr for x in row] for row in S], 1 + 0 * jax.lax.stop_gradient(inv_tr))
     adj, det = _adj_sym3(Sn)
     good = det > rel * e * (adj[0][0] + adj[1][1] + adj[2][2])
     mu2 = (rel * e) ** 2
@@ -311,8 +311,8 @@ class PoseMap:
         for i in range(1 if self.mirror else 2):
             Ri = R[i]
             RiT = tr_(Ri)
-            Cp = mm(mm(Ri, Ct), RiT)
-            Kp = mm(Kt, RiT)
+            # materialised: read by the gradient, the Hessian and the map
+            Cp, Kp = _freeze((mm(mm(Ri, Ct), RiT), mm(Kt, RiT)), self.one)
             GC = mm(self.G, Cp)
             N = mm(self.Dt, Kp)
             axGC, axN = _ax(GC), _ax(N)
@@ -329,7 +329,7 @@ class PoseMap:
                 if self.free:
                     Hpp = _lin((1.0, Hpp), (-inv_h, _outer(hpg, hpg)))
                 self.H = Hpp  # the reduced Hessian (after the Schur step), for covariances
-                S_plus = _freeze(pinv_psd3(Hpp), self.one)
+                S_plus = _freeze(pinv_psd3(_freeze(Hpp, self.one)), self.one)
                 Sinv = S_plus
             else:
                 Sinv = mm(mm(Mm, S_plus), Mm)

@@ -307,6 +307,10 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         Rl, gamma, fr = wrapped(*primals)
         k = 3 if len(Cu) == 6 else 2
         one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
+        # materialised: with derivatives, the solutions are read by the implicit map's
+        # coefficients as well as by the translation, the costs and the outputs (XLA
+        # would recompute them inside each)
+        Rl, gamma = materialize((Rl, gamma), one)
         Cl, dCl = _upper_to_lists(Cu, k), _upper_to_lists(dCu, k)
         Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
         if k == 3:
