@@ -216,14 +216,17 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
     # Hessian (quadratic convergence; Gauss–Newton is only linear with non-zero
     # residuals) carry them to rounding accuracy (the derivatives need it).
     # A polished point is kept only if its cost is not higher, to rounding.
-    for _ in range(POLISH_STEPS):
+    def polish(_, state):
+        F, S, c = state
         gF, gS, r = _gradient(F, S, Y, w)
         C, P, W = _blocks(F, S, w, r)
         dF, dS, _, _ = _solve(C, P, W, gF, gS, 0.0, _floor(F, S, w), fixed, w)
         Fn, Sn = F + dF, S + dS
         cn = cost(Fn, Sn)
         ok = jnp.isfinite(cn) & (cn <= c * (1 + 64 * jnp.finfo(dtype).eps))
-        F, S, c = jnp.where(ok, Fn, F), jnp.where(ok, Sn, S), jnp.where(ok, cn, c)
+        return jnp.where(ok, Fn, F), jnp.where(ok, Sn, S), jnp.where(ok, cn, c)
+
+    F, S, c = jax.lax.fori_loop(0, POLISH_STEPS, polish, (F, S, c))
     return F, S, k, converged
 
 

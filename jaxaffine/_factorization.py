@@ -337,8 +337,10 @@ def _missing(Y, V, finite, dtype, max_steps):
     # 2.–3. all-pairs shortest paths (Floyd–Warshall), largest component, root view
     D = jnp.where(jnp.eye(M, dtype=bool), 0.0, Wt).astype(dtype)
 
-    for k in range(M):  # M is small and static
-        D = jnp.minimum(D, D[:, k : k + 1] + D[k : k + 1, :])
+    def relax(k, D):  # Floyd–Warshall through view k
+        return jnp.minimum(D, jax.lax.dynamic_slice_in_dim(D, k, 1, 1) + jax.lax.dynamic_slice_in_dim(D, k, 1, 0))
+
+    D = jax.lax.fori_loop(0, M, relax, D)
     reach = jnp.isfinite(D) & view_obs[:, None] & view_obs[None, :]
     size = jnp.sum(reach, axis=1)
     seed = jnp.argmax(size)

@@ -2,8 +2,9 @@
 with a LAPACK-free linear solver.
 
 :func:`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
-Gauss–Newton steps, and returns the solution with optimistix's implicit adjoint (exact
-forward- and reverse-mode derivatives of the solution, not of the iterations).
+Gauss–Newton steps in one compiled loop, and returns the solution with optimistix's
+implicit adjoint (exact forward- and reverse-mode derivatives of the solution, not of
+the iterations).
 
 Every linear solve — the damped step ``[J; √λ I] δ = [r; 0]`` and the Gauss–Newton
 step on the normal equations (``lineax.Normal``), the adjoint's symmetric ``H x = b``
@@ -101,6 +102,26 @@ def tolerances(dtype, rtol, atol):
     return (default if rtol is None else rtol), (default if atol is None else atol)
 
 
+def _gauss_newton_polish(fn, y, args, steps):
+    """``steps`` undamped Gauss–Newton steps from ``y`` in one compiled loop body: the
+    Jacobian by forward mode (one pass per parameter, vmapped), the normal equations by
+    :func:`cholesky`. Primal only: the caller attaches the derivatives."""
+    flat, unravel = jfu.ravel_pytree(y)
+
+    def res(p):
+        return fn(unravel(p), args)
+
+    def step(_, p):
+        r, pull = jax.linearize(res, p)
+        J = jax.vmap(pull, out_axes=1)(jnp.eye(p.shape[0], dtype=p.dtype))  # (m, n)
+        A = J.T @ J
+        L = cholesky(A)
+        d = cho_solve(L, -(J.T @ r))
+        return jnp.where(jnp.all(jnp.isfinite(d)), p + d, p)
+
+    return unravel(jax.lax.fori_loop(0, steps, step, flat))
+
+
 def least_squares(fn, y0, args, rtol, atol, max_steps):
     """LM, then up to ``POLISH_STEPS`` undamped Gauss–Newton steps; returns
     ``(y, num_steps, result)``.
@@ -111,20 +132,23 @@ def least_squares(fn, y0, args, rtol, atol, max_steps):
     the cost, so they carry the parameters to rounding accuracy (needed for
     derivatives by finite differences and for agreement with the closed forms). The
     polished point is kept only if its cost is not higher (to rounding) than LM's.
-    Both stages use optimistix's implicit adjoint, with the LAPACK-free solver."""
+    The derivatives are optimistix's implicit adjoint of the LM solution (the
+    optimality conditions, with the LAPACK-free solver); the polish moves the value by
+    ~sqrt(eps) relative and carries no derivative of its own."""
     # the adjoint's operator is the (symmetric) Hessian of the cost at the solution:
     # solved directly, without squaring its condition number in normal equations
     adjoint = optx.ImplicitAdjoint(linear_solver=ClosedCholesky())
     sol = optx.least_squares(fn, _lm(rtol, atol), y0, args=args, max_steps=max_steps, throw=False,
                              adjoint=adjoint)
-    gn = optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=linear_solver())
-    pol = optx.least_squares(fn, gn, sol.value, args=args, max_steps=POLISH_STEPS, throw=False, adjoint=adjoint)
+    y_lm = sol.value
+    y_fix, a_fix = jax.lax.stop_gradient((y_lm, args))
+    y_pol = _gauss_newton_polish(fn, y_fix, a_fix, POLISH_STEPS)
 
     def cost(y):
-        r = fn(y, args)
+        r = fn(y, a_fix)
         return jnp.sum(r * r)
 
-    c0, c1 = cost(sol.value), cost(pol.value)
+    c0, c1 = cost(y_fix), cost(y_pol)
     ok = jnp.isfinite(c1) & (c1 <= c0 * (1 + 64 * jnp.finfo(c0.dtype).eps))
-    y = jax.tree.map(lambda a, b: jnp.where(ok, b, a), sol.value, pol.value)
+    y = jax.tree.map(lambda a, b: a + jax.lax.stop_gradient(jnp.where(ok, b - a, 0)), y_lm, y_pol)
     return y, sol.stats["num_steps"], map_result(sol.result)

@@ -5,7 +5,8 @@ The papers judge their closed forms against iterative refinement (paper 000 "REF
 built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
 
 * rotations are updated on SO(3) through a local parameterisation around the initial
-  rotation, ``R = R₀ exp([ω]×)`` (never a global Rodrigues vector);
+  rotation, ``R = R₀ cay(ω)`` (the Cayley map, equal to ``exp([ω]×)`` to second order
+  and free of trigonometric functions; never a global Rodrigues vector);
 * translations and scales are optimised as increments ``t = t₀ + δt``,
   ``γ = γ₀ exp(δ)`` (for the perspective camera ``t = t₀ + ||t₀|| δt``: optimistix's LM
   damps with ``λI``, so parameters must be comparably scaled; positive scale by
@@ -36,7 +37,7 @@ from ._cameras import (
 from ._check import check_points, check_shape, check_weights, float_dtype
 from ._lm import least_squares, tolerances
 from ._results import RESULTS
-from ._rotations import so3_exp
+from ._rotations import so3_cayley
 from ._jit import public
 
 _CAMERAS = (OrthographicCamera, WeakPerspectiveCamera, ParaperspectiveCamera, PerspectiveCamera)
@@ -62,7 +63,7 @@ class RefineResult(eqx.Module):
 
 def _camera_from(cam0, params):
     """Camera of the same type as ``cam0`` from the local parameters."""
-    R = cam0.R @ so3_exp(params["w"])
+    R = cam0.R @ so3_cayley(params["w"])
     if isinstance(cam0, PerspectiveCamera):
         # increments in units of the initial distance: optimistix's LM damps with λI, so
         # the parameters must be comparably scaled (a depth in raw units would be frozen)
@@ -96,7 +97,7 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
     """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
 
     Minimises ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
-    ``R = R₀ exp([ω]×)``, translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and
+    ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and
     paraperspective models — from the initial ``camera`` (an
     :class:`OrthographicCamera` (known scale), :class:`WeakPerspectiveCamera`,
     :class:`ParaperspectiveCamera` (known ``d``) or :class:`PerspectiveCamera` (known

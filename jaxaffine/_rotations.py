@@ -64,6 +64,20 @@ def so3_exp(w):
     return eye + A[..., None, None] * K + B[..., None, None] * (K @ K)
 
 
+def so3_cayley(w):
+    """The rotation ``cay(w) = (I - [v]×)⁻¹ (I + [v]×) = I + 2 ([v]× + [v]×²) / (1 + |v|²)``,
+    ``v = w / 2``, of ``w`` ``(..., 3)``: rational (no trigonometric function), smooth
+    everywhere, and equal to ``exp([w]×)`` up to ``O(|w|³)`` — a local parameterisation of
+    SO(3) for the small increments of iterative refinement (a rotation of angle
+    ``2 atan(|w| / 2)`` about ``w``)."""
+    v = 0.5 * w
+    n2 = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+    c = 2 / (1 + n2)
+    # [v]×² = v vᵀ - |v|² I
+    diag = (1 - c * n2)[..., None, None] * jnp.eye(3, dtype=w.dtype)
+    return diag + c[..., None, None] * (hat(v) + v[..., :, None] * v[..., None, :])
+
+
 def _angle_sin_cos(M):
     """``(sin θ, cos θ)`` of the rotation ``I + M`` from the (small, exact) difference
     ``M = R - I``: ``sin θ = ||vee(M)||``, ``cos θ = 1 + tr(M) / 2``."""

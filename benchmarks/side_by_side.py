@@ -1,0 +1,218 @@
+"""Throughput and derivative cost of two versions of jaxaffine, side by side in one run.
+
+    python benchmarks/side_by_side.py REF            # REF: a git commit, e.g. HEAD~5
+    python benchmarks/side_by_side.py REF --quick
+
+The package at ``REF`` is exported from git into a temporary folder as
+``jaxaffine_ref`` (its imports are relative) and imported beside the working tree's
+``jaxaffine``; every row then times both programs *interleaved* (ref, new, ref, new, …)
+and keeps the minimum over repeats of each, so that load on the shared machine hits both
+alike. Rows (float64 unless stated, m = 10, model points (m, 2) on z = 0 and (m, 3) on a
+general plane):
+
+* the forward rows of ``throughput.py``: ``jit(vmap(solver))`` for the three resections
+  at batch 2·10⁵ (orthographic 5·10⁴) and the three corrections at 10⁵;
+* the rows of ``gradients.py`` at batch 10⁴ and 10⁵ (float32 and float64): forward,
+  ``jvp``, ``vjp`` and the gradient of a batch loss, and their ratios to the forward;
+* ``refine_resection`` (vmapped LM, batch 2,000).
+
+Reports ``new / ref`` for every throughput and every derivative ratio. Writes
+results/side_by_side.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import pathlib
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+
+from _common import enable_x64, save_json
+
+enable_x64()
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def export_ref(ref: str) -> str:
+    """``jaxaffine/`` at ``ref`` as the package ``jaxaffine_ref`` in a temporary folder."""
+    tmp = tempfile.mkdtemp(prefix="jaxaffine-ref-")
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "jaxaffine"], check=True,
+                             capture_output=True).stdout
+    path = pathlib.Path(tmp) / "ref.tar"
+    path.write_bytes(archive)
+    with tarfile.open(path) as tar:
+        tar.extractall(tmp, filter="data")
+    os.rename(os.path.join(tmp, "jaxaffine"), os.path.join(tmp, "jaxaffine_ref"))
+    return tmp
+
+
+def interleaved(fa, fb, args, repeats):
+    jax.block_until_ready(fa(*args))
+    jax.block_until_ready(fb(*args))
+    ta, tb = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fa(*args))
+        ta.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        jax.block_until_ready(fb(*args))
+        tb.append(time.perf_counter() - t0)
+    return min(ta), min(tb)
+
+
+def resection_fns(pkg, name):
+    f = getattr(pkg, name)
+    if name == "resect_paraperspective":
+        return lambda X, Y, w, d: f(X, Y, d, w)
+    return lambda X, Y, w, d: f(X, Y, w)
+
+
+def correction_fns(pkg, name):
+    f = getattr(pkg, name)
+    return (lambda P, d: f(P, d)) if name == "correct_paraperspective" else (lambda P, d: f(P))
+
+
+def outputs(res):
+    return (res.R, res.scale) if hasattr(res, "rank") else (res.R, res.t, res.scale)
+
+
+def derivative_programs(fn, n_diff, args):
+    """forward / jvp / vjp / loss-gradient programs as benchmarks/gradients.py builds them."""
+    out = lambda *a: outputs(fn(*a))  # noqa: E731
+    diff, rest = args[:n_diff], args[n_diff:]
+    key = jax.random.key(0)
+    keys = jax.random.split(key, n_diff + 3)
+    tangents = tuple(jax.random.normal(k, a.shape, a.dtype) for k, a in zip(keys, diff))
+    shapes = jax.eval_shape(jax.vmap(out), *args)
+    cot = tuple(jax.random.normal(k, s.shape, s.dtype) for k, s in zip(keys[n_diff:], shapes))
+    R_target = jnp.broadcast_to(jnp.eye(3, dtype=args[0].dtype), shapes[0].shape[:1] + (3, 3))
+
+    def jvp_one(*a):
+        return jax.jvp(lambda *x: out(*x, *a[2 * n_diff:]), a[:n_diff], a[n_diff:2 * n_diff])
+
+    def vjp_one(*a):
+        primal, pull = jax.vjp(lambda *x: out(*x, *a[n_diff + len(cot):]), *a[:n_diff])
+        return primal, pull(tuple(a[n_diff:n_diff + len(cot)]))
+
+    def loss(*a):
+        R = jax.vmap(out)(*a)[0]
+        R0 = R[:, 0] if R.ndim == 4 else R
+        return jnp.sum((R0 - R_target) ** 2)
+
+    return {
+        "forward": (jax.jit(jax.vmap(out)), args),
+        "jvp": (jax.jit(jax.vmap(jvp_one)), diff + tangents + rest),
+        "vjp": (jax.jit(jax.vmap(vjp_one)), diff + cot + rest),
+        "loss_vjp": (jax.jit(jax.grad(loss, argnums=tuple(range(n_diff)))), args),
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("ref", help="the git commit to compare the working tree with")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--only", default="", help="only rows whose solver name contains this")
+    a = ap.parse_args()
+    repeats = a.repeats or (5 if a.quick else 9)
+    sys.path.insert(0, export_ref(a.ref))
+    ref = importlib.import_module("jaxaffine_ref")
+    import jaxaffine as new
+    from jaxaffine import synth
+
+    rows = []
+
+    def report(row):
+        rows.append(row)
+        print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+
+    # forward throughput (throughput.py)
+    resections = ("resect_weak_perspective", "resect_paraperspective", "resect_orthographic")
+    corrections = ("correct_orthographic", "correct_weak_perspective", "correct_paraperspective")
+    n_fwd = 20_000 if a.quick else 200_000
+    pb = synth.batch(synth.perspective_resection_problem, jax.random.key(1), n_fwd, m=10, sigma=1.0)
+    for name in resections:
+        if a.only not in name:
+            continue
+        n = n_fwd if name != "resect_orthographic" else n_fwd // 4
+        for dims in (2, 3):
+            args = (pb.X[:n, :, :dims], pb.Y[:n], jnp.ones(pb.X.shape[:2], pb.X.dtype)[:n], pb.d[:n])
+            fa = jax.jit(jax.vmap(resection_fns(ref, name)))
+            fb = jax.jit(jax.vmap(resection_fns(new, name)))
+            ta, tb = interleaved(fa, fb, args, repeats)
+            report(dict(kind="throughput", solver=name, X_dims=dims, batch=n, dtype="float64",
+                        ref_per_s=n / ta, new_per_s=n / tb, new_over_ref=ta / tb))
+    n_corr = 10_000 if a.quick else 100_000
+    P = jax.random.normal(jax.random.key(7), (n_corr, 2, 3))
+    d = jax.random.normal(jax.random.key(8), (n_corr, 2))
+    for name in corrections:
+        if a.only not in name:
+            continue
+        fa, fb = jax.jit(jax.vmap(correction_fns(ref, name))), jax.jit(jax.vmap(correction_fns(new, name)))
+        ta, tb = interleaved(fa, fb, (P, d), repeats)
+        report(dict(kind="throughput", solver=name, batch=n_corr, dtype="float64", ref_per_s=n_corr / ta,
+                    new_per_s=n_corr / tb, new_over_ref=ta / tb))
+    # derivative cost (gradients.py)
+    for dtype in (jnp.float64, jnp.float32):
+        for n in ((2_000,) if a.quick else (10_000, 100_000)):
+            key = jax.random.key(0)
+            cases = []
+            for name in resections:
+                for dims in (3, 2):
+                    pbd = synth.batch(synth.resection_problem, key, n, m=10, model="paraperspective", sigma=1.0,
+                                      general_plane=(dims == 3), dtype=dtype)
+                    X = pbd.X if dims == 3 else pbd.X[..., :2]
+                    w = jnp.ones((n, 10), dtype) + 0.1 * jax.random.uniform(key, (n, 10), dtype)
+                    n_diff = 4 if name == "resect_paraperspective" else 3
+                    cases.append((name, dims, resection_fns, n_diff, (X, pbd.Y, w, pbd.camera.d)))
+            k1, k2 = jax.random.split(key)
+            Pc = jax.random.normal(k1, (n, 2, 3), dtype)
+            dc = 0.3 * jax.random.normal(k2, (n, 2), dtype)
+            for name in corrections:
+                cases.append((name, None, correction_fns, 2 if name == "correct_paraperspective" else 1, (Pc, dc)))
+            for name, dims, maker, n_diff, args in cases:
+                if a.only not in name:
+                    continue
+                pa = derivative_programs(maker(ref, name), n_diff, args)
+                pn = derivative_programs(maker(new, name), n_diff, args)
+                t = {k: interleaved(pa[k][0], pn[k][0], pa[k][1], repeats) for k in pa}
+                row = dict(kind="derivatives", solver=name, X_dims=dims, batch=n, dtype=jnp.dtype(dtype).name)
+                for k, (ta, tb) in t.items():
+                    row[f"{k}_new_over_ref"] = ta / tb
+                for k in ("jvp", "vjp", "loss_vjp"):
+                    ra = t[k][0] / t["forward"][0]
+                    rb = t[k][1] / t["forward"][1]
+                    row[f"{k}_ratio_ref"], row[f"{k}_ratio_new"] = ra, rb
+                report(row)
+    # LM refinement
+    if a.only in "refine_resection":
+        n = 500 if a.quick else 2000
+        pbl = synth.batch(synth.resection_problem, jax.random.key(3), n, m=10, model="weak_perspective", sigma=1.0)
+        dR = new.so3_exp(0.17 * jax.random.normal(jax.random.key(4), (n, 3)) / jnp.sqrt(3.0))
+        R0, t0, s0 = pbl.camera.R @ dR, pbl.camera.t, pbl.camera.scale
+        fa = jax.jit(jax.vmap(lambda R, t, s, X, Y: ref.refine_resection(ref.WeakPerspectiveCamera(R, t, s), X, Y).cost))
+        fb = jax.jit(jax.vmap(lambda R, t, s, X, Y: new.refine_resection(new.WeakPerspectiveCamera(R, t, s), X, Y).cost))
+        ta, tb = interleaved(fa, fb, (R0, t0, s0, pbl.X, pbl.Y), max(3, repeats // 3))
+        report(dict(kind="throughput", solver="refine_resection", batch=n, dtype="float64", ref_per_s=n / ta,
+                    new_per_s=n / tb, new_over_ref=ta / tb))
+    worst = min(min(v for k, v in r.items() if k.endswith("new_over_ref")) for r in rows)
+    print(f"worst new / ref throughput: {worst:.3f}")
+    ratios = [(r[f"{k}_ratio_new"] / r[f"{k}_ratio_ref"]) for r in rows if r["kind"] == "derivatives"
+              for k in ("jvp", "vjp", "loss_vjp")]
+    if ratios:
+        print(f"worst derivative-ratio change (new ratio / ref ratio): {max(ratios):.3f}")
+    path = save_json("side_by_side", {"ref": a.ref, "rows": rows, "repeats": repeats})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
