@@ -39,14 +39,12 @@ def rng():
     return np.random.default_rng(20261212)
 
 
-# Every compiled CPU program keeps its machine code in its own memory mappings (one
-# orthographic resection inside a program adds ~500), and a Linux process may hold at
-# most vm.max_map_count of them (65,530 by default). A test worker that compiles a few
-# hundred programs reaches it; LLVM then fails to "materialize symbols" and Python raises
-# MemoryError in whatever test runs next. Dropping JAX's compilation caches when a worker
-# nears the limit frees the mappings; below it, tests keep sharing compiled programs.
+# Compiled programs keep their machine code in memory mappings, and a process may hold at
+# most vm.max_map_count of them (tests/test_memory_mappings.py pins how few a program
+# adds). With JAXAFFINE_TEST_MAPS=<file>, every worker appends the most mappings it held
+# after any test to <file>, to check a whole run's peak against the limit.
 _MAPS = "/proc/self/maps"
-_MAX_MAPS = "/proc/sys/vm/max_map_count"
+_PEAK = [0]
 
 
 def _map_count():
@@ -54,14 +52,14 @@ def _map_count():
         return sum(1 for _ in f)
 
 
-@pytest.fixture(autouse=True)
-def _bounded_memory_mappings():
-    yield
-    if os.path.exists(_MAPS) and os.path.exists(_MAX_MAPS):
-        with open(_MAX_MAPS) as f:
-            limit = int(f.read())
-        if _map_count() > limit // 2:
-            import gc
+if os.environ.get("JAXAFFINE_TEST_MAPS") and os.path.exists(_MAPS):
 
-            jax.clear_caches()
-            gc.collect()
+    @pytest.fixture(autouse=True)
+    def _record_memory_mappings():
+        yield
+        _PEAK[0] = max(_PEAK[0], _map_count())
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(os.environ["JAXAFFINE_TEST_MAPS"], "a") as f:
+            f.write(f"{worker} {_PEAK[0]}\n")

@@ -1,0 +1,36 @@
+"""Write tests/data/hlo_budget.json: the optimised HLO instruction count of every public
+entry point at the shapes of tests/_programs.py, and its budget (the count plus 5 %,
+rounded up to a multiple of 10). Run after a change that shrinks or deliberately grows
+a program:
+
+    python tests/data/make_hlo_budget.py
+
+tests/test_program_size.py fails when a program exceeds its budget (a loop unrolled
+again, a copy per slot or candidate, a sub-solver compiled twice).
+"""
+
+import json
+import math
+import pathlib
+import sys
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+import jax  # noqa: E402
+
+from _programs import entries, hlo_instructions  # noqa: E402
+
+
+def main():
+    rows = {}
+    for name in entries():
+        n = hlo_instructions(name)
+        rows[name] = {"hlo_instructions": n, "budget": int(math.ceil(1.05 * n / 10) * 10)}
+        print(f"{name:45s} {n:7d}  budget {rows[name]['budget']}", flush=True)
+    payload = {"jax": jax.__version__, "dtype": "float32", "entries": rows}
+    (HERE / "hlo_budget.json").write_text(json.dumps(payload, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
