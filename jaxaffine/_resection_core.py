@@ -28,7 +28,7 @@ from jaxtyping import Array, Bool, Float
 from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
 from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
 from ._implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
-from ._linalg import barrier, eigh_sym2_parts, eps, frozen
+from ._linalg import eigh_sym2_parts, barrier, eigh_sym3_lists, eps
 from ._results import RESULTS, first_failure
 from ._sums import multi_sum
 
@@ -218,82 +218,6 @@ def degeneracy_floor(mo: Moments):
     return jnp.where(mo.n_eff < 3, jnp.inf, floor)
 
 
-def plane_eigh3(c00, c01, c02, c11, c12, c22):
-    """The plane frame of the centred scatter ``C`` (upper triangle, scalars):
-    ``(lam, U)`` — the eigenvalues, descending (a list), and the eigenvectors as the
-    columns of ``U`` (nested 3×3 lists): two in-plane directions, then the normal,
-    ``det U = 1``.
-
-    The smallest eigenvalue (the one coplanar points make tiny, and which the solvers
-    need most accurately) in closed form: on ``A = C / tr C``, ``λ₃ = 1/3 + 2p cos(φ +
-    2π/3)`` with ``p² = tr((A - I/3)²) / 6``, ``φ = acos(det((A - I/3)/p) / 2) / 3``,
-    polished by two Newton steps on the characteristic polynomial ``λ³ - λ² + m₂ λ - det A``
-    (relative accuracy for the tiny ``λ₃`` of coplanar points, where the closed form has
-    only absolute accuracy). The normal is the largest column of
-    ``adj(A - λ₃ I) = (λ₁ - λ₃)(λ₂ - λ₃) n nᵀ``, and the in-plane pair comes from the
-    closed-form 2×2 eigen-decomposition of ``A`` on an orthonormal basis of the plane.
-    Accuracy as LAPACK's: ``O(eps ||C||)`` on the eigenvalues, ``O(eps ||C|| / (λ₂ - λ₃))``
-    on the normal. Finite for any input (``C = 0`` gives ``U = I``)."""
-    tr = c00 + c11 + c22
-    pos = tr > 0
-    inv = jnp.where(pos, 1 / jnp.where(pos, tr, 1), 0)
-    a00, a01, a02, a11, a12, a22 = (c * inv for c in (c00, c01, c02, c11, c12, c22))
-    m00, m11, m22 = a11 * a22 - a12 * a12, a00 * a22 - a02 * a02, a00 * a11 - a01 * a01
-    m2 = m00 + m11 + m22
-    det = a00 * m00 + a01 * (a02 * a12 - a01 * a22) + a02 * (a01 * a12 - a02 * a11)
-    # closed form (trigonometric) smallest root
-    b00, b11, b22 = a00 - 1 / 3, a11 - 1 / 3, a22 - 1 / 3
-    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6
-    p = jnp.sqrt(p2)
-    inv_p3 = jnp.where(p2 > 0, 1 / jnp.where(p2 > 0, p2 * p, 1), 0)
-    detB = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
-    r = jnp.clip(0.5 * detB * inv_p3, -1, 1)
-    lam = 1 / 3 + 2 * p * jnp.cos(jnp.arccos(r) / 3 + 2 * np.pi / 3)
-    lam = jnp.clip(lam, 0, 1 / 3)
-    def newton(_, lam):  # relative accuracy near 0
-        f = ((lam - 1) * lam + m2) * lam - det
-        df = (3 * lam - 2) * lam + m2
-        ok = df > 0
-        return jnp.where(ok, lam - f / jnp.where(ok, df, 1), lam)
-
-    lam = jax.lax.fori_loop(0, 2, newton, lam, unroll=True)
-    l0, l1, l2 = a00 - lam, a11 - lam, a22 - lam
-    d = frozen(jnp.stack([l1 * l2 - a12 * a12, l0 * l2 - a02 * a02, l0 * l1 - a01 * a01], axis=-1))
-    d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
-    j1 = d1 > d0
-    j2 = d2 > jnp.maximum(d0, d1)
-    e01 = a02 * a12 - a01 * l2
-    e02 = a01 * a12 - a02 * l1
-    e12 = a01 * a02 - a12 * l0
-    col = [jnp.where(j2, e02, jnp.where(j1, e01, d0)),
-           jnp.where(j2, e12, jnp.where(j1, d1, e01)),
-           jnp.where(j2, d2, jnp.where(j1, e12, e02))]
-    ok = jnp.where(j2, d2, jnp.where(j1, d1, d0)) > 0
-    rn = jax.lax.rsqrt(jnp.where(ok, col[0] * col[0] + col[1] * col[1] + col[2] * col[2], 1))
-    one, zero = jnp.ones_like(tr), jnp.zeros_like(tr)
-    n = frozen([jnp.where(ok, col[0] * rn, zero), jnp.where(ok, col[1] * rn, zero), jnp.where(ok, col[2] * rn, one)])
-    # an orthonormal basis (u, w = n × u) of the plane: e₁ projected onto it, or e₂ when the
-    # normal is close to e₁ (the squared norm is then ≥ 1/2); for n = e₃ it is (e₁, e₂), so
-    # that points on z = 0 given in 3D get the frame (and the slot order) of (m, 2) input
-    use_x = jnp.abs(n[0]) < 0.7
-    e = [jnp.where(use_x, one, zero), jnp.where(use_x, zero, one), zero]
-    en = jnp.where(use_x, n[0], n[1])
-    ux, uy, uz = e[0] - en * n[0], e[1] - en * n[1], e[2] - en * n[2]
-    ru = jax.lax.rsqrt(ux * ux + uy * uy + uz * uz)
-    u = [ux * ru, uy * ru, uz * ru]
-    w = [n[1] * u[2] - n[2] * u[1], n[2] * u[0] - n[0] * u[2], n[0] * u[1] - n[1] * u[0]]
-    A = [[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]]
-    Au = [A[i][0] * u[0] + A[i][1] * u[1] + A[i][2] * u[2] for i in range(3)]
-    Aw = [A[i][0] * w[0] + A[i][1] * w[1] + A[i][2] * w[2] for i in range(3)]
-    l_a, l_b, x, y = eigh_sym2_parts(u[0] * Au[0] + u[1] * Au[1] + u[2] * Au[2],
-                                     w[0] * Au[0] + w[1] * Au[1] + w[2] * Au[2],
-                                     w[0] * Aw[0] + w[1] * Aw[1] + w[2] * Aw[2])
-    e1 = [x * u[i] + y * w[i] for i in range(3)]
-    e2 = [x * w[i] - y * u[i] for i in range(3)]
-    U = [[e1[i], e2[i], n[i]] for i in range(3)]
-    return [l_a * tr, l_b * tr, jnp.minimum(lam, l_b) * tr], U
-
-
 def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
     """PlaneFrame from the centred moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
     entries of ``K``, as in :class:`Moments`); ``floor``: :func:`degeneracy_floor`;
@@ -306,8 +230,9 @@ def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
         detU = x * x + y * y
         lam = [l1, l2, 0.0]
     else:
-        lam, U = plane_eigh3(*Cu)
-        detU = jnp.ones_like(Cu[0])
+        lam, vecs = eigh_sym3_lists(*Cu)
+        U = [[vecs[j][i] for j in range(3)] for i in range(3)]
+        detU = _det3_l(U)
         # materialised: the frame feeds many consumers (in the derivative programs XLA
         # would otherwise recompute the eigen-decomposition inside each of them)
         one = 1 + 0 * jax.lax.stop_gradient(Cu[0])
