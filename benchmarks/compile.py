@@ -1,21 +1,20 @@
 """Compile time of every public entry point: what a user pays on a first call.
 
-    python benchmarks/compile.py                 # every row, ~15 min on 2 cores
+    python benchmarks/compile.py                 # every row, ~45 min on 2 cores
     python benchmarks/compile.py --only resect   # rows whose entry name contains "resect"
     python benchmarks/compile.py --kinds eager --dtypes float32 --no-save
 
-Every row runs in two fresh processes at default settings (no ``XLA_FLAGS``; float64
-rows enable ``jax_enable_x64``, as an application would), after JAX's own start-up
-(the backend and a trivial ``jit``, timed separately as ``jax_start_s``):
-
-* ``first_s``: the user's first call, ``block_until_ready(f(*args))`` — tracing,
-  lowering, compilation and the run;
-* in a second process, the same call split by JAX's ahead-of-time API:
-  ``jax.jit(f).trace(*args)`` (``trace_s``), ``.lower()`` (``lower_s``), ``.compile()``
-  (``compile_s``), the first run of the compiled program (``run_s``) and a later one
-  (``steady_s``); the optimised HLO's instruction and fusion counts
-  (``hlo_instructions``, ``fusions``); and the memory mappings the compilation added
-  (``mappings``: lines of ``/proc/self/maps``).
+Every row runs in a fresh process at default settings (no ``XLA_FLAGS``; float64 rows
+enable ``jax_enable_x64``, as an application would), after JAX's own start-up (the
+backend and a trivial ``jit``, timed separately as ``jax_start_s``). The user's first
+call is split by JAX's ahead-of-time API: ``jax.jit(f).trace(*args)`` (``trace_s``),
+``.lower()`` (``lower_s``), ``.compile()`` (``compile_s``), the first run of the compiled
+program (``run_s``) and a later one (``steady_s``); ``first_s`` is their sum up to the
+first run — what ``block_until_ready(f(*args))`` costs (with ``--direct`` that plain call
+is timed too, in a second fresh process). An eager row compiles with the options of the
+public wrapper's eager programs (``jaxaffine._jit``). Also recorded: the optimised HLO's
+instruction and fusion counts (``hlo_instructions``, ``fusions``) and the memory mappings
+the compilation added (``mappings``: lines of ``/proc/self/maps``).
 
 Rows: ``eager`` one problem (the public function called directly), ``vmap``
 ``jax.jit(jax.vmap(f))`` over a batch (10⁴ problems where a batch of that size runs in
@@ -311,12 +310,12 @@ def child(mode, name, kind, dtype, npz):
     print("ROW " + json.dumps(row), flush=True)
 
 
-def run_row(name, kind, dtype, npz, timeout):
+def run_row(name, kind, dtype, npz, timeout, direct=False):
     row = {"entry": name, "kind": kind, "dtype": dtype, "batch": 1 if kind == "eager" else batch_of(name)}
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env.pop("JAX_ENABLE_X64", None)
-    for mode in ("first", "split"):
+    for mode in (("first", "split") if direct else ("split",)):
         try:
             p = subprocess.run([sys.executable, __file__, "--child", mode, name, kind, dtype, npz],
                                capture_output=True, text=True, timeout=timeout, env=env)
@@ -325,9 +324,14 @@ def run_row(name, kind, dtype, npz, timeout):
             break
         lines = [ln for ln in p.stdout.splitlines() if ln.startswith("ROW ")]
         if p.returncode or not lines:
-            row["error"] = f"{mode}: exit {p.returncode}: " + (p.stderr.strip().splitlines() or [""])[-1][:300]
+            err = p.stderr.strip().splitlines() or [""]
+            named = [ln for ln in err if ln.split(":")[0].endswith(("Error", "Exception"))]
+            row["error"] = f"{mode}: exit {p.returncode}: " + (named or err)[-1][:300]
             break
         row.update(json.loads(lines[-1][4:]))
+    if not direct and "error" not in row:
+        # the first call is its trace, lowering, compilation and first run
+        row["first_s"] = row["trace_s"] + row["lower_s"] + row["compile_s"] + row["run_s"]
     return row
 
 
@@ -338,6 +342,10 @@ def main():
     ap.add_argument("--kinds", default="eager,vmap,grad")
     ap.add_argument("--dtypes", default="float32,float64")
     ap.add_argument("--timeout", type=float, default=900)
+    ap.add_argument("--direct", action="store_true",
+                    help="also time the plain first call f(*args) in a process of its own")
+    ap.add_argument("--merge", action="store_true",
+                    help="replace the measured rows in an existing --out file, keep its other rows")
     ap.add_argument("--no-save", action="store_true")
     ap.add_argument("--inputs", default="", help="a folder to keep the generated inputs in (reused if present)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "compile.json"))
@@ -356,7 +364,7 @@ def main():
                             f"c.make_inputs({dtype!r}, {npz!r})"], check=True)
         for name in names:
             for kind in a.kinds.split(","):
-                r = run_row(name, kind, dtype, npz, a.timeout)
+                r = run_row(name, kind, dtype, npz, a.timeout, a.direct)
                 rows.append(r)
                 if "error" in r:
                     msg = "ERROR " + r["error"]
@@ -371,11 +379,23 @@ def main():
 
         import jax  # noqa: F401
 
-        payload = {"rows": rows, "machine": machine_info(), "timestamp": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+        for r in rows:
+            r["measured"] = stamp
+        if a.merge and os.path.exists(a.out):
+            with open(a.out) as f:
+                old = json.load(f)["rows"]
+            key = lambda r: (r["entry"], r["kind"], r["dtype"])  # noqa: E731
+            new = {key(r): r for r in rows}
+            order = [key(r) for r in old] + [k for k in new if k not in {key(r) for r in old}]
+            byk = {key(r): r for r in old} | new
+            rows = [byk[k] for k in order]
+        payload = {"rows": rows, "machine": machine_info(), "timestamp": stamp,
                    "settings": "fresh process per row, default settings, no XLA_FLAGS"}
         os.makedirs(os.path.dirname(a.out), exist_ok=True)
-        with open(a.out, "w") as f:
+        with open(a.out + ".tmp", "w") as f:
             json.dump(payload, f, indent=1)
+        os.replace(a.out + ".tmp", a.out)
         print("wrote", a.out)
 
 

@@ -12,7 +12,7 @@ general plane):
 
 * the forward rows of ``throughput.py``: ``jit(vmap(solver))`` for the three resections
   at batch 2·10⁵ (orthographic 5·10⁴) and the three corrections at 10⁵;
-* the rows of ``gradients.py`` at batch 10⁴ and 10⁵ (float32 and float64): forward,
+* the rows of ``gradients.py`` at batch 10⁴ and 10⁵ (``--batches``; float32 and float64): forward,
   ``jvp``, ``vjp`` and the gradient of a batch loss, and their ratios to the forward;
 * ``refine_resection`` (vmapped LM, batch 2,000).
 
@@ -122,6 +122,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--only", default="", help="only rows whose solver name contains this")
+    ap.add_argument("--batches", default="10000,100000", help="batch sizes of the derivative rows")
     a = ap.parse_args()
     repeats = a.repeats or (5 if a.quick else 9)
     sys.path.insert(0, export_ref(a.ref))
@@ -163,7 +164,7 @@ def main():
                     new_per_s=n_corr / tb, new_over_ref=ta / tb))
     # derivative cost (gradients.py)
     for dtype in (jnp.float64, jnp.float32):
-        for n in ((2_000,) if a.quick else (10_000, 100_000)):
+        for n in ((2_000,) if a.quick else tuple(int(b) for b in a.batches.split(","))):
             key = jax.random.key(0)
             cases = []
             for name in resections:
@@ -210,7 +211,8 @@ def main():
               for k in ("jvp", "vjp", "loss_vjp")]
     if ratios:
         print(f"worst derivative-ratio change (new ratio / ref ratio): {max(ratios):.3f}")
-    path = save_json("side_by_side", {"ref": a.ref, "rows": rows, "repeats": repeats})
+    ref_commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", a.ref], capture_output=True, text=True).stdout.strip()
+    path = save_json("side_by_side", {"ref": a.ref, "ref_commit": ref_commit, "rows": rows, "repeats": repeats})
     print(f"wrote {path}")
 
 

@@ -6,13 +6,16 @@ dtype and then dispatches the compiled program in well under a millisecond, inst
 re-tracing hundreds of small operations on every call. Inside a user's ``jax.jit`` /
 ``jax.vmap`` the wrapper is an inner ``jit`` that XLA inlines: it changes nothing there.
 
-A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) compiles
-with :data:`EAGER_COMPILER_OPTIONS`: XLA:CPU's loop emitters and one code-generation
-module instead of the fusion emitters and a split into parallel modules. For the small
-programs of one problem this compiles 2–3× faster and maps a tenth of the memory regions
-(see docs/performance.md, "Compile time"); the run time of one problem is unchanged.
-Inside a user's transformation the plain inner ``jit`` is used, which XLA inlines into
-the user's program: its options are the user's.
+A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) is
+compiled for a fast first answer, with :data:`EAGER_COMPILER_OPTIONS`: XLA:CPU's loop
+emitters and one code-generation module instead of the fusion emitters and a split into
+parallel modules, and LLVM's optimisation level 0. For the programs of one problem this
+compiles several times faster and maps a fraction of the memory regions
+(docs/performance.md, "Compile time"). One resection or correction runs as fast as
+before (a call is bound by its dispatch); the larger programs (RANSAC, planar SfM,
+bundle adjustment) run 2–4× slower per call, so a loop over many problems belongs in
+a user's ``jax.jit`` / ``jax.vmap``. Inside a user's transformation the plain inner ``jit`` is used, which XLA
+inlines into the user's program: its options are the user's.
 
 Arrays are traced; every other argument (strings, ``None``, ints such as
 ``max_steps``) is static. Arguments named in ``arrays`` are converted from Python
@@ -68,6 +71,7 @@ def _returns_result(fn) -> bool:
 EAGER_COMPILER_OPTIONS = {
     "xla_cpu_use_fusion_emitters": False,
     "xla_cpu_parallel_codegen_split_count": 1,
+    "xla_backend_optimization_level": 0,
 }
 
 

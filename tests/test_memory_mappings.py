@@ -57,7 +57,9 @@ def counts():
     out = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True, timeout=900, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT "):])
+    counts = json.loads(line[len("RESULT "):])
+    print("memory mappings added:", counts)
+    return counts
 
 
 def test_one_orthographic_program_maps_at_most_100_regions(counts):
