@@ -22,6 +22,7 @@ APPROX = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y)))
 EXACT = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method="exact")))
 MISSING = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V)))
 UPGRADE = jax.jit(jax.vmap(ja.approximate_upgrade))
+REFINED = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True)))
 
 
 def _scenes(seed, n, **kw):
@@ -326,7 +327,7 @@ def test_refine_polishes_every_slot_to_the_bundle_adjustment_optimum():
     Y = jnp.asarray(REF[f"ba{M}_Y"][:12])
     ba = REF[f"ba{M}_cost"][:12]
     plain = APPROX(Y)
-    ref = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True)))(Y)
+    ref = REFINED(Y)
     assert ref.method == "approximate_refined"
     cost, c0 = np.asarray(ref.cost), np.asarray(plain.cost)
     assert np.all(cost[:, 0] <= ba * (1 + 1e-6)), (cost[:, 0] - ba) / ba
@@ -335,6 +336,31 @@ def test_refine_polishes_every_slot_to_the_bundle_adjustment_optimum():
     assert np.all(np.sort(cost, axis=1) <= np.sort(c0, axis=1) * (1 + 1e-12))
     assert np.all(np.diff(np.where(np.isfinite(cost), cost, 1e300), axis=1) >= 0)
     assert _no_nan(ref)
+
+
+def test_gradient_through_refine_matches_a_finite_difference():
+    """Reverse mode through ``refine=True`` (bundle adjustment of every slot inside a
+    vmap over the slots): finite, and equal to a central difference along a random
+    direction of the image points (evaluated by the batched program of the test above,
+    12 scenes). The loss is gauge invariant — weighted squared distances between the
+    refined points — since bundle adjustment fixes the in-plane gauge at its starting
+    structure, which itself moves with the data."""
+    M = 4
+    Y0 = jnp.asarray(REF[f"ba{M}_Y"][0])
+    rng = np.random.default_rng(5)
+    W = jnp.asarray(rng.normal(size=(Y0.shape[1], Y0.shape[1])))
+    v = jnp.asarray(rng.normal(size=Y0.shape))
+
+    def invariant(S):
+        d = S[:, None, :] - S[None, :, :]
+        return jnp.sum(W * jnp.sum(d * d, axis=-1))
+
+    g = jax.jit(jax.grad(lambda Y: invariant(ja.psfm_orthographic(Y, refine=True).S[0])))(Y0)
+    assert np.all(np.isfinite(np.asarray(g)))
+    eps = 1e-3
+    S = REFINED(jnp.stack([Y0 + eps * v, Y0 - eps * v] + [Y0] * 10)).S[:, 0]
+    fd = (invariant(S[0]) - invariant(S[1])) / (2 * eps)
+    np.testing.assert_allclose(jnp.sum(g * v), fd, rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------------

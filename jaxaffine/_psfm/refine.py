@@ -37,12 +37,18 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_st
     M = V.shape[0]
     dd = jnp.zeros((M, 2), dtype) if d is None else d
 
-    def one(S, R, t, k):
+    def one(S, R, t, k, Y, V, dd):
         ba = bundle_adjust(S, _cameras(model, R[:, 0], t, k, dd), Y, V, max_steps=max_steps)
         ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
         return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
 
-    S_ba = jax.vmap(one)(res.S, res.R, res.t, res.scale)
+    # the data are passed batched over the slots (not closed over): the transpose of
+    # optimistix's implicit adjoint fails on a vmap whose inputs are partly unbatched
+    # ("vmap out_axes ... got axis spec None but output was batched"), which broke every
+    # reverse-mode derivative of refine=True
+    n = res.S.shape[0]
+    rep = lambda a: jnp.broadcast_to(a, (n,) + a.shape)  # noqa: E731
+    S_ba = jax.vmap(one)(res.S, res.R, res.t, res.scale, rep(Y), rep(V), rep(dd))
     S_ba = jnp.where(fac.point_used[None, :, None], S_ba, 0)
     R, t, k, costs, _ = resect_all(S_ba, Y, V, model, d=d)
     total = jnp.where(res.valid, jnp.sum(jnp.where(fac.view_used[None], costs, 0), axis=1), jnp.inf)
