@@ -39,11 +39,17 @@ def rng():
     return np.random.default_rng(20261212)
 
 
-# Compiled programs keep their machine code in memory mappings, and a process may hold at
-# most vm.max_map_count of them (tests/test_memory_mappings.py pins how few a program
-# adds). With JAXAFFINE_TEST_MAPS=<file>, every worker appends the most mappings it held
-# after any test to <file>, to check a whole run's peak against the limit.
+# Every compiled CPU program keeps its machine code in memory mappings, and a Linux
+# process may hold at most vm.max_map_count of them (65,530 by default). An eager call of
+# a solver maps a few (tests/test_memory_mappings.py), but the programs the tests compile
+# under their own jax.jit use XLA's default of one module per fused kernel: a gradient
+# check of planar SfM maps thousands. A worker that compiles a few hundred of them reaches
+# the limit, and XLA then aborts the process inside the compiler. Dropping JAX's
+# compilation caches when a worker nears the limit frees the mappings; below it, tests
+# keep sharing compiled programs. With JAXAFFINE_TEST_MAPS=<file>, every worker appends
+# the most mappings it held after any test to <file>.
 _MAPS = "/proc/self/maps"
+_MAX_MAPS = "/proc/sys/vm/max_map_count"
 _PEAK = [0]
 
 
@@ -52,12 +58,22 @@ def _map_count():
         return sum(1 for _ in f)
 
 
-if os.environ.get("JAXAFFINE_TEST_MAPS") and os.path.exists(_MAPS):
+@pytest.fixture(autouse=True)
+def _bounded_memory_mappings():
+    yield
+    if os.path.exists(_MAPS) and os.path.exists(_MAX_MAPS):
+        with open(_MAX_MAPS) as f:
+            limit = int(f.read())
+        n = _map_count()
+        _PEAK[0] = max(_PEAK[0], n)
+        if n > limit // 2:
+            import gc
 
-    @pytest.fixture(autouse=True)
-    def _record_memory_mappings():
-        yield
-        _PEAK[0] = max(_PEAK[0], _map_count())
+            jax.clear_caches()
+            gc.collect()
+
+
+if os.environ.get("JAXAFFINE_TEST_MAPS"):
 
     def pytest_sessionfinish(session):
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
