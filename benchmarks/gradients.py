@@ -57,7 +57,7 @@ def correction_solvers():
 
 
 def _outputs(res):
-    if isinstance(res, ja.CorrectionResult):
+    if hasattr(res, "rank"):  # a CorrectionResult (of this package or of a reference copy)
         return res.R, res.scale
     return res.R, res.t, res.scale
 

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from _common import enable_x64, save_json
+from gradients import programs as derivative_programs  # noqa: E402  (the programs gradients.py times)
 
 enable_x64()
 
@@ -79,41 +80,6 @@ def resection_fns(pkg, name):
 def correction_fns(pkg, name):
     f = getattr(pkg, name)
     return (lambda P, d: f(P, d)) if name == "correct_paraperspective" else (lambda P, d: f(P))
-
-
-def outputs(res):
-    return (res.R, res.scale) if hasattr(res, "rank") else (res.R, res.t, res.scale)
-
-
-def derivative_programs(fn, n_diff, args):
-    """forward / jvp / vjp / loss-gradient programs as benchmarks/gradients.py builds them."""
-    out = lambda *a: outputs(fn(*a))  # noqa: E731
-    diff, rest = args[:n_diff], args[n_diff:]
-    key = jax.random.key(0)
-    keys = jax.random.split(key, n_diff + 3)
-    tangents = tuple(jax.random.normal(k, a.shape, a.dtype) for k, a in zip(keys, diff))
-    shapes = jax.eval_shape(jax.vmap(out), *args)
-    cot = tuple(jax.random.normal(k, s.shape, s.dtype) for k, s in zip(keys[n_diff:], shapes))
-    R_target = jnp.broadcast_to(jnp.eye(3, dtype=args[0].dtype), shapes[0].shape[:1] + (3, 3))
-
-    def jvp_one(*a):
-        return jax.jvp(lambda *x: out(*x, *a[2 * n_diff:]), a[:n_diff], a[n_diff:2 * n_diff])
-
-    def vjp_one(*a):
-        primal, pull = jax.vjp(lambda *x: out(*x, *a[n_diff + len(cot):]), *a[:n_diff])
-        return primal, pull(tuple(a[n_diff:n_diff + len(cot)]))
-
-    def loss(*a):
-        R = jax.vmap(out)(*a)[0]
-        R0 = R[:, 0] if R.ndim == 4 else R
-        return jnp.sum((R0 - R_target) ** 2)
-
-    return {
-        "forward": (jax.jit(jax.vmap(out)), args),
-        "jvp": (jax.jit(jax.vmap(jvp_one)), diff + tangents + rest),
-        "vjp": (jax.jit(jax.vmap(vjp_one)), diff + cot + rest),
-        "loss_vjp": (jax.jit(jax.grad(loss, argnums=tuple(range(n_diff)))), args),
-    }
 
 
 def main():
@@ -183,8 +149,8 @@ def main():
             for name, dims, maker, n_diff, args in cases:
                 if a.only not in name:
                     continue
-                pa = derivative_programs(maker(ref, name), n_diff, args)
-                pn = derivative_programs(maker(new, name), n_diff, args)
+                pa = derivative_programs(maker(ref, name), n_diff, args, jax.random.key(0))
+                pn = derivative_programs(maker(new, name), n_diff, args, jax.random.key(0))
                 t = {k: interleaved(pa[k][0], pn[k][0], pa[k][1], repeats) for k in pa}
                 row = dict(kind="derivatives", solver=name, X_dims=dims, batch=n, dtype=jnp.dtype(dtype).name)
                 for k, (ta, tb) in t.items():
