@@ -8,7 +8,6 @@ import pathlib
 import time
 
 import jax
-
 from _timing import block, machine_info, time_jitted, time_pair  # noqa: F401
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"

@@ -72,14 +72,26 @@ def pnp_ransac_ippe(X, Y, K, threshold=THRESHOLD):
 
     cv2.setRNGSeed(0)
     t0 = time.perf_counter()
-    ok, rvec, tvec, idx = cv2.solvePnPRansac(_lift(X), Y, K, None, reprojectionError=threshold,
-                                             iterationsCount=2000, confidence=0.999, flags=cv2.SOLVEPNP_IPPE)
+    ok, rvec, tvec, idx = cv2.solvePnPRansac(
+        _lift(X),
+        Y,
+        K,
+        None,
+        reprojectionError=threshold,
+        iterationsCount=2000,
+        confidence=0.999,
+        flags=cv2.SOLVEPNP_IPPE,
+    )
     seconds = time.perf_counter() - t0
     inl = np.zeros(len(X), bool)
     if ok and idx is not None:
         inl[idx.ravel()] = True
-    return {"inliers": inl, "R": cv2.Rodrigues(rvec)[0] if ok else None, "t": tvec.ravel() if ok else None,
-            "seconds": seconds}
+    return {
+        "inliers": inl,
+        "R": cv2.Rodrigues(rvec)[0] if ok else None,
+        "t": tvec.ravel() if ok else None,
+        "seconds": seconds,
+    }
 
 
 def rms_reprojection(R, t, K, X, Y, mask):

@@ -70,6 +70,10 @@ def time_pair(fn_a, args_a, fn_b, args_b, repeats: int = 15):
         block(fn_b(*args_b))
         tb.append(time.perf_counter() - t0)
     return dict(
-        first_a=first_a, first_b=first_b, min_a=min(ta), min_b=min(tb),
-        median_a=statistics.median(ta), median_b=statistics.median(tb),
+        first_a=first_a,
+        first_b=first_b,
+        min_a=min(ta),
+        min_b=min(tb),
+        median_a=statistics.median(ta),
+        median_b=statistics.median(tb),
     )

@@ -67,6 +67,7 @@ def _entries():
             if para:
                 return (lambda X, Y, d: f(X, Y, d)), (D["X" + b], D["Y" + b], D["d" + b])
             return (lambda X, Y: f(X, Y)), (D["X" + b], D["Y" + b])
+
         return build, (0, 1)
 
     def correct(fname, para=False):
@@ -75,20 +76,25 @@ def _entries():
             if para:
                 return (lambda P, d: f(P, d)), (D["P" + b], D["d" + b])
             return (lambda P: f(P)), (D["P" + b],)
+
         return build, (0,)
 
     def refine(ja, D, b):
         def f(R, t, s, X, Y):
             return ja.refine_resection(ja.WeakPerspectiveCamera(R, t, s), X, Y)
+
         return f, (D["R0" + b], D["t0" + b], D["s0" + b], D["X" + b], D["Y" + b])
 
     def covariance(model):
         def build(ja, D, b):
-            kw = {"d": None}
             if model == "paraperspective":
                 return (lambda X, Y, d: ja.pose_covariance(X, Y, model=model, sigma=1.0, d=d)), (
-                    D["X" + b], D["Y" + b], D["d" + b])
+                    D["X" + b],
+                    D["Y" + b],
+                    D["d" + b],
+                )
             return (lambda X, Y: ja.pose_covariance(X, Y, model=model, sigma=1.0)), (D["X" + b], D["Y" + b])
+
         return build, (0, 1)
 
     def ransac(model):
@@ -96,21 +102,28 @@ def _entries():
             import jax
 
             if model == "perspective":
+
                 def f(X, Y, key, K):
                     return ja.ransac_resection(X, Y, key, model=model, threshold=3.0, K=K)
+
                 args = (D["Xr" + b], D["Yrp" + b], None, D["K" + b])
             elif model == "paraperspective":
+
                 def f(X, Y, key, d):
                     return ja.ransac_resection(X, Y, key, model=model, threshold=3.0, d=d)
+
                 args = (D["Xr" + b], D["Yr" + b], None, D["d" + b])
             else:
+
                 def f(X, Y, key):
                     return ja.ransac_resection(X, Y, key, model=model, threshold=3.0)
+
                 args = (D["Xr" + b], D["Yr" + b], None)
             key = jax.random.key(0)
             keys = key if not b else jax.random.split(key, len(D["Xr" + b]))
             args = args[:2] + (keys,) + args[3:]
             return f, args
+
         return build, (0, 1)
 
     def patches(ja, D, b):
@@ -122,6 +135,7 @@ def _entries():
             if missing:
                 return (lambda Y, V: ja.affine_factorization(Y, V)), (D["Ys" + b], D["Vs" + b])
             return (lambda Y: ja.affine_factorization(Y)), (D["Ys" + b],)
+
         return build, (0,)
 
     def psfm(fname, variant=""):
@@ -136,11 +150,13 @@ def _entries():
             if variant == "refine":
                 return (lambda Y: f(Y, refine=True)), (D["Ys" + b],)
             return (lambda Y: f(Y)), (D["Ys" + b],)
+
         return build, (0,)
 
     def bundle(ja, D, b):
         def f(S0, R, t, s, Y):
             return ja.bundle_adjust(S0, ja.OrthographicCamera(R, t, s), Y)
+
         return f, (D["S0" + b], D["Rs" + b], D["ts" + b], D["ks" + b], D["Ys" + b])
 
     return {
@@ -211,17 +227,20 @@ def make_inputs(dtype, path):
     # patches: sheets of 10 x 10 patches, m = 16
     npatch = batch_of("resect_patches")
     sheets = jax.vmap(lambda kk: synth.deformed_sheet(kk, grid=(10, 10), m=M_PATCH, sigma=0.3, dtype=dt))(
-        jax.random.split(k[6], npatch))
+        jax.random.split(k[6], npatch)
+    )
     out["Xp_b"], out["Yp_b"], out["nbr"] = sheets.X, sheets.Y, sheets.neighbors[0]
     # planar SfM: M = 8, N = 50 (complete and 30 % missing); M = 3 for the exact method
     ns = batch_of("psfm_orthographic")
     sc = jax.vmap(lambda kk: synth.planar_sfm_scene(kk, N=SFM_N, M=SFM_M, sigma_n=1.0, missing=0.3, dtype=dt))(
-        jax.random.split(k[7], ns))
+        jax.random.split(k[7], ns)
+    )
     out["Ys_b"], out["Vs_b"] = sc.Y, sc.visible
     out["S0_b"] = sc.S
     out["Rs_b"], out["ts_b"], out["ks_b"] = sc.R, sc.t, sc.k
     s3 = jax.vmap(lambda kk: synth.planar_sfm_scene(kk, N=SFM_N, M=3, sigma_n=1.0, dtype=dt))(
-        jax.random.split(k[8], ns))
+        jax.random.split(k[8], ns)
+    )
     out["Y3_b"] = s3.Y
     out["Ks"] = jnp.asarray([[1000.0, 0, 0], [0, 1000.0, 0], [0, 0, 1]], dt)
     out = {n: np.asarray(v) for n, v in out.items()}
@@ -272,10 +291,12 @@ def child(mode, name, kind, dtype, npz):
     D = {n: (v[:B] if n.endswith("_b") else v) for n, v in data.items()}
     fn, args = build(ja, D, suffix)
     if kind == "grad":
+
         def loss(*a):
             out = fn(*a)
             leaves = [x for x in jax.tree.leaves(out) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
             return sum(jnp.sum(x) for x in leaves)
+
         f = jax.jit(jax.vmap(jax.grad(loss, argnums=argnums)))
     elif kind == "vmap":
         f = jax.jit(jax.vmap(fn))
@@ -305,8 +326,15 @@ def child(mode, name, kind, dtype, npz):
         jax.block_until_ready(compiled(*args))
         t5 = time.perf_counter()
         n, fus = _count_hlo(compiled.as_text())
-        row.update(trace_s=t1 - t0, lower_s=t2 - t1, compile_s=t3 - t2, run_s=t4 - t3, steady_s=t5 - t4,
-                   hlo_instructions=n, fusions=fus)
+        row.update(
+            trace_s=t1 - t0,
+            lower_s=t2 - t1,
+            compile_s=t3 - t2,
+            run_s=t4 - t3,
+            steady_s=t5 - t4,
+            hlo_instructions=n,
+            fusions=fus,
+        )
     print("ROW " + json.dumps(row), flush=True)
 
 
@@ -315,10 +343,15 @@ def run_row(name, kind, dtype, npz, timeout, direct=False):
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env.pop("JAX_ENABLE_X64", None)
-    for mode in (("first", "split") if direct else ("split",)):
+    for mode in ("first", "split") if direct else ("split",):
         try:
-            p = subprocess.run([sys.executable, __file__, "--child", mode, name, kind, dtype, npz],
-                               capture_output=True, text=True, timeout=timeout, env=env)
+            p = subprocess.run(
+                [sys.executable, __file__, "--child", mode, name, kind, dtype, npz],
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+                env=env,
+            )
         except subprocess.TimeoutExpired:
             row["error"] = f"{mode}: timed out after {timeout} s"
             break
@@ -342,10 +375,12 @@ def main():
     ap.add_argument("--kinds", default="eager,vmap,grad")
     ap.add_argument("--dtypes", default="float32,float64")
     ap.add_argument("--timeout", type=float, default=900)
-    ap.add_argument("--direct", action="store_true",
-                    help="also time the plain first call f(*args) in a process of its own")
-    ap.add_argument("--merge", action="store_true",
-                    help="replace the measured rows in an existing --out file, keep its other rows")
+    ap.add_argument(
+        "--direct", action="store_true", help="also time the plain first call f(*args) in a process of its own"
+    )
+    ap.add_argument(
+        "--merge", action="store_true", help="replace the measured rows in an existing --out file, keep its other rows"
+    )
     ap.add_argument("--no-save", action="store_true")
     ap.add_argument("--inputs", default="", help="a folder to keep the generated inputs in (reused if present)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "compile.json"))
@@ -360,8 +395,14 @@ def main():
     for dtype in a.dtypes.split(","):
         npz = os.path.join(tmp, f"inputs_{dtype}.npz")
         if not os.path.exists(npz):
-            subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {HERE!r}); import compile as c; "
-                            f"c.make_inputs({dtype!r}, {npz!r})"], check=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-c",
+                    f"import sys; sys.path.insert(0, {HERE!r}); import compile as c; c.make_inputs({dtype!r}, {npz!r})",
+                ],
+                check=True,
+            )
         for name in names:
             for kind in a.kinds.split(","):
                 r = run_row(name, kind, dtype, npz, a.timeout, a.direct)
@@ -369,15 +410,16 @@ def main():
                 if "error" in r:
                     msg = "ERROR " + r["error"]
                 else:
-                    msg = (f"first {r['first_s']:6.2f} s | trace {r['trace_s']:5.2f} lower {r['lower_s']:5.2f} "
-                           f"compile {r['compile_s']:6.2f} run {r['run_s']:6.3f} | {r['hlo_instructions']:6d} HLO "
-                           f"{r['fusions']:4d} fus {r['mappings']:4d} maps")
+                    msg = (
+                        f"first {r['first_s']:6.2f} s | trace {r['trace_s']:5.2f} lower {r['lower_s']:5.2f} "
+                        f"compile {r['compile_s']:6.2f} run {r['run_s']:6.3f} | {r['hlo_instructions']:6d} HLO "
+                        f"{r['fusions']:4d} fus {r['mappings']:4d} maps"
+                    )
                 print(f"{name:36s} {kind:5s} {dtype:7s} {r['batch']:6d}  {msg}", flush=True)
     print(f"total {time.perf_counter() - t_all:.0f} s", flush=True)
     if not a.no_save:
-        from _common import machine_info
-
         import jax  # noqa: F401
+        from _common import machine_info
 
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
         for r in rows:
@@ -390,8 +432,12 @@ def main():
             order = [key(r) for r in old] + [k for k in new if k not in {key(r) for r in old}]
             byk = {key(r): r for r in old} | new
             rows = [byk[k] for k in order]
-        payload = {"rows": rows, "machine": machine_info(), "timestamp": stamp,
-                   "settings": "fresh process per row, default settings, no XLA_FLAGS"}
+        payload = {
+            "rows": rows,
+            "machine": machine_info(),
+            "timestamp": stamp,
+            "settings": "fresh process per row, default settings, no XLA_FLAGS",
+        }
         os.makedirs(os.path.dirname(a.out), exist_ok=True)
         with open(a.out + ".tmp", "w") as f:
             json.dump(payload, f, indent=1)

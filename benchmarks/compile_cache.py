@@ -34,9 +34,13 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-ROWS = [("resect_weak_perspective", "eager"), ("resect_orthographic", "eager"),
-        ("refine_resection", "eager"), ("psfm_orthographic", "eager"),
-        ("resect_orthographic", "grad")]
+ROWS = [
+    ("resect_weak_perspective", "eager"),
+    ("resect_orthographic", "eager"),
+    ("refine_resection", "eager"),
+    ("psfm_orthographic", "eager"),
+    ("resect_orthographic", "grad"),
+]
 
 
 def child(name, kind, npz, cache):
@@ -45,10 +49,10 @@ def child(name, kind, npz, cache):
     if cache != "-":
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    import compile as c
     import jax.numpy as jnp
     import numpy as np
 
-    import compile as c
     import jaxaffine as ja
 
     jax.block_until_ready(jax.jit(lambda x: x + 1)(jnp.zeros(())))
@@ -59,9 +63,11 @@ def child(name, kind, npz, cache):
     D = {n: (v[:B] if n.endswith("_b") else v) for n, v in data.items()}
     fn, args = build(ja, D, suffix)
     if kind == "grad":
+
         def loss(*a):
             leaves = [x for x in jax.tree.leaves(fn(*a)) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
             return sum(jnp.sum(x) for x in leaves)
+
         f = jax.jit(jax.vmap(jax.grad(loss, argnums=argnums)))
     else:
         f = fn
@@ -72,8 +78,13 @@ def child(name, kind, npz, cache):
 
 
 def _run(name, kind, npz, cache, env):
-    p = subprocess.run([sys.executable, __file__, "--child", name, kind, npz, cache], capture_output=True,
-                       text=True, timeout=900, env=env)
+    p = subprocess.run(
+        [sys.executable, __file__, "--child", name, kind, npz, cache],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("ROW ")]
     if p.returncode or not lines:
         return {"error": f"exit {p.returncode}: " + (p.stderr.strip().splitlines() or [""])[-1][:300]}
@@ -93,8 +104,14 @@ def main():
     os.makedirs(tmp, exist_ok=True)
     npz = os.path.join(tmp, "inputs_float32.npz")
     if not os.path.exists(npz):
-        subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {HERE!r}); import compile as c; "
-                        f"c.make_inputs('float32', {npz!r})"], check=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                f"import sys; sys.path.insert(0, {HERE!r}); import compile as c; c.make_inputs('float32', {npz!r})",
+            ],
+            check=True,
+        )
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_ENABLE_X64")}
     env.update(PYTHONPATH=HERE + os.pathsep + env.get("PYTHONPATH", ""))
     rows = []
@@ -109,14 +126,24 @@ def main():
         row["cache_bytes"] = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(cache) for f in fs)
         shutil.rmtree(cache, ignore_errors=True)
         rows.append(row)
-        print(f"{name:28s} {kind:5s} no cache {row['nocache_s']:.2f} s, cold {row['cold_s']:.2f} s, "
-              f"warm {row['warm_s']:.2f} s ({row['cache_bytes'] / 1e6:.1f} MB)", flush=True)
+        print(
+            f"{name:28s} {kind:5s} no cache {row['nocache_s']:.2f} s, cold {row['cold_s']:.2f} s, "
+            f"warm {row['warm_s']:.2f} s ({row['cache_bytes'] / 1e6:.1f} MB)",
+            flush=True,
+        )
     concurrent = []
     for i in range(a.concurrent):
         cache = tempfile.mkdtemp(prefix="jaxaffine-cache-dir-")
-        procs = [subprocess.Popen([sys.executable, __file__, "--child", "psfm_orthographic", "eager", npz, cache],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-                 for _ in range(2)]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, __file__, "--child", "psfm_orthographic", "eager", npz, cache],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+            )
+            for _ in range(2)
+        ]
         codes = []
         for p in procs:
             _, err = p.communicate(timeout=900)
@@ -127,9 +154,13 @@ def main():
     if not a.no_save:
         from _common import machine_info
 
-        payload = {"rows": rows, "concurrent_exit_codes": concurrent, "machine": machine_info(),
-                   "timestamp": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                   "settings": "fresh process per call, default settings, no XLA_FLAGS, float32"}
+        payload = {
+            "rows": rows,
+            "concurrent_exit_codes": concurrent,
+            "machine": machine_info(),
+            "timestamp": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "settings": "fresh process per call, default settings, no XLA_FLAGS, float32",
+        }
         out = os.path.join(HERE, "results", "compile_cache.json")
         with open(out, "w") as f:
             json.dump(payload, f, indent=1)

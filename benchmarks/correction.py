@@ -24,8 +24,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from _common import RESULTS, enable_x64, save_json, time_pair, pyplot, save_figure
+from _common import RESULTS, enable_x64, pyplot, save_figure, save_json, time_pair
 
 enable_x64()
 
@@ -99,15 +98,26 @@ def throughput(batches, repeats):
                 t = time_pair(f, (P, d), g, (P, d), repeats=rep)
                 a, b = f(P, d), g(P, d)
                 cost_diff = float(jnp.max(jnp.abs(a[2] - b[2]) / jnp.maximum(1, jnp.sum(P**2, axis=(1, 2)))))
-                row = dict(model=model, dtype=jnp.dtype(dtype).name, batch=n,
-                           ours_per_s=n / t["min_a"], svd_per_s=n / t["min_b"], speedup=t["min_b"] / t["min_a"],
-                           ours_per_s_median=n / t["median_a"], svd_per_s_median=n / t["median_b"],
-                           ours_compile_s=t["first_a"] - t["min_a"], svd_compile_s=t["first_b"] - t["min_b"],
-                           max_cost_difference=cost_diff)
+                row = dict(
+                    model=model,
+                    dtype=jnp.dtype(dtype).name,
+                    batch=n,
+                    ours_per_s=n / t["min_a"],
+                    svd_per_s=n / t["min_b"],
+                    speedup=t["min_b"] / t["min_a"],
+                    ours_per_s_median=n / t["median_a"],
+                    svd_per_s_median=n / t["median_b"],
+                    ours_compile_s=t["first_a"] - t["min_a"],
+                    svd_compile_s=t["first_b"] - t["min_b"],
+                    max_cost_difference=cost_diff,
+                )
                 rows.append(row)
-                print(f"{model:17s} {row['dtype']:8s} n={n:8d}  ours {row['ours_per_s']:10.3e}/s  "
-                      f"jnp.linalg.svd {row['svd_per_s']:10.3e}/s  x{row['speedup']:6.1f}  "
-                      f"|Δcost| {cost_diff:.1e}", flush=True)
+                print(
+                    f"{model:17s} {row['dtype']:8s} n={n:8d}  ours {row['ours_per_s']:10.3e}/s  "
+                    f"jnp.linalg.svd {row['svd_per_s']:10.3e}/s  x{row['speedup']:6.1f}  "
+                    f"|Δcost| {cost_diff:.1e}",
+                    flush=True,
+                )
     return rows
 
 
@@ -129,8 +139,9 @@ def _residual_fn(model):
 
 def lm_solve(model, P, d, w0, s0, max_steps=200):
     solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14)
-    sol = optx.least_squares(_residual_fn(model), solver, (w0, jnp.log(s0)), args=(P, d),
-                             max_steps=max_steps, throw=False)
+    sol = optx.least_squares(
+        _residual_fn(model), solver, (w0, jnp.log(s0)), args=(P, d), max_steps=max_steps, throw=False
+    )
     w, log_s = sol.value
     R = ja.so3_exp(w)
     s = jnp.ones_like(log_s) if model == "orthographic" else jnp.exp(log_s)
@@ -158,38 +169,50 @@ def section6(levels, trials, starts):
     for model in MODELS:
         for level in levels:
             key = jax.random.key(int(1000 * level) + 7)
-            pb = synth.batch(synth.affine_camera_problem, key, trials, model=model, noise=float(level),
-                             log10_scale_range=(-1.0, 1.0))
+            pb = synth.batch(
+                synth.affine_camera_problem, key, trials, model=model, noise=float(level), log10_scale_range=(-1.0, 1.0)
+            )
             alg = jax.jit(jax.vmap(ours(model)))
             R_a, s_a, c_a = alg(pb.P, pb.d)
             keys = jax.random.split(jax.random.fold_in(key, 3), trials)
-            ms = jax.jit(jax.vmap(lambda P, d, k: multistart_lm(model, P, d, k, starts)))
+            ms = jax.jit(jax.vmap(lambda P, d, k: multistart_lm(model, P, d, k, starts)))  # noqa: B023
             t0 = time.perf_counter()
             R_m, s_m, c_m = jax.block_until_ready(ms(pb.P, pb.d, keys))
             t_first = time.perf_counter() - t0
             t0 = time.perf_counter()
             jax.block_until_ready(ms(pb.P, pb.d, keys))
             t_ms = (time.perf_counter() - t0) / trials
-            ref = jax.jit(jax.vmap(lambda P, d, R, s: lm_solve(model, P, d, ja.so3_log(R), jnp.maximum(s, 1e-12))))
+            ref = jax.jit(jax.vmap(lambda P, d, R, s: lm_solve(model, P, d, ja.so3_log(R), jnp.maximum(s, 1e-12))))  # noqa: B023
             R_r, s_r, c_r = jax.block_until_ready(ref(pb.P, pb.d, R_a, s_a))
             t_alg = min(_timed(alg, pb.P, pb.d) for _ in range(5)) / trials
             rot = np.asarray(ja.rotation_angle_deg(R_a, R_m))
             rot_ref = np.asarray(ja.rotation_angle_deg(R_r, R_m))
-            row = dict(model=model, noise=float(level), trials=trials, starts=starts,
-                       rot_disc_mean=float(rot.mean()), rot_disc_std=float(rot.std()),
-                       algref_rot_disc_mean=float(rot_ref.mean()),
-                       scale_disc_mean=float(np.abs(np.asarray(s_a - s_m)).mean()),
-                       scale_disc_std=float(np.abs(np.asarray(s_a - s_m)).std()),
-                       residual_alg=float(np.sqrt(np.asarray(c_a)).mean()),
-                       residual_lm=float(np.sqrt(np.asarray(c_m)).mean()),
-                       residual_algref=float(np.sqrt(np.asarray(c_r)).mean()),
-                       lm_lower_than_alg=int(np.sum(np.asarray(c_m) < np.asarray(c_a) - 1e-12)),
-                       alg_s_per_problem=t_alg, multistart_lm_s_per_problem=t_ms,
-                       multistart_lm_compile_s=t_first)
+            row = dict(
+                model=model,
+                noise=float(level),
+                trials=trials,
+                starts=starts,
+                rot_disc_mean=float(rot.mean()),
+                rot_disc_std=float(rot.std()),
+                algref_rot_disc_mean=float(rot_ref.mean()),
+                scale_disc_mean=float(np.abs(np.asarray(s_a - s_m)).mean()),
+                scale_disc_std=float(np.abs(np.asarray(s_a - s_m)).std()),
+                residual_alg=float(np.sqrt(np.asarray(c_a)).mean()),
+                residual_lm=float(np.sqrt(np.asarray(c_m)).mean()),
+                residual_algref=float(np.sqrt(np.asarray(c_r)).mean()),
+                lm_lower_than_alg=int(np.sum(np.asarray(c_m) < np.asarray(c_a) - 1e-12)),
+                alg_s_per_problem=t_alg,
+                multistart_lm_s_per_problem=t_ms,
+                multistart_lm_compile_s=t_first,
+            )
             out.append(row)
-            print(f"§6 {model:17s} noise {level:4.2f}: rot disc {row['rot_disc_mean']:.1e}±{row['rot_disc_std']:.1e} deg,"
-                  f" scale disc {row['scale_disc_mean']:.1e}, sqrt(O) ALG {row['residual_alg']:.4f} LM {row['residual_lm']:.4f},"
-                  f" LM<ALG in {row['lm_lower_than_alg']}, ALG {t_alg * 1e9:.0f} ns, LM {t_ms * 1e6:.0f} µs", flush=True)
+            print(
+                f"§6 {model:17s} noise {level:4.2f}: rot disc {row['rot_disc_mean']:.1e}±{row['rot_disc_std']:.1e} deg,"
+                f" scale disc {row['scale_disc_mean']:.1e},"
+                f" sqrt(O) ALG {row['residual_alg']:.4f} LM {row['residual_lm']:.4f},"
+                f" LM<ALG in {row['lm_lower_than_alg']}, ALG {t_alg * 1e9:.0f} ns, LM {t_ms * 1e6:.0f} µs",
+                flush=True,
+            )
     return out
 
 

@@ -16,7 +16,6 @@ import argparse
 
 import jax
 import jax.numpy as jnp
-
 from _common import enable_x64, save_json, time_pair
 
 enable_x64()
@@ -41,23 +40,37 @@ def main():
     for model, solve in SOLVERS.items():
         for dtype in (jnp.float32, jnp.float64):
             for m in (10, 50):
-                pb = synth.batch(synth.resection_problem, jax.random.key(0), batch, m=m, model=model,
-                                 sigma=0.5, dtype=dtype)
+                pb = synth.batch(
+                    synth.resection_problem, jax.random.key(0), batch, m=m, model=model, sigma=0.5, dtype=dtype
+                )
                 d = pb.camera.d if model == "paraperspective" else jnp.zeros((batch, 2), dtype)
                 kw = (lambda d: {"d": d}) if model == "paraperspective" else (lambda d: {})
                 fwd = jax.jit(jax.vmap(solve))
-                cov = jax.jit(jax.vmap(lambda X, Y, d, model=model, kw=kw: ja.pose_covariance(
-                    X, Y, model=model, sigma=0.5, **kw(d))))
+                cov = jax.jit(
+                    jax.vmap(
+                        lambda X, Y, d, model=model, kw=kw: ja.pose_covariance(X, Y, model=model, sigma=0.5, **kw(d))
+                    )
+                )
                 t = time_pair(fwd, (pb.X, pb.Y, d), cov, (pb.X, pb.Y, d), repeats=5 if args.quick else 15)
-                row = dict(model=model, dtype=jnp.dtype(dtype).name, m=m, batch=batch,
-                           forward_per_s=batch / t["min_a"], covariance_per_s=batch / t["min_b"],
-                           ratio=t["min_a"] / t["min_b"], compile_forward_s=t["first_a"] - t["min_a"],
-                           compile_covariance_s=t["first_b"] - t["min_b"])
+                row = dict(
+                    model=model,
+                    dtype=jnp.dtype(dtype).name,
+                    m=m,
+                    batch=batch,
+                    forward_per_s=batch / t["min_a"],
+                    covariance_per_s=batch / t["min_b"],
+                    ratio=t["min_a"] / t["min_b"],
+                    compile_forward_s=t["first_a"] - t["min_a"],
+                    compile_covariance_s=t["first_b"] - t["min_b"],
+                )
                 row["meets_target"] = row["ratio"] >= 1 / 3
                 rows.append(row)
-                print(f"{model:17s} {row['dtype']:8s} m={m:3d}  forward {row['forward_per_s']:11.0f}/s  "
-                      f"covariance {row['covariance_per_s']:11.0f}/s  ratio {row['ratio']:.2f}"
-                      f"  {'ok' if row['meets_target'] else 'BELOW 1/3'}", flush=True)
+                print(
+                    f"{model:17s} {row['dtype']:8s} m={m:3d}  forward {row['forward_per_s']:11.0f}/s  "
+                    f"covariance {row['covariance_per_s']:11.0f}/s  ratio {row['ratio']:.2f}"
+                    f"  {'ok' if row['meets_target'] else 'BELOW 1/3'}",
+                    flush=True,
+                )
     path = save_json("covariance", {"rows": rows, "target_ratio": 1 / 3, "quick": args.quick})
     print("wrote", path)
 

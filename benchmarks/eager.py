@@ -16,7 +16,6 @@ import time
 
 import jax
 import numpy as np
-
 from _common import enable_x64, save_json
 
 enable_x64()
@@ -42,7 +41,8 @@ def main():
         "correct_weak_perspective": lambda: ja.correct_weak_perspective(P),
         "correct_paraperspective": lambda: ja.correct_paraperspective(P, d),
         "refine_resection (from resect_weak_perspective)": lambda: ja.refine_resection(
-            ja.resect_weak_perspective(X, Y).camera(0), X, Y),
+            ja.resect_weak_perspective(X, Y).camera(0), X, Y
+        ),
         "psfm_orthographic": lambda: ja.psfm_orthographic(Ys),
     }
     rows = []
@@ -57,10 +57,19 @@ def main():
             ts.append(time.perf_counter() - t0)
         later_ms = float(np.median(ts) * 1e3)
         target = TARGET_MS.get(name.split(" ")[0], 5.0)
-        rows.append({"call": name, "first_s": first, "later_ms": later_ms, "target_ms": target,
-                     "meets_target": later_ms <= target})
-        print(f"{name:40s} first {first:7.3f} s   later (median of 20) {later_ms:8.3f} ms   (target ≤ {target:g} ms)",
-              flush=True)
+        rows.append(
+            {
+                "call": name,
+                "first_s": first,
+                "later_ms": later_ms,
+                "target_ms": target,
+                "meets_target": later_ms <= target,
+            }
+        )
+        print(
+            f"{name:40s} first {first:7.3f} s   later (median of 20) {later_ms:8.3f} ms   (target ≤ {target:g} ms)",
+            flush=True,
+        )
     path = save_json("eager", {"rows": rows})
     print("all targets met:", all(r["meets_target"] for r in rows))
     print(f"wrote {path}")

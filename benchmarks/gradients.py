@@ -31,7 +31,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import enable_x64, save_json
 
 enable_x64()
@@ -74,12 +73,12 @@ def programs(fn, n_diff, args, key):
     R_target = jnp.broadcast_to(jnp.eye(3, dtype=args[0].dtype), shapes[0].shape[:1] + (3, 3))
 
     def jvp_one(*a):
-        primal, tangent = jax.jvp(lambda *x: out(*x, *a[2 * n_diff:]), a[:n_diff], a[n_diff:2 * n_diff])
+        primal, tangent = jax.jvp(lambda *x: out(*x, *a[2 * n_diff :]), a[:n_diff], a[n_diff : 2 * n_diff])
         return primal, tangent
 
     def vjp_one(*a):
-        primal, pull = jax.vjp(lambda *x: out(*x, *a[n_diff + len(cot):]), *a[:n_diff])
-        return primal, pull(tuple(a[n_diff:n_diff + len(cot)]))
+        primal, pull = jax.vjp(lambda *x: out(*x, *a[n_diff + len(cot) :]), *a[:n_diff])
+        return primal, pull(tuple(a[n_diff : n_diff + len(cot)]))
 
     def loss(*a):
         R = jax.vmap(out)(*a)[0]
@@ -115,8 +114,9 @@ def time_interleaved(progs, repeats):
 
 
 def resection_data(n, m, dims, dtype, key):
-    pb = synth.batch(synth.resection_problem, key, n, m=m, model="paraperspective", sigma=1.0,
-                     general_plane=(dims == 3), dtype=dtype)
+    pb = synth.batch(
+        synth.resection_problem, key, n, m=m, model="paraperspective", sigma=1.0, general_plane=(dims == 3), dtype=dtype
+    )
     X = pb.X if dims == 3 else pb.X[..., :2]
     w = jnp.ones((n, m), dtype) + 0.1 * jax.random.uniform(key, (n, m), dtype)
     return X, pb.Y, w, pb.camera.d
@@ -157,16 +157,26 @@ def main():
                 progs = programs(fn, n_diff, data, key)
                 t = time_interleaved(progs, repeats)
                 f = t["forward"]["min_s"]
-                row = dict(solver=name, X_dims=dims, batch=n, dtype=jnp.dtype(dtype).name, m=10 if dims else None,
-                           **{f"{k}_s": v["min_s"] for k, v in t.items()},
-                           **{f"{k}_compile_s": v["compile_s"] for k, v in t.items()},
-                           forward_per_s=n / f,
-                           **{f"{k}_ratio": t[k]["min_s"] / f for k in ("jvp", "vjp", "loss_vjp")})
+                row = dict(
+                    solver=name,
+                    X_dims=dims,
+                    batch=n,
+                    dtype=jnp.dtype(dtype).name,
+                    m=10 if dims else None,
+                    **{f"{k}_s": v["min_s"] for k, v in t.items()},
+                    **{f"{k}_compile_s": v["compile_s"] for k, v in t.items()},
+                    forward_per_s=n / f,
+                    **{f"{k}_ratio": t[k]["min_s"] / f for k in ("jvp", "vjp", "loss_vjp")},
+                )
                 rows.append(row)
                 dim_s = f"X(m,{dims})" if dims else "P(2,3)"
-                print(f"{name:25s} {dim_s:7s} {row['dtype']} n={n:7d}  forward {n / f:9.3e}/s  "
-                      f"jvp x{row['jvp_ratio']:4.2f}  vjp x{row['vjp_ratio']:4.2f}  loss-vjp x{row['loss_vjp_ratio']:4.2f}"
-                      f"  (compile fwd {t['forward']['compile_s']:.1f}s, vjp {t['vjp']['compile_s']:.1f}s)", flush=True)
+                print(
+                    f"{name:25s} {dim_s:7s} {row['dtype']} n={n:7d}  forward {n / f:9.3e}/s  "
+                    f"jvp x{row['jvp_ratio']:4.2f}  vjp x{row['vjp_ratio']:4.2f}"
+                    f"  loss-vjp x{row['loss_vjp_ratio']:4.2f}"
+                    f"  (compile fwd {t['forward']['compile_s']:.1f}s, vjp {t['vjp']['compile_s']:.1f}s)",
+                    flush=True,
+                )
     worst = max(max(r["jvp_ratio"], r["vjp_ratio"], r["loss_vjp_ratio"]) for r in rows)
     print(f"worst derivative / forward ratio: {worst:.2f}")
     path = save_json("gradients", {"rows": rows, "repeats": repeats, "worst_ratio": worst})

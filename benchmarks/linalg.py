@@ -15,7 +15,6 @@ import argparse
 
 import jax
 import jax.numpy as jnp
-
 from _common import enable_x64, save_json, time_pair
 
 enable_x64()
@@ -69,12 +68,17 @@ def main():
         for name, fn, ref, x in cases(jax.random.key(0), n, dtype):
             t = time_pair(jax.jit(fn), (x,), jax.jit(jax.vmap(ref)), (x,), repeats=args.repeats)
             row = dict(
-                routine=name, dtype=jnp.dtype(dtype).name, batch=n,
-                closed_form_per_s=n / t["min_a"], lapack_vmap_per_s=n / t["min_b"],
+                routine=name,
+                dtype=jnp.dtype(dtype).name,
+                batch=n,
+                closed_form_per_s=n / t["min_a"],
+                lapack_vmap_per_s=n / t["min_b"],
                 speedup=t["min_b"] / t["min_a"],
-                closed_form_per_s_median=n / t["median_a"], lapack_vmap_per_s_median=n / t["median_b"],
+                closed_form_per_s_median=n / t["median_a"],
+                lapack_vmap_per_s_median=n / t["median_b"],
                 speedup_median=t["median_b"] / t["median_a"],
-                closed_form_compile_s=t["first_a"] - t["min_a"], lapack_compile_s=t["first_b"] - t["min_b"],
+                closed_form_compile_s=t["first_a"] - t["min_a"],
+                lapack_compile_s=t["first_b"] - t["min_b"],
             )
             rows.append(row)
             print(

@@ -28,7 +28,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import RESULTS, enable_x64, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()  # the accuracy sweeps run in float64; the throughput rows are float32
@@ -39,12 +38,22 @@ from jaxaffine import synth  # noqa: E402
 BASE = {"grid": (20, 20), "m": 16, "patch_size": 40.0, "bend_deg": 5.0, "sigma": 0.3, "extent_ratio": 12.0}
 
 
-def _sheet(key, grid, m, patch_size=40.0, bend_deg=5.0, sigma=0.3, extent_ratio=12.0, surface="cylinder",
-           dtype=jnp.float32):
+def _sheet(
+    key, grid, m, patch_size=40.0, bend_deg=5.0, sigma=0.3, extent_ratio=12.0, surface="cylinder", dtype=jnp.float32
+):
     extent = patch_size * max(grid)
-    return synth.deformed_sheet(key, grid=grid, m=m, surface=surface, camera="perspective",
-                                patch_size=patch_size, bend_deg=bend_deg, sigma=sigma,
-                                distance=extent_ratio * extent, dtype=dtype)
+    return synth.deformed_sheet(
+        key,
+        grid=grid,
+        m=m,
+        surface=surface,
+        camera="perspective",
+        patch_size=patch_size,
+        bend_deg=bend_deg,
+        sigma=sigma,
+        distance=extent_ratio * extent,
+        dtype=dtype,
+    )
 
 
 def _ippe(sh, n=None):
@@ -80,8 +89,12 @@ def _errors(sh, model="weak_perspective"):
     chosen = min(np.median(err[idx, ch]), np.median(err[idx, 1 - ch]))  # up to the reversal
     _, nip = _ippe(sh)
     e_ip = _angle(nip, truth[:, None])
-    return {"chosen": float(chosen), "oracle": float(np.median(err.min(1))),
-            "ippe_own_choice": float(np.median(e_ip[:, 0])), "ippe_oracle": float(np.median(e_ip.min(1)))}
+    return {
+        "chosen": float(chosen),
+        "oracle": float(np.median(err.min(1))),
+        "ippe_own_choice": float(np.median(e_ip[:, 0])),
+        "ippe_oracle": float(np.median(e_ip.min(1))),
+    }
 
 
 def throughput(quick):
@@ -99,13 +112,25 @@ def throughput(quick):
             solve = jax.jit(jax.vmap(ja.resect_weak_perspective))
             _, med_solve, _ = time_jitted(solve, sh.X, sh.Y, repeats=3 if quick else 7)
             per_ippe, _ = _ippe(sh, n=min(P_eff, 1_000 if quick else 3_000))
-            row = {"P": P_eff, "m": m, "dtype": "float32", "resect_patches_s": med, "solve_only_s": med_solve,
-                   "compile_s": first - med, "patches_per_s": P_eff / med, "ippe_s_per_patch": per_ippe,
-                   "ippe_loop_s": per_ippe * P_eff, "speedup": per_ippe * P_eff / med}
+            row = {
+                "P": P_eff,
+                "m": m,
+                "dtype": "float32",
+                "resect_patches_s": med,
+                "solve_only_s": med_solve,
+                "compile_s": first - med,
+                "patches_per_s": P_eff / med,
+                "ippe_s_per_patch": per_ippe,
+                "ippe_loop_s": per_ippe * P_eff,
+                "speedup": per_ippe * P_eff / med,
+            }
             rows.append(row)
-            print(f"P={P_eff:7d} m={m:2d}  resect_patches {med * 1e3:8.2f} ms ({row['patches_per_s']:10.0f}/s; "
-                  f"solve alone {med_solve * 1e3:7.2f} ms)  IPPE loop {row['ippe_loop_s'] * 1e3:9.1f} ms "
-                  f"({per_ippe * 1e6:.0f} µs/patch)  speedup {row['speedup']:6.0f}x", flush=True)
+            print(
+                f"P={P_eff:7d} m={m:2d}  resect_patches {med * 1e3:8.2f} ms ({row['patches_per_s']:10.0f}/s; "
+                f"solve alone {med_solve * 1e3:7.2f} ms)  IPPE loop {row['ippe_loop_s'] * 1e3:9.1f} ms "
+                f"({per_ippe * 1e6:.0f} µs/patch)  speedup {row['speedup']:6.0f}x",
+                flush=True,
+            )
     return rows
 
 
@@ -133,9 +158,12 @@ def accuracy(quick):
                 acc[model] = {k: float(np.mean([p[k] for p in per])) for k in per[0]}
             rows.append({"value": v, **acc})
             wp, pp = acc["weak_perspective"], acc["paraperspective"]
-            print(f"{name:12s} {v:7.2f}  chosen WP {wp['chosen']:6.2f}°  PP {pp['chosen']:6.2f}°  "
-                  f"oracle WP {wp['oracle']:6.2f}°  PP {pp['oracle']:6.2f}°  IPPE own choice "
-                  f"{wp['ippe_own_choice']:6.2f}°  IPPE oracle {wp['ippe_oracle']:6.2f}°", flush=True)
+            print(
+                f"{name:12s} {v:7.2f}  chosen WP {wp['chosen']:6.2f}°  PP {pp['chosen']:6.2f}°  "
+                f"oracle WP {wp['oracle']:6.2f}°  PP {pp['oracle']:6.2f}°  IPPE own choice "
+                f"{wp['ippe_own_choice']:6.2f}°  IPPE oracle {wp['ippe_oracle']:6.2f}°",
+                flush=True,
+            )
         out[name] = {"label": label, "rows": rows}
     return out
 
@@ -156,8 +184,7 @@ def plot(thr, acc, path):
         ax.plot(xs, [r["weak_perspective"]["chosen"] for r in sweep["rows"]], "o-", label="WP, joint choice")
         ax.plot(xs, [r["weak_perspective"]["oracle"] for r in sweep["rows"]], ":", label="WP, oracle of two")
         ax.plot(xs, [r["paraperspective"]["chosen"] for r in sweep["rows"]], "s-", label="PP, joint choice")
-        ax.plot(xs, [r["weak_perspective"]["ippe_own_choice"] for r in sweep["rows"]], "x--",
-                label="IPPE, own choice")
+        ax.plot(xs, [r["weak_perspective"]["ippe_own_choice"] for r in sweep["rows"]], "x--", label="IPPE, own choice")
         ax.plot(xs, [r["weak_perspective"]["ippe_oracle"] for r in sweep["rows"]], "+:", label="IPPE, oracle")
         if name == "extent_ratio":
             ax.set_xscale("log")
@@ -183,8 +210,17 @@ def main():
     acc = accuracy(args.quick)
     at_1e4 = [r["speedup"] for r in thr if r["P"] == 10_000]
     print(f"speedup at P = 10^4: {min(at_1e4):.0f}x … {max(at_1e4):.0f}x (target ≥ 100x)")
-    path = save_json("patches", {"throughput": thr, "accuracy": acc, "base": BASE, "quick": args.quick,
-                                 "target_speedup_at_1e4": 100, "meets_target": min(at_1e4) >= 100})
+    path = save_json(
+        "patches",
+        {
+            "throughput": thr,
+            "accuracy": acc,
+            "base": BASE,
+            "quick": args.quick,
+            "target_speedup_at_1e4": 100,
+            "meets_target": min(at_1e4) >= 100,
+        },
+    )
     plot(thr, acc, RESULTS / "patches.png")
     print("wrote", path, RESULTS / "patches.png")
 

@@ -30,10 +30,15 @@ def _machine(d):
 
 
 def gradient_tables(d) -> str:
-    out = [f"Measured {_machine(d)}; minimum of {d['repeats']} interleaved repeats; "
-           f"no `XLA_FLAGS`. Ratios are against the forward pass of the same row.", ""]
-    out.append("| solver | X | dtype | batch | forward (M/s) | JVP ÷ fwd | VJP ÷ fwd | loss VJP ÷ fwd "
-               "| compile fwd / VJP (s) |")
+    out = [
+        f"Measured {_machine(d)}; minimum of {d['repeats']} interleaved repeats; "
+        f"no `XLA_FLAGS`. Ratios are against the forward pass of the same row.",
+        "",
+    ]
+    out.append(
+        "| solver | X | dtype | batch | forward (M/s) | JVP ÷ fwd | VJP ÷ fwd | loss VJP ÷ fwd "
+        "| compile fwd / VJP (s) |"
+    )
     out.append("|---|---|---|---:|---:|---:|---:|---:|---:|")
     rows = sorted(d["rows"], key=lambda r: (r["solver"], r.get("X_dims") or 0, r["dtype"], r["batch"]))
     for r in rows:
@@ -42,37 +47,54 @@ def gradient_tables(d) -> str:
         def mark(x):
             return f"**{x:.2f}**" if x > 3 else f"{x:.2f}"
 
-        out.append(f"| `{r['solver']}` | {dims} | {r['dtype']} | {r['batch']:,} | "
-                   f"{r['forward_per_s'] / 1e6:.2f} | {mark(r['jvp_ratio'])} | {mark(r['vjp_ratio'])} | "
-                   f"{mark(r['loss_vjp_ratio'])} | {r['forward_compile_s']:.1f} / {r['vjp_compile_s']:.1f} |")
+        out.append(
+            f"| `{r['solver']}` | {dims} | {r['dtype']} | {r['batch']:,} | "
+            f"{r['forward_per_s'] / 1e6:.2f} | {mark(r['jvp_ratio'])} | {mark(r['vjp_ratio'])} | "
+            f"{mark(r['loss_vjp_ratio'])} | {r['forward_compile_s']:.1f} / {r['vjp_compile_s']:.1f} |"
+        )
     out += ["", f"Worst ratio in this run: **{d['worst_ratio']:.2f}** (bold: above the target of 3)."]
     return "\n".join(out)
 
 
 def throughput_tables(d) -> str:
     p = d["peaks"]
-    out = [f"Measured {_machine(d)}. OpenCV `solvePnP(..., SOLVEPNP_IPPE)`: "
-           f"{d['ippe_s_per_call'] * 1e6:.1f} µs per call (one core, the reference for the floors). "
-           f"Machine peaks measured in the same run: {p['peak_flops'] / 1e9:.0f} GFLOP/s (float64 "
-           f"matmul), {p['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy).", ""]
-    out.append("| solver | X | batch | problems/s | × IPPE | floor | met | flops/problem | % of peak flops "
-               "| bytes/problem (in + out) | % of copy bandwidth |")
+    out = [
+        f"Measured {_machine(d)}. OpenCV `solvePnP(..., SOLVEPNP_IPPE)`: "
+        f"{d['ippe_s_per_call'] * 1e6:.1f} µs per call (one core, the reference for the floors). "
+        f"Machine peaks measured in the same run: {p['peak_flops'] / 1e9:.0f} GFLOP/s (float64 "
+        f"matmul), {p['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy).",
+        "",
+    ]
+    out.append(
+        "| solver | X | batch | problems/s | × IPPE | floor | met | flops/problem | % of peak flops "
+        "| bytes/problem (in + out) | % of copy bandwidth |"
+    )
     out.append("|---|---|---:|---:|---:|---:|:-:|---:|---:|---:|---:|")
     for r in d["resection"]:
-        out.append(f"| `{r['solver']}` | (m,{r['X_dims']}) | {r['batch']:,} | {r['per_s']:.3g} | "
-                   f"{r['ratio_vs_ippe']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
-                   f"{r['flops_per_problem']:.0f} | {100 * r['flops_fraction_of_peak']:.1f} | "
-                   f"{r['compulsory_bytes_per_problem']:.0f} | {100 * r['compulsory_bandwidth_fraction']:.1f} |")
-    out += ["", "| correction | batch | problems/s | `jnp.linalg.svd` version | × SVD | floor | met "
-                "| flops/problem |", "|---|---:|---:|---:|---:|---:|:-:|---:|"]
+        out.append(
+            f"| `{r['solver']}` | (m,{r['X_dims']}) | {r['batch']:,} | {r['per_s']:.3g} | "
+            f"{r['ratio_vs_ippe']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
+            f"{r['flops_per_problem']:.0f} | {100 * r['flops_fraction_of_peak']:.1f} | "
+            f"{r['compulsory_bytes_per_problem']:.0f} | {100 * r['compulsory_bandwidth_fraction']:.1f} |"
+        )
+    out += [
+        "",
+        "| correction | batch | problems/s | `jnp.linalg.svd` version | × SVD | floor | met | flops/problem |",
+        "|---|---:|---:|---:|---:|---:|:-:|---:|",
+    ]
     for r in d["correction"]:
-        out.append(f"| `{r['solver']}` | {r['batch']:,} | {r['per_s']:.3g} | {r['svd_per_s']:.3g} | "
-                   f"{r['ratio_vs_svd']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
-                   f"{r['flops_per_problem']:.0f} |")
+        out.append(
+            f"| `{r['solver']}` | {r['batch']:,} | {r['per_s']:.3g} | {r['svd_per_s']:.3g} | "
+            f"{r['ratio_vs_svd']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
+            f"{r['flops_per_problem']:.0f} |"
+        )
     c = d["closed_form_vs_lm"]
-    out += ["", f"Closed-form resection against LM from the same start (batch {c['batch']:,}): "
-                f"{c['closed_form_per_s']:.3g}/s vs {c['lm_per_s']:.3g}/s = **{c['ratio']:.0f}×** "
-                f"(floor {c['floor']}; largest relative cost gap {c['max_rel_cost_gap']:.1e})."]
+    out += [
+        "",
+        f"Closed-form resection against LM from the same start (batch {c['batch']:,}): "
+        f"{c['closed_form_per_s']:.3g}/s vs {c['lm_per_s']:.3g}/s = **{c['ratio']:.0f}×** "
+        f"(floor {c['floor']}; largest relative cost gap {c['max_rel_cost_gap']:.1e}).",
+    ]
     return "\n".join(out)
 
 
@@ -86,8 +108,8 @@ def gradient_summary(d) -> str:
     orth = lambda r: r["solver"] == "resect_orthographic"  # noqa: E731
     wppp = lambda r: r["solver"] in ("resect_weak_perspective", "resect_paraperspective")  # noqa: E731
     corr = lambda r: r["solver"].startswith("correct_")  # noqa: E731
-    big = lambda f: (lambda r: f(r) and r["batch"] >= 100_000)  # noqa: E731
-    small = lambda f: (lambda r: f(r) and r["batch"] < 100_000)  # noqa: E731
+    big = lambda f: lambda r: f(r) and r["batch"] >= 100_000  # noqa: E731
+    small = lambda f: lambda r: f(r) and r["batch"] < 100_000  # noqa: E731
     o = max(_ratios(rows, orth, k)[1] for k in ("jvp_ratio", "vjp_ratio", "loss_vjp_ratio"))
     c = max(_ratios(rows, corr, k)[1] for k in ("jvp_ratio", "vjp_ratio", "loss_vjp_ratio"))
     j_s, v_s = _ratios(rows, small(wppp), "jvp_ratio"), _ratios(rows, small(wppp), "vjp_ratio")
@@ -131,11 +153,17 @@ def limits(d) -> str:
 def eager_table(d) -> str:
     if d is None:
         return "_Not measured yet: run `python benchmarks/eager.py`._"
-    out = [f"Measured {_machine(d)} (`benchmarks/eager.py`, one problem per call, no user `jit`).", "",
-           "| call | first call (s) | later calls, median of 20 (ms) | target (ms) | met |", "|---|---:|---:|---:|:-:|"]
+    out = [
+        f"Measured {_machine(d)} (`benchmarks/eager.py`, one problem per call, no user `jit`).",
+        "",
+        "| call | first call (s) | later calls, median of 20 (ms) | target (ms) | met |",
+        "|---|---:|---:|---:|:-:|",
+    ]
     for r in d["rows"]:
-        out.append(f"| `{r['call']}` | {r['first_s']:.2f} | {r['later_ms']:.3f} | {r['target_ms']:g} | "
-                   f"{'yes' if r['meets_target'] else '**no**'} |")
+        out.append(
+            f"| `{r['call']}` | {r['first_s']:.2f} | {r['later_ms']:.3f} | {r['target_ms']:g} | "
+            f"{'yes' if r['meets_target'] else '**no**'} |"
+        )
     return "\n".join(out)
 
 
@@ -162,42 +190,56 @@ def compile_tables(d) -> str:
     rows = {}
     for r in d["rows"]:
         rows.setdefault((r["entry"], r["kind"]), {})[r["dtype"]] = r
-    out = [f"Measured {_machine(d)} (`benchmarks/compile.py`, results/compile.json): every row in a fresh "
-           "process at default settings; m = 10 points per resection, m = 30 for RANSAC, patches of 16 points, "
-           "planar SfM with M = 8 views of N = 50 points (M = 3 for the exact method). *eager*: one problem, "
-           "the public function called directly; *vmap*: `jax.jit(jax.vmap(f))` over the batch; *grad*: "
-           "`jax.jit(jax.vmap(jax.grad(loss)))` of the sum of every output. The first call is its tracing, "
-           "lowering, compilation and first run; the later call is the compiled program alone.", "",
-           "| entry point | kind | batch | first call f32 (s) | trace + lower (s) | compile (s) | later call (ms) "
-           "| optimised HLO | mappings | first call f64 (s) |",
-           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out = [
+        f"Measured {_machine(d)} (`benchmarks/compile.py`, results/compile.json): every row in a fresh "
+        "process at default settings; m = 10 points per resection, m = 30 for RANSAC, patches of 16 points, "
+        "planar SfM with M = 8 views of N = 50 points (M = 3 for the exact method). *eager*: one problem, "
+        "the public function called directly; *vmap*: `jax.jit(jax.vmap(f))` over the batch; *grad*: "
+        "`jax.jit(jax.vmap(jax.grad(loss)))` of the sum of every output. The first call is its tracing, "
+        "lowering, compilation and first run; the later call is the compiled program alone.",
+        "",
+        "| entry point | kind | batch | first call f32 (s) | trace + lower (s) | compile (s) | later call (ms) "
+        "| optimised HLO | mappings | first call f64 (s) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
     for (entry, kind), by in rows.items():
         r = by.get("float32") or next(iter(by.values()))
         r64 = by.get("float64", {})
         if "error" in r:
             out.append(f"| `{entry}` | {kind} | {r['batch']:,} | failed: {r['error'][:80]} | | | | | | |")
             continue
-        out.append(f"| `{entry}` | {kind} | {r['batch']:,} | {_secs(r['first_s'])} | "
-                   f"{_secs(r['trace_s'] + r['lower_s'])} | {_secs(r['compile_s'])} | {1e3 * r['steady_s']:.2f} | "
-                   f"{r['hlo_instructions']:,} | {r['mappings']} | {_secs(r64.get('first_s'))} |")
+        out.append(
+            f"| `{entry}` | {kind} | {r['batch']:,} | {_secs(r['first_s'])} | "
+            f"{_secs(r['trace_s'] + r['lower_s'])} | {_secs(r['compile_s'])} | {1e3 * r['steady_s']:.2f} | "
+            f"{r['hlo_instructions']:,} | {r['mappings']} | {_secs(r64.get('first_s'))} |"
+        )
     return "\n".join(out)
 
 
 def cache_table(d) -> str:
     if d is None:
         return "_Not measured yet: run `python benchmarks/compile_cache.py`._"
-    out = [f"Measured {_machine(d)} (`benchmarks/compile_cache.py`, results/compile_cache.json; float32, "
-           "each call in a fresh process):", "",
-           "| entry point | kind | batch | first call, no cache (s) | first process, empty cache (s) "
-           "| second process (s) | cache size (MB) |", "|---|---|---:|---:|---:|---:|---:|"]
+    out = [
+        f"Measured {_machine(d)} (`benchmarks/compile_cache.py`, results/compile_cache.json; float32, "
+        "each call in a fresh process):",
+        "",
+        "| entry point | kind | batch | first call, no cache (s) | first process, empty cache (s) "
+        "| second process (s) | cache size (MB) |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for r in d["rows"]:
-        out.append(f"| `{r['entry']}` | {r['kind']} | {r['batch']:,} | {_secs(r['nocache_s'])} | "
-                   f"{_secs(r['cold_s'])} | {_secs(r['warm_s'])} | {r['cache_bytes'] / 1e6:.1f} |")
+        out.append(
+            f"| `{r['entry']}` | {r['kind']} | {r['batch']:,} | {_secs(r['nocache_s'])} | "
+            f"{_secs(r['cold_s'])} | {_secs(r['warm_s'])} | {r['cache_bytes'] / 1e6:.1f} |"
+        )
     codes = d.get("concurrent_exit_codes", [])
     if codes:
         bad = sum(c != 0 for pair in codes for c in pair)
-        out += ["", f"Two processes started together on one empty cache folder, {len(codes)} times: "
-                f"{bad} of {2 * len(codes)} processes failed (exit codes {codes})."]
+        out += [
+            "",
+            f"Two processes started together on one empty cache folder, {len(codes)} times: "
+            f"{bad} of {2 * len(codes)} processes failed (exit codes {codes}).",
+        ]
     return "\n".join(out)
 
 
@@ -335,8 +377,11 @@ and the gaps to the paper).
 def psfm_table(d) -> str:
     if d is None:
         return "_Not measured yet._"
-    out = [f"Measured {_machine(d)}; M = {d['M']} views, N = {d['N']} points, noise σ = {d['sigma']}; "
-           "median of later calls; the first call includes tracing and compilation.", ""]
+    out = [
+        f"Measured {_machine(d)}; M = {d['M']} views, N = {d['N']} points, noise σ = {d['sigma']}; "
+        "median of later calls; the first call includes tracing and compilation.",
+        "",
+    ]
     out.append("| program | batch | scenes/s | first call (s) |")
     out.append("|---|---:|---:|---:|")
     for r in d["rows"]:
@@ -345,30 +390,43 @@ def psfm_table(d) -> str:
     for e in d["eager"]:
         out.append(f"| `{e['name']}` | {e['first_call_s']:.1f} | {e['later_call_ms']:.2f} |")
     t, m, ok, fw = d["targets"], d["measured"], d["met"], d["first_wave"]
-    out += ["", "| target | measured | target | met | first wave |", "|---|---:|---:|:-:|---:|",
-            f"| complete data, scenes/s (batch 1,000) | {m['complete_scenes_per_s']:,.0f} | "
-            f"≥ {t['complete_scenes_per_s']:,.0f} | {'yes' if ok['complete_scenes_per_s'] else '**no**'} | "
-            f"{fw['complete_scenes_per_s']:,.0f} (batch {fw['complete_batch']}) |",
-            f"| 30 % missing, scenes/s (batch 200) | {m['missing_scenes_per_s']:,.0f} | "
-            f"≥ {t['missing_scenes_per_s']:,.0f} | {'yes' if ok['missing_scenes_per_s'] else '**no**'} | "
-            f"{fw['missing_scenes_per_s']} (batch {fw['missing_batch']}) |",
-            f"| eager later call, ms | {m['eager_ms']:.1f} | ≤ {t['eager_ms']:.0f} | "
-            f"{'yes' if ok['eager_ms'] else '**no**'} | {1e3 * fw['eager_later_call_s']:,.0f} |"]
+    out += [
+        "",
+        "| target | measured | target | met | first wave |",
+        "|---|---:|---:|:-:|---:|",
+        f"| complete data, scenes/s (batch 1,000) | {m['complete_scenes_per_s']:,.0f} | "
+        f"≥ {t['complete_scenes_per_s']:,.0f} | {'yes' if ok['complete_scenes_per_s'] else '**no**'} | "
+        f"{fw['complete_scenes_per_s']:,.0f} (batch {fw['complete_batch']}) |",
+        f"| 30 % missing, scenes/s (batch 200) | {m['missing_scenes_per_s']:,.0f} | "
+        f"≥ {t['missing_scenes_per_s']:,.0f} | {'yes' if ok['missing_scenes_per_s'] else '**no**'} | "
+        f"{fw['missing_scenes_per_s']} (batch {fw['missing_batch']}) |",
+        f"| eager later call, ms | {m['eager_ms']:.1f} | ≤ {t['eager_ms']:.0f} | "
+        f"{'yes' if ok['eager_ms'] else '**no**'} | {1e3 * fw['eager_later_call_s']:,.0f} |",
+    ]
     return "\n".join(out)
 
 
 def table3(d) -> str:
     if d is None:
         return "_Not run yet (`python benchmarks/psfm.py --trials T`)._"
-    names = [("exact", "Exact"), ("approximate", "Approx."), ("approximate_lre", "LRE"), ("tk_factor", "TK"),
-             ("mova", "MOVA"), ("best_oba", "Best+OBA")]
+    names = [
+        ("exact", "Exact"),
+        ("approximate", "Approx."),
+        ("approximate_lre", "LRE"),
+        ("tk_factor", "TK"),
+        ("mova", "MOVA"),
+        ("best_oba", "Best+OBA"),
+    ]
     state = "complete" if d.get("complete") else "**incomplete** (the run was interrupted)"
-    out = [f"{d['trials_per_value']} accepted scenes per value (the paper: 1,000), noise σ = {d['sigma_n']} px; "
-           f"run {state}" + (f", {d['total_s'] / 60:.0f} min in all" if "total_s" in d else "") + ".",
-           "Success rate (%) / mean E_S per method; a method without a solution counts MOVA's errors "
-           "(§IV-B). The paper's success rates: " + "; ".join(f"{k}: {v}" for k, v in d["paper_success"].items()) + ".",
-           "", "| exp | M | varied | value | kept | " + " | ".join(n for _, n in names) + " |",
-           "|---|---:|---|---:|---:|" + "---:|" * len(names)]
+    out = [
+        f"{d['trials_per_value']} accepted scenes per value (the paper: 1,000), noise σ = {d['sigma_n']} px; "
+        f"run {state}" + (f", {d['total_s'] / 60:.0f} min in all" if "total_s" in d else "") + ".",
+        "Success rate (%) / mean E_S per method; a method without a solution counts MOVA's errors "
+        "(§IV-B). The paper's success rates: " + "; ".join(f"{k}: {v}" for k, v in d["paper_success"].items()) + ".",
+        "",
+        "| exp | M | varied | value | kept | " + " | ".join(n for _, n in names) + " |",
+        "|---|---:|---|---:|---:|" + "---:|" * len(names),
+    ]
     for exp, data in sorted(d["experiments"].items(), key=lambda kv: int(kv[0])):
         spec = data["spec"]
         for v in data["values"]:
@@ -376,12 +434,16 @@ def table3(d) -> str:
             for key, _ in names:
                 r = v.get(key)
                 cells.append("—" if r is None else f"{r['success_rate']:.0f} / {r['E_S_mean']:.2f}")
-            out.append(f"| {exp} | {spec['M']} | {spec['vary']} | {v['param']} | {v['kept']} | " + " | ".join(cells) + " |")
+            out.append(
+                f"| {exp} | {spec['M']} | {spec['vary']} | {v['param']} | {v['kept']} | " + " | ".join(cells) + " |"
+            )
     if d.get("throughput"):
         out += ["", "| throughput | M | N | batch | scenes/s | compile (s) |", "|---|---:|---:|---:|---:|---:|"]
         for r in d["throughput"]:
-            out.append(f"| {r['method']} | {r['M']} | {r['N']} | {r['batch']:,} | {r['scenes_per_s']:,.0f} | "
-                       f"{r['compile_s']:.1f} |")
+            out.append(
+                f"| {r['method']} | {r['M']} | {r['N']} | {r['batch']:,} | {r['scenes_per_s']:,.0f} | "
+                f"{r['compile_s']:.1f} |"
+            )
     return "\n".join(out)
 
 

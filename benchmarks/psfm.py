@@ -33,7 +33,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import RESULTS, enable_x64, pyplot, save_json, time_jitted
 
 enable_x64()
@@ -68,8 +67,9 @@ def _ba(S, R, t, Y, V):
 
 @functools.partial(jax.jit, static_argnames=("N", "M", "missing"))
 def _generate(keys, sigma_k, *, N, M, missing):
-    return jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=SIGMA_N, sigma_k=sigma_k,
-                                                     missing=missing))(keys)
+    return jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=SIGMA_N, sigma_k=sigma_k, missing=missing))(
+        keys
+    )
 
 
 _FACTOR = jax.jit(jax.vmap(ja.affine_factorization))
@@ -87,7 +87,11 @@ def make_scenes(seed, n, M, N, sigma_k, missing):
         if not bad.any():
             break
         fresh = gen(jax.random.split(jax.random.PRNGKey(seed + 7919 * (attempt + 1)), n))
-        scs = jax.tree.map(lambda a, b: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (a.ndim - 1)), b, a), scs, fresh)
+        scs = jax.tree.map(
+            lambda a, b, bad=bad: jnp.where(jnp.asarray(bad).reshape((-1,) + (1,) * (a.ndim - 1)), b, a),
+            scs,
+            fresh,
+        )
     return scs
 
 
@@ -107,8 +111,11 @@ def _scene_pipeline(sc, complete):
     res["approximate_lre"] = ja.select_lowest_reprojection(res["approximate"])
     errors = {name: metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t) for name, r in res.items()}
     mova = errors["mova"]
-    out = {"es_gt": metrics.structure_error(gt.S, sc.S)[0], "n_obs": V.sum(),
-           "n_solutions": res["approximate"].valid.sum()}
+    out = {
+        "es_gt": metrics.structure_error(gt.S, sc.S)[0],
+        "n_obs": V.sum(),
+        "n_solutions": res["approximate"].valid.sum(),
+    }
     best_S = best_es = None
     for name, r in res.items():
         es, er, et, slot = errors[name]
@@ -126,8 +133,15 @@ def _scene_pipeline(sc, complete):
     oba = _ba(best_S, fresh.R[:, 0], fresh.t[:, 0], Y, V)
     R_oba = jnp.stack([oba.cameras.R, oba.cameras.R], axis=1)[None]
     es, er, et, _ = metrics.sfm_errors(oba.S[None], jnp.ones((1,), bool), R_oba, oba.cameras.t[None], sc.S, sc.R, sc.t)
-    out.update({"best_oba/ok": jnp.bool_(True), "best_oba/es": es, "best_oba/er": er, "best_oba/et": et,
-                "best_oba/rep": oba.cost})
+    out.update(
+        {
+            "best_oba/ok": jnp.bool_(True),
+            "best_oba/es": es,
+            "best_oba/er": er,
+            "best_oba/et": et,
+            "best_oba/rep": oba.cost,
+        }
+    )
     return out
 
 
@@ -149,8 +163,10 @@ def run_value(seed, trials, M, N, sigma_k, missing, complete):
         es, er, et, rep = (o[f"{name}/{q}"][keep] for q in ("es", "er", "et", "rep"))
         out[name] = {
             "success_rate": float(100 * o[f"{name}/ok"][keep].mean()),
-            "E_S_mean": float(np.mean(es)), "E_S_median": float(np.median(es)),
-            "E_R_mean": float(np.mean(er)), "E_R_median": float(np.median(er)),
+            "E_S_mean": float(np.mean(es)),
+            "E_S_median": float(np.median(es)),
+            "E_R_mean": float(np.mean(er)),
+            "E_R_median": float(np.median(er)),
             "E_T_mean": float(np.mean(et)),
             "reprojection_rms_mean": float(np.mean(np.sqrt(rep / o["n_obs"][keep]))),
         }
@@ -162,17 +178,17 @@ def throughput(quick):
     rows = []
     for M, N, method in ((3, 10, "exact"), (3, 10, "approximate"), (8, 20, "approximate"), (8, 20, "missing")):
         n = 200 if quick else 2000
-        scs = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=2.0, missing=0.3 if method == "missing" else 0.0))(
-            jax.random.split(jax.random.PRNGKey(M + N), n))
+        scs = jax.vmap(
+            lambda k: synth.planar_sfm_scene(k, N=N, M=M, sigma_n=2.0, missing=0.3 if method == "missing" else 0.0)  # noqa: B023
+        )(jax.random.split(jax.random.PRNGKey(M + N), n))
         if method == "missing":
             f = jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V)))
             args = (scs.Y, scs.visible)
         else:
-            f = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method=method)))
+            f = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, method=method)))  # noqa: B023
             args = (scs.Y,)
         first, med, _ = time_jitted(f, *args, repeats=3)
-        rows.append({"M": M, "N": N, "method": method, "batch": n, "compile_s": first - med,
-                     "scenes_per_s": n / med})
+        rows.append({"M": M, "N": N, "method": method, "batch": n, "compile_s": first - med, "scenes_per_s": n / med})
         print(f"  throughput M={M} N={N} {method:12s}: {n / med:9.0f} scenes/s (compile {first - med:.1f} s)")
     return rows
 
@@ -180,7 +196,14 @@ def throughput(quick):
 def plot(results, path):
     plt = pyplot()
     fig, axes = plt.subplots(2, 8, figsize=(28, 6.5))
-    colours = {"exact": "C0", "approximate": "C1", "approximate_lre": "C2", "tk_factor": "C3", "mova": "C4", "best_oba": "C5"}
+    colours = {
+        "exact": "C0",
+        "approximate": "C1",
+        "approximate_lre": "C2",
+        "tk_factor": "C3",
+        "mova": "C4",
+        "best_oba": "C5",
+    }
     for j, (exp, spec) in enumerate(EXPERIMENTS.items()):
         data = results["experiments"].get(str(exp))
         if data is None:
@@ -214,9 +237,12 @@ def main():
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="10 trials, experiments 1, 3, 7")
     ap.add_argument("--only", type=int, nargs="*", default=None)
-    ap.add_argument("--resume", action="store_true",
-                    help="reuse the values already in results/psfm.json (same --trials); the JSON is "
-                         "rewritten after every value, so an interrupted run can be resumed")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the values already in results/psfm.json (same --trials); the JSON is "
+        "rewritten after every value, so an interrupted run can be resumed",
+    )
     args = ap.parse_args()
     trials = 10 if args.quick else args.trials
     exps = args.only or ([1, 3, 7] if args.quick else list(EXPERIMENTS))
@@ -239,8 +265,15 @@ def main():
             cfg = {key: spec[key] for key in ("M", "N", "sigma_k", "missing") if key in spec}
             cfg[spec["vary"]] = x
             t1 = time.time()
-            r = run_value(1000 * exp + 17 * k, trials, cfg["M"], cfg["N"], cfg["sigma_k"], cfg["missing"],
-                          complete=spec["vary"] != "missing")
+            r = run_value(
+                1000 * exp + 17 * k,
+                trials,
+                cfg["M"],
+                cfg["N"],
+                cfg["sigma_k"],
+                cfg["missing"],
+                complete=spec["vary"] != "missing",
+            )
             r["param"] = x
             vals.append(r)
             summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)

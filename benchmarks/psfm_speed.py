@@ -20,7 +20,6 @@ eager 34 s first / 5.9 s later calls.
 from __future__ import annotations
 
 import jax
-
 from _common import enable_x64, save_json, time_jitted
 
 enable_x64()
@@ -30,9 +29,16 @@ from jaxaffine import synth  # noqa: E402
 
 M, N, SIGMA = 8, 50, 2.0
 TARGETS = {"complete_scenes_per_s": 5000.0, "missing_scenes_per_s": 500.0, "eager_ms": 100.0}
-FIRST_WAVE = {"complete_scenes_per_s": 2308.0, "complete_batch": 100, "complete_first_call_s": 11.0,
-              "missing_scenes_per_s": 4.9, "missing_batch": 20, "missing_first_call_s": 20.0,
-              "eager_first_call_s": 34.0, "eager_later_call_s": 5.9}
+FIRST_WAVE = {
+    "complete_scenes_per_s": 2308.0,
+    "complete_batch": 100,
+    "complete_first_call_s": 11.0,
+    "missing_scenes_per_s": 4.9,
+    "missing_batch": 20,
+    "missing_first_call_s": 20.0,
+    "eager_first_call_s": 34.0,
+    "eager_later_call_s": 5.9,
+}
 
 
 def scenes(seed, n, missing=0.0):
@@ -56,18 +62,36 @@ def eager(name, fn, *args, repeats=10):
 def main():
     rows = []
     full = scenes(1, 1000)
-    rows.append(row("psfm_orthographic complete", jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y))), (full.Y,), 1000))
+    rows.append(
+        row("psfm_orthographic complete", jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y))), (full.Y,), 1000)
+    )
     rows.append(row("affine_factorization complete", jax.jit(jax.vmap(ja.affine_factorization)), (full.Y,), 1000))
     miss = scenes(2, 200, missing=0.3)
-    rows.append(row("psfm_orthographic 30% missing",
-                    jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V))), (miss.Y, miss.visible), 200))
-    rows.append(row("affine_factorization 30% missing", jax.jit(jax.vmap(ja.affine_factorization)),
-                    (miss.Y, miss.visible), 200))
+    rows.append(
+        row(
+            "psfm_orthographic 30% missing",
+            jax.jit(jax.vmap(lambda Y, V: ja.psfm_orthographic(Y, V))),
+            (miss.Y, miss.visible),
+            200,
+        )
+    )
+    rows.append(
+        row("affine_factorization 30% missing", jax.jit(jax.vmap(ja.affine_factorization)), (miss.Y, miss.visible), 200)
+    )
     few = scenes(3, 20)
-    rows.append(row("psfm_orthographic complete refine=True",
-                    jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True))), (few.Y,), 20, repeats=2))
-    eagers = [eager("psfm_orthographic(Y)", ja.psfm_orthographic, full.Y[0]),
-              eager("psfm_orthographic(Y, V)", ja.psfm_orthographic, miss.Y[0], miss.visible[0])]
+    rows.append(
+        row(
+            "psfm_orthographic complete refine=True",
+            jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True))),
+            (few.Y,),
+            20,
+            repeats=2,
+        )
+    )
+    eagers = [
+        eager("psfm_orthographic(Y)", ja.psfm_orthographic, full.Y[0]),
+        eager("psfm_orthographic(Y, V)", ja.psfm_orthographic, miss.Y[0], miss.visible[0]),
+    ]
     by = {r["name"]: r for r in rows}
     checks = {
         "complete_scenes_per_s": by["psfm_orthographic complete"]["scenes_per_s"],
@@ -76,8 +100,20 @@ def main():
     }
     met = {k: (v >= TARGETS[k] if k != "eager_ms" else v <= TARGETS[k]) for k, v in checks.items()}
     print("targets:", {k: f"{checks[k]:.1f} vs {TARGETS[k]} -> {'met' if met[k] else 'NOT met'}" for k in checks})
-    save_json("psfm_speed", {"M": M, "N": N, "sigma": SIGMA, "rows": rows, "eager": eagers, "targets": TARGETS,
-                             "measured": checks, "met": met, "first_wave": FIRST_WAVE})
+    save_json(
+        "psfm_speed",
+        {
+            "M": M,
+            "N": N,
+            "sigma": SIGMA,
+            "rows": rows,
+            "eager": eagers,
+            "targets": TARGETS,
+            "measured": checks,
+            "met": met,
+            "first_wave": FIRST_WAVE,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import save_json, time_jitted
 
 import jaxaffine as ja
@@ -53,8 +52,16 @@ def main():
     t0 = time.perf_counter()
     cv_inl = np.zeros((n_cv, m), bool)
     for i in range(n_cv):
-        ok, _, _, idx = cv2.solvePnPRansac(X3[i], Y[i].astype(np.float64), Kn[i], None, iterationsCount=H,
-                                           reprojectionError=thr, confidence=0.99999, flags=cv2.SOLVEPNP_IPPE)
+        ok, _, _, idx = cv2.solvePnPRansac(
+            X3[i],
+            Y[i].astype(np.float64),
+            Kn[i],
+            None,
+            iterationsCount=H,
+            reprojectionError=thr,
+            confidence=0.99999,
+            flags=cv2.SOLVEPNP_IPPE,
+        )
         if ok and idx is not None:
             cv_inl[i, idx.ravel()] = True
     cv_per = (time.perf_counter() - t0) / n_cv
@@ -64,8 +71,11 @@ def main():
         return float((inl & t).sum() / max(inl.sum(), 1)), float((inl & t).sum() / t.sum())
 
     p_cv, r_cv = pr(cv_inl, truth[:n_cv])
-    print(f"OpenCV solvePnPRansac(IPPE) loop: {1e6 * cv_per:.0f} µs/problem -> {cv_per * B:.2f} s for {B}; "
-          f"precision {p_cv:.3f}, recall {r_cv:.3f}", flush=True)
+    print(
+        f"OpenCV solvePnPRansac(IPPE) loop: {1e6 * cv_per:.0f} µs/problem -> {cv_per * B:.2f} s for {B}; "
+        f"precision {p_cv:.3f}, recall {r_cv:.3f}",
+        flush=True,
+    )
     for model in ("perspective", "paraperspective", "weak_perspective", "orthographic"):
         kw = {"K": K} if model in ("perspective", "paraperspective") else {}
         axes = (0, 0, 0, 0 if kw else None, 0)
@@ -80,15 +90,38 @@ def main():
         kk = K if kw else None
         first, med, res = time_jitted(fn, pb.X, Yj, keys, kk, pb.scale, repeats=2 if args.quick else 3)
         p, r = pr(np.asarray(res.inliers), truth)
-        row = {"model": model, "batch": B, "hypotheses": H, "m": m, "seconds": med, "compile_s": first - med,
-               "problems_per_s": B / med, "hypotheses_per_s": B * H / med, "opencv_loop_s": cv_per * B,
-               "speedup_vs_opencv": cv_per * B / med, "precision": p, "recall": r}
+        row = {
+            "model": model,
+            "batch": B,
+            "hypotheses": H,
+            "m": m,
+            "seconds": med,
+            "compile_s": first - med,
+            "problems_per_s": B / med,
+            "hypotheses_per_s": B * H / med,
+            "opencv_loop_s": cv_per * B,
+            "speedup_vs_opencv": cv_per * B / med,
+            "precision": p,
+            "recall": r,
+        }
         rows.append(row)
-        print(f"{model:17s} {B} × {H} hypotheses: {med:.2f} s ({row['hypotheses_per_s'] / 1e6:.1f} M hypotheses/s, "
-              f"compile {first - med:.1f} s), {row['speedup_vs_opencv']:.1f}x the OpenCV loop; precision {p:.3f}, "
-              f"recall {r:.3f} (affine models on perspective images: their bias counts against them)", flush=True)
-    path = save_json("ransac", {"rows": rows, "opencv_s_per_problem": cv_per, "opencv_precision": p_cv,
-                                "opencv_recall": r_cv, "threshold_px": thr, "outlier_fraction": 0.4})
+        print(
+            f"{model:17s} {B} × {H} hypotheses: {med:.2f} s ({row['hypotheses_per_s'] / 1e6:.1f} M hypotheses/s, "
+            f"compile {first - med:.1f} s), {row['speedup_vs_opencv']:.1f}x the OpenCV loop; precision {p:.3f}, "
+            f"recall {r:.3f} (affine models on perspective images: their bias counts against them)",
+            flush=True,
+        )
+    path = save_json(
+        "ransac",
+        {
+            "rows": rows,
+            "opencv_s_per_problem": cv_per,
+            "opencv_precision": p_cv,
+            "opencv_recall": r_cv,
+            "threshold_px": thr,
+            "outlier_fraction": 0.4,
+        },
+    )
     print("wrote", path)
 
 

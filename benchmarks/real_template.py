@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import time
 
+import _template as T
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-import _template as T
 from _common import save_json, time_jitted
 
 import jaxaffine as ja
@@ -41,15 +40,22 @@ def main():
 
     def batch(model, hyp=512):
         kw = {"K": Kj} if model in ("perspective", "paraperspective") else {}
-        return jax.jit(jax.vmap(lambda X, Y, w, k: ja.ransac_resection(
-            X, Y, k, model=model, threshold=T.THRESHOLD, weights=w, hypotheses=hyp, **kw)))
+        return jax.jit(
+            jax.vmap(
+                lambda X, Y, w, k: ja.ransac_resection(
+                    X, Y, k, model=model, threshold=T.THRESHOLD, weights=w, hypotheses=hyp, **kw
+                )
+            )
+        )
 
     fn = batch("perspective")
     args = (jnp.asarray(Xp), jnp.asarray(Yp), jnp.asarray(w), keys)
     first, med, res = time_jitted(fn, *args, repeats=5)
     rows = []
-    hdr = (f"{'photo':9s} {'method':28s} {'matches':>7s} {'inliers':>7s} {'Jaccard':>7s} {'ΔR (deg)':>8s} "
-           f"{'RMSE px':>7s} {'time ms':>8s}")
+    hdr = (
+        f"{'photo':9s} {'method':28s} {'matches':>7s} {'inliers':>7s} {'Jaccard':>7s} {'ΔR (deg)':>8s} "
+        f"{'RMSE px':>7s} {'time ms':>8s}"
+    )
     print(hdr)
     for i, n in enumerate(names):
         X, Y = matches[n]
@@ -64,29 +70,53 @@ def main():
             ("OpenCV homography+IPPE+LM", ref["inliers"], ref["R"], ref["t"], ref["seconds"]),
         ]
         for label, inl, R, t, sec in entries:
-            row = {"photo": n, "method": label, "matches": m, "inliers": int(inl.sum()),
-                   "jaccard_vs_homography": T.jaccard(inl, ref["inliers"]),
-                   "rotation_diff_deg": None if R is None else T.rotation_difference_deg(R, ref["R"]),
-                   "rmse_px": None if R is None else T.rms_reprojection(R, t, K, X, Y, ref["inliers"]),
-                   "seconds": sec}
+            row = {
+                "photo": n,
+                "method": label,
+                "matches": m,
+                "inliers": int(inl.sum()),
+                "jaccard_vs_homography": T.jaccard(inl, ref["inliers"]),
+                "rotation_diff_deg": None if R is None else T.rotation_difference_deg(R, ref["R"]),
+                "rmse_px": None if R is None else T.rms_reprojection(R, t, K, X, Y, ref["inliers"]),
+                "seconds": sec,
+            }
             rows.append(row)
             dr = "failed" if R is None else f"{row['rotation_diff_deg']:8.3f}"
             rm = "" if R is None else f"{row['rmse_px']:7.2f}"
-            print(f"{n:9s} {label:28s} {m:7d} {row['inliers']:7d} {row['jaccard_vs_homography']:7.3f} {dr:>8s} "
-                  f"{rm:>7s} {1e3 * sec:8.2f}", flush=True)
+            print(
+                f"{n:9s} {label:28s} {m:7d} {row['inliers']:7d} {row['jaccard_vs_homography']:7.3f} {dr:>8s} "
+                f"{rm:>7s} {1e3 * sec:8.2f}",
+                flush=True,
+            )
     print(f"jaxaffine: compile {first - med:.1f} s, then {1e3 * med:.1f} ms for the 5 photos (512 hypotheses each)")
     affine = {}
     for model in ("orthographic", "weak_perspective", "paraperspective"):
         out = batch(model)(*args)
-        affine[model] = [T.jaccard(np.asarray(out.inliers[i, : len(matches[n][0])]), T.homography_ippe_lm(
-            *matches[n], K)["inliers"]) for i, n in enumerate(names)]
-        print(f"affine model {model:17s}: inlier Jaccard vs homography per photo "
-              + " ".join(f"{j:.3f}" for j in affine[model]))
-    ok = all(r["jaccard_vs_homography"] >= 0.9 and r["rotation_diff_deg"] <= 0.5
-             for r in rows if r["method"].startswith("jaxaffine"))
+        affine[model] = [
+            T.jaccard(np.asarray(out.inliers[i, : len(matches[n][0])]), T.homography_ippe_lm(*matches[n], K)["inliers"])
+            for i, n in enumerate(names)
+        ]
+        print(
+            f"affine model {model:17s}: inlier Jaccard vs homography per photo "
+            + " ".join(f"{j:.3f}" for j in affine[model])
+        )
+    ok = all(
+        r["jaccard_vs_homography"] >= 0.9 and r["rotation_diff_deg"] <= 0.5
+        for r in rows
+        if r["method"].startswith("jaxaffine")
+    )
     print("acceptance (Jaccard ≥ 0.9 and ΔR ≤ 0.5° on every photo):", "met" if ok else "NOT met")
-    path = save_json("real_template", {"rows": rows, "affine_jaccard": affine, "threshold_px": T.THRESHOLD,
-                                       "compile_s": first - med, "batch_s": med, "acceptance_met": ok})
+    path = save_json(
+        "real_template",
+        {
+            "rows": rows,
+            "affine_jaccard": affine,
+            "threshold_px": T.THRESHOLD,
+            "compile_s": first - med,
+            "batch_s": med,
+            "acceptance_met": ok,
+        },
+    )
     print("wrote", path)
 
 

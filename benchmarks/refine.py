@@ -33,8 +33,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from _common import RESULTS, enable_x64, save_json, time_jitted, pyplot, save_figure
+from _common import RESULTS, enable_x64, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()
 
@@ -43,8 +42,9 @@ from jaxaffine import synth  # noqa: E402
 
 
 def problems(n, m, key=0, sigma=1.0):
-    return synth.batch(synth.resection_problem, jax.random.key(key), n, m=m, model="orthographic", sigma=sigma,
-                       min_tilt_deg=5.0)
+    return synth.batch(
+        synth.resection_problem, jax.random.key(key), n, m=m, model="orthographic", sigma=sigma, min_tilt_deg=5.0
+    )
 
 
 def perturbed_starts(pb, key=1, deg=10.0, px=2.0):
@@ -107,8 +107,9 @@ def run_scipy(R0, t0, X, Y, limit=None):
     cost = np.empty(n)
     t_start = time.perf_counter()
     for i in range(n):
-        sol = least_squares(fun, np.zeros(5), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                            args=(R0[i], t0[i], X[i], Y[i]))
+        sol = least_squares(
+            fun, np.zeros(5), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, args=(R0[i], t0[i], X[i], Y[i])
+        )
         cost[i] = np.sum(sol.fun**2)
     return (time.perf_counter() - t_start) / n * len(X), cost, 0.0
 
@@ -121,8 +122,11 @@ def speed(n, m):
     c_alg = np.asarray(alg.cost[:, 0])
     R0, t0 = perturbed_starts(pb)
     out = {"n": n, "m": m, "closed_form": dict(per_s=n / t_alg, compile_s=first - t_alg)}
-    for name, fn in [("optimistix_lm", run_optimistix), ("jaxopt_lm", run_jaxopt),
-                     ("scipy_lm", lambda *a: run_scipy(*a, limit=min(n, 500)))]:
+    for name, fn in [
+        ("optimistix_lm", run_optimistix),
+        ("jaxopt_lm", run_jaxopt),
+        ("scipy_lm", lambda *a: run_scipy(*a, limit=min(n, 500))),
+    ]:
         r = fn(R0, t0, X, Y)
         if r is None:
             out[name] = None
@@ -130,11 +134,20 @@ def speed(n, m):
         sec, cost, comp = r
         k = len(cost)
         gap = (cost - c_alg[:k]) / c_alg[:k]
-        out[name] = dict(per_s=n / sec, compile_s=comp, problems_checked=k, gap_median=float(np.median(gap)),
-                         gap_max=float(np.max(gap)), gap_min=float(np.min(gap)),
-                         reach_optimum=float(np.mean(gap <= 1e-10)))
-        print(f"{name:14s} {n / sec:10.3e} problems/s  reaches ALG optimum (1e-10) {np.mean(gap <= 1e-10):6.1%}"
-              f"  max gap {np.max(gap):.2e}  min gap {np.min(gap):.2e}", flush=True)
+        out[name] = dict(
+            per_s=n / sec,
+            compile_s=comp,
+            problems_checked=k,
+            gap_median=float(np.median(gap)),
+            gap_max=float(np.max(gap)),
+            gap_min=float(np.min(gap)),
+            reach_optimum=float(np.mean(gap <= 1e-10)),
+        )
+        print(
+            f"{name:14s} {n / sec:10.3e} problems/s  reaches ALG optimum (1e-10) {np.mean(gap <= 1e-10):6.1%}"
+            f"  max gap {np.max(gap):.2e}  min gap {np.min(gap):.2e}",
+            flush=True,
+        )
     print(f"{'closed form':14s} {n / t_alg:10.3e} problems/s", flush=True)
     out["ratio_closed_form_vs_optimistix"] = out["closed_form"]["per_s"] / out["optimistix_lm"]["per_s"]
     print(f"ALGOR / optimistix LM per problem: {out['ratio_closed_form_vs_optimistix']:.1f}x", flush=True)
@@ -157,13 +170,23 @@ def table5(trials, ms=(3, 4, 5, 10, 20)):
         e_alg, e_ref = np.sqrt(c_alg / m), np.sqrt(c_ref / m)
         best = np.minimum(e_alg, e_ref)
         rank_alg = np.where(e_alg < e_ref, 1.0, np.where(e_alg > e_ref, 2.0, 1.5))
-        row = dict(m=m, trials=trials, diff_alg=float(np.mean(e_alg - best)), diff_ref=float(np.mean(e_ref - best)),
-                   max_diff_alg=float(np.max(e_alg - best)), max_diff_ref=float(np.max(e_ref - best)),
-                   rank_alg=float(np.mean(rank_alg)), rank_ref=float(np.mean(3 - rank_alg)),
-                   ref_successful=float(np.mean(np.asarray(ref.result._value) == ja.RESULTS.successful._value)))
+        row = dict(
+            m=m,
+            trials=trials,
+            diff_alg=float(np.mean(e_alg - best)),
+            diff_ref=float(np.mean(e_ref - best)),
+            max_diff_alg=float(np.max(e_alg - best)),
+            max_diff_ref=float(np.max(e_ref - best)),
+            rank_alg=float(np.mean(rank_alg)),
+            rank_ref=float(np.mean(3 - rank_alg)),
+            ref_successful=float(np.mean(np.asarray(ref.result._value) == ja.RESULTS.successful._value)),
+        )
         rows.append(row)
-        print(f"Table 5 m={m:2d}: |Δ reproj| ALG {row['diff_alg']:.2e} REF {row['diff_ref']:.2e} px; "
-              f"rank ALG {row['rank_alg']:.2f} REF {row['rank_ref']:.2f}", flush=True)
+        print(
+            f"Table 5 m={m:2d}: |Δ reproj| ALG {row['diff_alg']:.2e} REF {row['diff_ref']:.2e} px; "
+            f"rank ALG {row['rank_alg']:.2f} REF {row['rank_ref']:.2f}",
+            flush=True,
+        )
     return rows
 
 

@@ -23,7 +23,6 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import RESULTS, enable_x64, ippe_seconds_per_call, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()
@@ -59,15 +58,26 @@ def throughput(batches, ms, quick):
                 if n > 100_000 and (m != 10 or dtype != jnp.float64):
                     continue  # 10⁶ only for the headline case (m = 10, float64): ~10 s per call
                 pb = synth.batch(synth.resection_problem, jax.random.key(m + n), n, m=m, sigma=1.0, dtype=dtype)
-                for dims in ((2,) if n > 100_000 else (2, 3)):
+                for dims in (2,) if n > 100_000 else (2, 3):
                     f = jax.jit(jax.vmap(lambda X, Y: ja.resect_orthographic(X, Y)))
                     first, med, _ = time_jitted(f, pb.X[..., :dims], pb.Y, repeats=max(2, min(5, int(1e5 / n))))
-                    row = dict(m=m, batch=n, dtype=jnp.dtype(dtype).name, X_dims=dims, per_s=n / med,
-                               compile_s=first - med, flops_per_problem=fl, ippe_s_per_call=ippe,
-                               speedup_vs_ippe=(ippe * n / med) if ippe else None)
+                    row = dict(
+                        m=m,
+                        batch=n,
+                        dtype=jnp.dtype(dtype).name,
+                        X_dims=dims,
+                        per_s=n / med,
+                        compile_s=first - med,
+                        flops_per_problem=fl,
+                        ippe_s_per_call=ippe,
+                        speedup_vs_ippe=(ippe * n / med) if ippe else None,
+                    )
                     rows.append(row)
-                    print(f"m={m:3d} n={n:8d} {row['dtype']} X(m,{dims}) {row['per_s']:10.3e}/s  flops/problem {fl:9.0f}"
-                          + (f"  IPPE {1 / ippe:9.3e}/s  x{row['speedup_vs_ippe']:6.1f}" if ippe else ""), flush=True)
+                    print(
+                        f"m={m:3d} n={n:8d} {row['dtype']} X(m,{dims}) {row['per_s']:10.3e}/s  flops/problem {fl:9.0f}"
+                        + (f"  IPPE {1 / ippe:9.3e}/s  x{row['speedup_vs_ippe']:6.1f}" if ippe else ""),
+                        flush=True,
+                    )
     return rows
 
 
@@ -75,21 +85,41 @@ def figure1(trials, levels, ms):
     rows = []
     for m in ms:
         for sigma in levels:
-            pb = synth.batch(synth.resection_problem, jax.random.key(int(sigma * 100) + 1000 * m), trials, m=m,
-                             model="orthographic", sigma=float(sigma))
+            pb = synth.batch(
+                synth.resection_problem,
+                jax.random.key(int(sigma * 100) + 1000 * m),
+                trials,
+                m=m,
+                model="orthographic",
+                sigma=float(sigma),
+            )
             orr = jax.jit(jax.vmap(lambda X, Y: ja.resect_orthographic(X, Y)))(pb.X, pb.Y)
             wp = jax.jit(jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y)))(pb.X, pb.Y)
 
-            def err(R2):
-                return np.asarray(jnp.minimum(ja.rotation_angle_deg(R2[:, 0], pb.camera.R),
-                                              ja.rotation_angle_deg(R2[:, 1], pb.camera.R)))
+            def err(R2, pb=pb):
+                return np.asarray(
+                    jnp.minimum(
+                        ja.rotation_angle_deg(R2[:, 0], pb.camera.R),
+                        ja.rotation_angle_deg(R2[:, 1], pb.camera.R),
+                    )
+                )
 
             e_or, e_wp = err(orr.R), err(wp.R)
-            row = dict(m=m, sigma=float(sigma), trials=trials, or_mean=float(e_or.mean()), wp_mean=float(e_wp.mean()),
-                       or_median=float(np.median(e_or)), wp_median=float(np.median(e_wp)))
+            row = dict(
+                m=m,
+                sigma=float(sigma),
+                trials=trials,
+                or_mean=float(e_or.mean()),
+                wp_mean=float(e_wp.mean()),
+                or_median=float(np.median(e_or)),
+                wp_median=float(np.median(e_wp)),
+            )
             rows.append(row)
-            print(f"Fig. 1  m={m:2d} σ={sigma:.2f} px: mean rotation error OR {row['or_mean']:.3f}°  WP {row['wp_mean']:.3f}°",
-                  flush=True)
+            print(
+                f"Fig. 1  m={m:2d} σ={sigma:.2f} px: mean rotation error"
+                f" OR {row['or_mean']:.3f}°  WP {row['wp_mean']:.3f}°",
+                flush=True,
+            )
     return rows
 
 
@@ -115,8 +145,11 @@ def main():
     batches = (1000, 10_000) if args.quick else (1000, 10_000, 100_000, 1_000_000)
     ms = (4, 10) if args.quick else (3, 4, 10, 100)
     rows = [] if args.skip_throughput else throughput(batches, ms, args.quick)
-    fig1 = figure1(200 if args.quick else args.trials, (0.0, 1.0, 2.5) if args.quick else (0.0, 0.5, 1.0, 1.5, 2.0, 2.5),
-                   (3, 5, 20))
+    fig1 = figure1(
+        200 if args.quick else args.trials,
+        (0.0, 1.0, 2.5) if args.quick else (0.0, 0.5, 1.0, 1.5, 2.0, 2.5),
+        (3, 5, 20),
+    )
     png = RESULTS / "resection_or.png"
     plot(fig1, png)
     path = save_json("resection_or", {"throughput": rows, "figure1": fig1})

@@ -28,7 +28,6 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import RESULTS, enable_x64, ippe_seconds_per_call, pyplot, save_figure, save_json, time_jitted
 
 enable_x64()
@@ -41,8 +40,12 @@ from jaxaffine import synth  # noqa: E402
 
 
 def solvers():
-    wp = lambda X, Y, d: ja.resect_weak_perspective(X, Y)
-    pp = lambda X, Y, d: ja.resect_paraperspective(X, Y, d)
+    def wp(X, Y, d):
+        return ja.resect_weak_perspective(X, Y)
+
+    def pp(X, Y, d):
+        return ja.resect_paraperspective(X, Y, d)
+
     return {"weak_perspective": wp, "paraperspective": pp}
 
 
@@ -58,23 +61,37 @@ def throughput(batches, ms, quick):
             if m >= 100 and n > 100_000:
                 continue
             for dtype in (jnp.float64, jnp.float32):
-                pb = synth.batch(synth.perspective_resection_problem, jax.random.key(m * 7 + n), n, m=m, sigma=1.0,
-                                 dtype=dtype)
+                pb = synth.batch(
+                    synth.perspective_resection_problem, jax.random.key(m * 7 + n), n, m=m, sigma=1.0, dtype=dtype
+                )
                 if m >= 4 and m not in ippe:
-                    ippe[m] = ippe_time(synth.batch(synth.perspective_resection_problem, jax.random.key(1), 2000, m=m,
-                                                    sigma=1.0), 300 if quick else 2000)
+                    ippe[m] = ippe_time(
+                        synth.batch(synth.perspective_resection_problem, jax.random.key(1), 2000, m=m, sigma=1.0),
+                        300 if quick else 2000,
+                    )
                 for name, fn in solvers().items():
                     for dims in (2, 3):
                         X = pb.X[..., :dims]
                         f = jax.jit(jax.vmap(fn))
                         rep = max(3, min(15, int(3e6 / n)))
                         first, med, _ = time_jitted(f, X, pb.Y, pb.d, repeats=rep)
-                        row = dict(model=name, m=m, batch=n, dtype=jnp.dtype(dtype).name, X_dims=dims,
-                                   per_s=n / med, compile_s=first - med,
-                                   ippe_s_per_call=ippe.get(m), speedup_vs_ippe=(ippe[m] * n / med) if m in ippe else None)
+                        row = dict(
+                            model=name,
+                            m=m,
+                            batch=n,
+                            dtype=jnp.dtype(dtype).name,
+                            X_dims=dims,
+                            per_s=n / med,
+                            compile_s=first - med,
+                            ippe_s_per_call=ippe.get(m),
+                            speedup_vs_ippe=(ippe[m] * n / med) if m in ippe else None,
+                        )
                         rows.append(row)
-                        print(f"{name:17s} m={m:3d} n={n:8d} {row['dtype']} X(m,{dims}) {row['per_s']:10.3e}/s"
-                              + (f"  IPPE {1 / ippe[m]:9.3e}/s  x{row['speedup_vs_ippe']:7.1f}" if m in ippe else ""), flush=True)
+                        print(
+                            f"{name:17s} m={m:3d} n={n:8d} {row['dtype']} X(m,{dims}) {row['per_s']:10.3e}/s"
+                            + (f"  IPPE {1 / ippe[m]:9.3e}/s  x{row['speedup_vs_ippe']:7.1f}" if m in ippe else ""),
+                            flush=True,
+                        )
     return rows
 
 
@@ -90,8 +107,14 @@ def _persp_residual(y, args):
 
 
 def perspective_lm(X, Y, K, R0, t0):
-    sol = optx.least_squares(_persp_residual, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10),
-                             (ja.so3_log(R0), t0), args=(X, Y, K), max_steps=100, throw=False)
+    sol = optx.least_squares(
+        _persp_residual,
+        optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10),
+        (ja.so3_log(R0), t0),
+        args=(X, Y, K),
+        max_steps=100,
+        throw=False,
+    )
     w, t = sol.value
     r = _persp_residual(sol.value, (X, Y, K))
     return ja.so3_exp(w), jnp.sum(r * r)
@@ -111,13 +134,18 @@ def accuracy(trials, levels, ms):
     out = []
     for m in ms:
         for sigma in levels:
-            pb = synth.batch(synth.perspective_resection_problem, jax.random.key(int(100 * sigma) + m), trials, m=m,
-                             sigma=float(sigma))
+            pb = synth.batch(
+                synth.perspective_resection_problem,
+                jax.random.key(int(100 * sigma) + m),
+                trials,
+                m=m,
+                sigma=float(sigma),
+            )
             wp = jax.jit(jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y)))(pb.X, pb.Y)
             pp = jax.jit(jax.vmap(lambda X, Y, d: ja.resect_paraperspective(X, Y, d)))(pb.X, pb.Y, pb.d)
 
             def best_err(R2):
-                e = jnp.stack([ja.rotation_angle_deg(R2[:, i], pb.camera.R) for i in range(2)])
+                e = jnp.stack([ja.rotation_angle_deg(R2[:, i], pb.camera.R) for i in range(2)])  # noqa: B023
                 return np.asarray(jnp.min(e, axis=0))
 
             e_wp, e_pp = best_err(wp.R), best_err(pp.R)
@@ -130,16 +158,31 @@ def accuracy(trials, levels, ms):
             Xn, Yn, Kn, Rt = map(np.asarray, (pb.X, pb.Y, pb.camera.K, pb.camera.R))
             for i in range(trials):
                 _, rvecs, tvecs, errs = cv2.solvePnPGeneric(Xn[i], Yn[i], Kn[i], None, flags=cv2.SOLVEPNP_IPPE)
-                e_ippe.append(min(float(ja.rotation_angle_deg(jnp.asarray(cv2.Rodrigues(r)[0]), jnp.asarray(Rt[i])))
-                                  for r in rvecs))
-            row = dict(m=m, sigma=float(sigma), trials=trials,
-                       wp_mean=float(np.mean(e_wp)), pp_mean=float(np.mean(e_pp)),
-                       ippe_mean=float(np.mean(e_ippe)), lm_mean=float(np.mean(e_lm)),
-                       wp_median=float(np.median(e_wp)), pp_median=float(np.median(e_pp)),
-                       ippe_median=float(np.median(e_ippe)), lm_median=float(np.median(e_lm)))
+                e_ippe.append(
+                    min(
+                        float(ja.rotation_angle_deg(jnp.asarray(cv2.Rodrigues(r)[0]), jnp.asarray(Rt[i])))
+                        for r in rvecs
+                    )
+                )
+            row = dict(
+                m=m,
+                sigma=float(sigma),
+                trials=trials,
+                wp_mean=float(np.mean(e_wp)),
+                pp_mean=float(np.mean(e_pp)),
+                ippe_mean=float(np.mean(e_ippe)),
+                lm_mean=float(np.mean(e_lm)),
+                wp_median=float(np.median(e_wp)),
+                pp_median=float(np.median(e_pp)),
+                ippe_median=float(np.median(e_ippe)),
+                lm_median=float(np.median(e_lm)),
+            )
             out.append(row)
-            print(f"§6.2.3 m={m:2d} σ={sigma:.2f}px  rotation error (deg, mean): WP {row['wp_mean']:.3f}  "
-                  f"PP {row['pp_mean']:.3f}  IPPE {row['ippe_mean']:.3f}  LM {row['lm_mean']:.3f}", flush=True)
+            print(
+                f"§6.2.3 m={m:2d} σ={sigma:.2f}px  rotation error (deg, mean): WP {row['wp_mean']:.3f}  "
+                f"PP {row['pp_mean']:.3f}  IPPE {row['ippe_mean']:.3f}  LM {row['lm_mean']:.3f}",
+                flush=True,
+            )
     return out
 
 
@@ -175,7 +218,12 @@ def plot(acc, path):
     for ax, m in zip(axes[0], ms):
         rs = [r for r in acc if r["m"] == m]
         x = [r["sigma"] for r in rs]
-        for key, label in [("wp_mean", "ALGWP"), ("pp_mean", "ALGPP-CAL"), ("ippe_mean", "IPPE"), ("lm_mean", "perspective LM")]:
+        for key, label in [
+            ("wp_mean", "ALGWP"),
+            ("pp_mean", "ALGPP-CAL"),
+            ("ippe_mean", "IPPE"),
+            ("lm_mean", "perspective LM"),
+        ]:
             ax.plot(x, [r[key] for r in rs], "o-", label=label)
         ax.set(title=f"perspective scenes, m = {m}", xlabel="noise σ (px)", ylabel="mean rotation error (deg)")
     save_figure(fig, axes[0], path)
@@ -189,8 +237,9 @@ def main():
     batches = (1000, 10_000) if args.quick else (1000, 10_000, 100_000, 1_000_000)
     ms = (4, 10) if args.quick else (3, 4, 10, 100)
     rows = throughput(batches, ms, args.quick)
-    acc = accuracy(50 if args.quick else args.trials, (0.0, 1.0, 2.0) if args.quick else (0.0, 0.5, 1.0, 1.5, 2.0),
-                   (4, 5, 20))
+    acc = accuracy(
+        50 if args.quick else args.trials, (0.0, 1.0, 2.0) if args.quick else (0.0, 0.5, 1.0, 1.5, 2.0), (4, 5, 20)
+    )
     mem = peak_memory()
     print("peak memory, 10⁶ problems at m = 10:", mem)
     png = RESULTS / "resection_wp_pp.png"

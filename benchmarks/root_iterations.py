@@ -17,7 +17,6 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import enable_x64, save_json
 
 enable_x64()
@@ -36,8 +35,16 @@ def main():
     try:
         for lo, hi in [(0.0, 80.0), (0.0, 2.0), (0.0, 0.05)]:
             for m in (3, 4, 10):
-                pb = synth.batch(synth.resection_problem, jax.random.key(int(hi * 100) + m), args.n, m=m,
-                                 model="orthographic", sigma=1.0 if m > 3 else 0.5, min_tilt_deg=lo, max_tilt_deg=hi)
+                pb = synth.batch(
+                    synth.resection_problem,
+                    jax.random.key(int(hi * 100) + m),
+                    args.n,
+                    m=m,
+                    model="orthographic",
+                    sigma=1.0 if m > 3 else 0.5,
+                    min_tilt_deg=lo,
+                    max_tilt_deg=hi,
+                )
                 costs = {}
                 for it in (12, 16, 24, 40):
                     R.sextic_real_roots = lambda c, iters=it: orig(c, iters)
@@ -46,8 +53,14 @@ def main():
                 scale = np.asarray(jnp.sum((pb.Y - pb.Y.mean(1, keepdims=True)) ** 2, axis=(1, 2)))
                 for it in (12, 16, 24):
                     d = (costs[it] - costs[40]) / scale
-                    row = dict(tilt_max_deg=hi, m=m, iterations=it, n=args.n, worse=int(np.sum(d > 1e-13)),
-                               max_rel_excess=float(d.max()))
+                    row = dict(
+                        tilt_max_deg=hi,
+                        m=m,
+                        iterations=it,
+                        n=args.n,
+                        worse=int(np.sum(d > 1e-13)),
+                        max_rel_excess=float(d.max()),
+                    )
                     rows.append(row)
                     print(row, flush=True)
     finally:

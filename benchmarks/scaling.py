@@ -64,8 +64,13 @@ def run(ndev, n, repeats):
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={ndev}"
-    out = subprocess.run([sys.executable, "-c", WORKER, str(n), str(repeats), str(ndev)], capture_output=True,
-                         text=True, env=env, timeout=1800)
+    out = subprocess.run(
+        [sys.executable, "-c", WORKER, str(n), str(repeats), str(ndev)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=1800,
+    )
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-3000:])
     return [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
@@ -98,14 +103,16 @@ def main():
         got = run(ndev, n, repeats)
         rows += got
         for r in got:
-            print(f"{r['devices']} device(s) [{r['platform']}] {r['solver']:25s} {r['kind']:8s} {r['per_s']:10.3e}/s"
-                  f"  (compile {r['compile_s']:.1f} s)", flush=True)
+            print(
+                f"{r['devices']} device(s) [{r['platform']}] {r['solver']:25s} {r['kind']:8s} {r['per_s']:10.3e}/s"
+                f"  (compile {r['compile_s']:.1f} s)",
+                flush=True,
+            )
         print(f"  ({time.perf_counter() - t0:.0f} s)", flush=True)
     from _common import RESULTS, save_json
 
     plot(rows, RESULTS / "scaling.png")
-    path = save_json("scaling", {"rows": rows, "batch": n,
-                                 "note": "forced host devices share the machine's CPU cores"})
+    path = save_json("scaling", {"rows": rows, "batch": n, "note": "forced host devices share the machine's CPU cores"})
     print(f"wrote {path}")
 
 

@@ -34,7 +34,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-
 from _common import enable_x64, save_json
 from gradients import programs as derivative_programs  # noqa: E402  (the programs gradients.py times)
 
@@ -46,8 +45,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 def export_ref(ref: str) -> str:
     """``jaxaffine/`` at ``ref`` as the package ``jaxaffine_ref`` in a temporary folder."""
     tmp = tempfile.mkdtemp(prefix="jaxaffine-ref-")
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "jaxaffine"], check=True,
-                             capture_output=True).stdout
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", ref, "jaxaffine"], check=True, capture_output=True
+    ).stdout
     path = pathlib.Path(tmp) / "ref.tar"
     path.write_bytes(archive)
     with tarfile.open(path) as tar:
@@ -116,8 +116,18 @@ def main():
             fa = jax.jit(jax.vmap(resection_fns(ref, name)))
             fb = jax.jit(jax.vmap(resection_fns(new, name)))
             ta, tb = interleaved(fa, fb, args, repeats)
-            report(dict(kind="throughput", solver=name, X_dims=dims, batch=n, dtype="float64",
-                        ref_per_s=n / ta, new_per_s=n / tb, new_over_ref=ta / tb))
+            report(
+                dict(
+                    kind="throughput",
+                    solver=name,
+                    X_dims=dims,
+                    batch=n,
+                    dtype="float64",
+                    ref_per_s=n / ta,
+                    new_per_s=n / tb,
+                    new_over_ref=ta / tb,
+                )
+            )
     n_corr = 10_000 if a.quick else 100_000
     P = jax.random.normal(jax.random.key(7), (n_corr, 2, 3))
     d = jax.random.normal(jax.random.key(8), (n_corr, 2))
@@ -126,17 +136,34 @@ def main():
             continue
         fa, fb = jax.jit(jax.vmap(correction_fns(ref, name))), jax.jit(jax.vmap(correction_fns(new, name)))
         ta, tb = interleaved(fa, fb, (P, d), repeats)
-        report(dict(kind="throughput", solver=name, batch=n_corr, dtype="float64", ref_per_s=n_corr / ta,
-                    new_per_s=n_corr / tb, new_over_ref=ta / tb))
+        report(
+            dict(
+                kind="throughput",
+                solver=name,
+                batch=n_corr,
+                dtype="float64",
+                ref_per_s=n_corr / ta,
+                new_per_s=n_corr / tb,
+                new_over_ref=ta / tb,
+            )
+        )
     # derivative cost (gradients.py)
     for dtype in (jnp.float64, jnp.float32):
-        for n in ((2_000,) if a.quick else tuple(int(b) for b in a.batches.split(","))):
+        for n in (2_000,) if a.quick else tuple(int(b) for b in a.batches.split(",")):
             key = jax.random.key(0)
             cases = []
             for name in resections:
                 for dims in (3, 2):
-                    pbd = synth.batch(synth.resection_problem, key, n, m=10, model="paraperspective", sigma=1.0,
-                                      general_plane=(dims == 3), dtype=dtype)
+                    pbd = synth.batch(
+                        synth.resection_problem,
+                        key,
+                        n,
+                        m=10,
+                        model="paraperspective",
+                        sigma=1.0,
+                        general_plane=(dims == 3),
+                        dtype=dtype,
+                    )
                     X = pbd.X if dims == 3 else pbd.X[..., :2]
                     w = jnp.ones((n, 10), dtype) + 0.1 * jax.random.uniform(key, (n, 10), dtype)
                     n_diff = 4 if name == "resect_paraperspective" else 3
@@ -166,18 +193,37 @@ def main():
         pbl = synth.batch(synth.resection_problem, jax.random.key(3), n, m=10, model="weak_perspective", sigma=1.0)
         dR = new.so3_exp(0.17 * jax.random.normal(jax.random.key(4), (n, 3)) / jnp.sqrt(3.0))
         R0, t0, s0 = pbl.camera.R @ dR, pbl.camera.t, pbl.camera.scale
-        fa = jax.jit(jax.vmap(lambda R, t, s, X, Y: ref.refine_resection(ref.WeakPerspectiveCamera(R, t, s), X, Y).cost))
-        fb = jax.jit(jax.vmap(lambda R, t, s, X, Y: new.refine_resection(new.WeakPerspectiveCamera(R, t, s), X, Y).cost))
+        fa = jax.jit(
+            jax.vmap(lambda R, t, s, X, Y: ref.refine_resection(ref.WeakPerspectiveCamera(R, t, s), X, Y).cost)
+        )
+        fb = jax.jit(
+            jax.vmap(lambda R, t, s, X, Y: new.refine_resection(new.WeakPerspectiveCamera(R, t, s), X, Y).cost)
+        )
         ta, tb = interleaved(fa, fb, (R0, t0, s0, pbl.X, pbl.Y), max(3, repeats // 3))
-        report(dict(kind="throughput", solver="refine_resection", batch=n, dtype="float64", ref_per_s=n / ta,
-                    new_per_s=n / tb, new_over_ref=ta / tb))
+        report(
+            dict(
+                kind="throughput",
+                solver="refine_resection",
+                batch=n,
+                dtype="float64",
+                ref_per_s=n / ta,
+                new_per_s=n / tb,
+                new_over_ref=ta / tb,
+            )
+        )
     worst = min(min(v for k, v in r.items() if k.endswith("new_over_ref")) for r in rows)
     print(f"worst new / ref throughput: {worst:.3f}")
-    ratios = [(r[f"{k}_ratio_new"] / r[f"{k}_ratio_ref"]) for r in rows if r["kind"] == "derivatives"
-              for k in ("jvp", "vjp", "loss_vjp")]
+    ratios = [
+        (r[f"{k}_ratio_new"] / r[f"{k}_ratio_ref"])
+        for r in rows
+        if r["kind"] == "derivatives"
+        for k in ("jvp", "vjp", "loss_vjp")
+    ]
     if ratios:
         print(f"worst derivative-ratio change (new ratio / ref ratio): {max(ratios):.3f}")
-    ref_commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", a.ref], capture_output=True, text=True).stdout.strip()
+    ref_commit = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", a.ref], capture_output=True, text=True
+    ).stdout.strip()
     path = save_json("side_by_side", {"ref": a.ref, "ref_commit": ref_commit, "rows": rows, "repeats": repeats})
     print(f"wrote {path}")
 

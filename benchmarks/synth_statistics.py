@@ -14,9 +14,8 @@ import argparse
 
 import jax
 import numpy as np
-from scipy.spatial import ConvexHull
-
 from _common import enable_x64, save_json
+from scipy.spatial import ConvexHull
 
 enable_x64()
 
@@ -36,9 +35,12 @@ def main():
         pb = synth.batch(synth.resection_problem, jax.random.key(m), args.trials, m=m)
         model = sqrt_hull_area(np.asarray(pb.X)[:, :, :2])
         image = sqrt_hull_area(np.asarray(pb.Y))
-        rows.append(dict(m=m, model_mean=model.mean(), model_std=model.std(),
-                         image_mean=image.mean(), image_std=image.std()))
-        print(f"m={m:3d}  model {model.mean():6.1f} ± {model.std():5.1f}   image {image.mean():6.1f} ± {image.std():5.1f}")
+        rows.append(
+            dict(m=m, model_mean=model.mean(), model_std=model.std(), image_mean=image.mean(), image_std=image.std())
+        )
+        print(
+            f"m={m:3d}  model {model.mean():6.1f} ± {model.std():5.1f}   image {image.mean():6.1f} ± {image.std():5.1f}"
+        )
     save_json("synth_statistics", {"trials": args.trials, "paper": {"mean": 54.7, "std": 11.4}, "rows": rows})
 
 

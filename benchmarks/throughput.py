@@ -32,7 +32,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from _common import enable_x64, ippe_seconds_per_call, save_json
 
 enable_x64()
@@ -79,11 +78,16 @@ def limits(row, f, args, n, peaks):
     fl, by = cost_per_problem(f, args, n)
     out = jax.eval_shape(f, *args)
     io = sum(a.size * a.dtype.itemsize for a in jax.tree.leaves(args)) + sum(
-        o.size * o.dtype.itemsize for o in jax.tree.leaves(out))
+        o.size * o.dtype.itemsize for o in jax.tree.leaves(out)
+    )
     rate = row["per_s"]
-    row.update(flops_per_problem=fl, compulsory_bytes_per_problem=io / n, kernel_bytes_per_problem=by,
-               flops_fraction_of_peak=fl * rate / peaks["peak_flops"],
-               compulsory_bandwidth_fraction=io / n * rate / peaks["peak_bytes_per_s"])
+    row.update(
+        flops_per_problem=fl,
+        compulsory_bytes_per_problem=io / n,
+        kernel_bytes_per_problem=by,
+        flops_fraction_of_peak=fl * rate / peaks["peak_flops"],
+        compulsory_bandwidth_fraction=io / n * rate / peaks["peak_bytes_per_s"],
+    )
     return row
 
 
@@ -105,14 +109,27 @@ def resections(batches, repeats, ippe_s, peaks, with_or):
                 f = jax.jit(jax.vmap(fn))
                 t = best_time(f, (X, pb.Y, pb.d), repeats)
                 floor = 15 if name == "resect_orthographic" else (100 if n <= 200_000 else 50)
-                row = dict(solver=name, batch=n, m=10, X_dims=dims, dtype="float64", per_s=n / t,
-                           ippe_per_s=1 / ippe_s, ratio_vs_ippe=ippe_s * n / t, floor=floor)
+                row = dict(
+                    solver=name,
+                    batch=n,
+                    m=10,
+                    X_dims=dims,
+                    dtype="float64",
+                    per_s=n / t,
+                    ippe_per_s=1 / ippe_s,
+                    ratio_vs_ippe=ippe_s * n / t,
+                    floor=floor,
+                )
                 row["meets_floor"] = row["ratio_vs_ippe"] >= floor
                 rows.append(limits(row, f, (X, pb.Y, pb.d), n, peaks))
-                print(f"{name:24s} n={n:8d} X(m,{dims})  {row['per_s']:9.3e}/s  = {row['ratio_vs_ippe']:6.1f}x IPPE"
-                      f" (floor {floor}x)  {row['flops_per_problem']:6.0f} flop, {row['compulsory_bytes_per_problem']:4.0f} B"
-                      f" in/out per problem: {100 * row['flops_fraction_of_peak']:.1f}% of peak flops,"
-                      f" {100 * row['compulsory_bandwidth_fraction']:.1f}% of peak bandwidth", flush=True)
+                print(
+                    f"{name:24s} n={n:8d} X(m,{dims})  {row['per_s']:9.3e}/s  = {row['ratio_vs_ippe']:6.1f}x IPPE"
+                    f" (floor {floor}x)  {row['flops_per_problem']:6.0f} flop,"
+                    f" {row['compulsory_bytes_per_problem']:4.0f} B"
+                    f" in/out per problem: {100 * row['flops_fraction_of_peak']:.1f}% of peak flops,"
+                    f" {100 * row['compulsory_bandwidth_fraction']:.1f}% of peak bandwidth",
+                    flush=True,
+                )
     return rows
 
 
@@ -134,14 +151,24 @@ def corrections(n, runs, peaks):
             t0 = time.perf_counter()
             jax.block_until_ready(g(P, d))
             tb.append(time.perf_counter() - t0)
-        row = dict(solver=f"correct_{model}", batch=n, dtype="float64", per_s=n / min(ta), svd_per_s=n / min(tb),
-                   ratio_vs_svd=min(tb) / min(ta), floor=20)
+        row = dict(
+            solver=f"correct_{model}",
+            batch=n,
+            dtype="float64",
+            per_s=n / min(ta),
+            svd_per_s=n / min(tb),
+            ratio_vs_svd=min(tb) / min(ta),
+            floor=20,
+        )
         row["meets_floor"] = row["ratio_vs_svd"] >= 20
         rows.append(limits(row, f, (P, d), n, peaks))
-        print(f"correct_{model:17s} n={n}  {row['per_s']:9.3e}/s  jnp.linalg.svd {row['svd_per_s']:9.3e}/s"
-              f"  x{row['ratio_vs_svd']:5.1f} (floor 20x)  {row['flops_per_problem']:5.0f} flop,"
-              f" {row['compulsory_bytes_per_problem']:4.0f} B in/out per problem:"
-              f" {100 * row['flops_fraction_of_peak']:.1f}% of peak flops", flush=True)
+        print(
+            f"correct_{model:17s} n={n}  {row['per_s']:9.3e}/s  jnp.linalg.svd {row['svd_per_s']:9.3e}/s"
+            f"  x{row['ratio_vs_svd']:5.1f} (floor 20x)  {row['flops_per_problem']:5.0f} flop,"
+            f" {row['compulsory_bytes_per_problem']:4.0f} B in/out per problem:"
+            f" {100 * row['flops_fraction_of_peak']:.1f}% of peak flops",
+            flush=True,
+        )
     return rows
 
 
@@ -157,11 +184,15 @@ def closed_form_vs_lm(n, repeats):
     t_lm = best_time(lm, (cam0, pb.X, pb.Y), max(3, repeats // 3))
     out = lm(cam0, pb.X, pb.Y)
     gap = float(jnp.max(jnp.abs(out.cost - res.cost[:, 0]) / jnp.maximum(1e-12, res.cost[:, 0])))
-    row = dict(batch=n, closed_form_per_s=n / t_cf, lm_per_s=n / t_lm, ratio=t_lm / t_cf, floor=300,
-               max_rel_cost_gap=gap)
+    row = dict(
+        batch=n, closed_form_per_s=n / t_cf, lm_per_s=n / t_lm, ratio=t_lm / t_cf, floor=300, max_rel_cost_gap=gap
+    )
     row["meets_floor"] = row["ratio"] >= 300
-    print(f"closed form / LM: {row['closed_form_per_s']:.3e}/s vs {row['lm_per_s']:.3e}/s = x{row['ratio']:.0f}"
-          f" (floor 300x); LM reaches the closed form's cost to {gap:.1e}", flush=True)
+    print(
+        f"closed form / LM: {row['closed_form_per_s']:.3e}/s vs {row['lm_per_s']:.3e}/s = x{row['ratio']:.0f}"
+        f" (floor 300x); LM reaches the closed form's cost to {gap:.1e}",
+        flush=True,
+    )
     return row
 
 
@@ -172,8 +203,11 @@ def main():
     repeats = 3 if args.quick else 7
     batches = (20_000,) if args.quick else (200_000, 1_000_000)
     peaks = machine_peaks()
-    print(f"machine peaks: {peaks['peak_flops'] / 1e9:.1f} GFLOP/s (float64 matmul), "
-          f"{peaks['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy)", flush=True)
+    print(
+        f"machine peaks: {peaks['peak_flops'] / 1e9:.1f} GFLOP/s (float64 matmul), "
+        f"{peaks['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy)",
+        flush=True,
+    )
     ippe_pb = synth.batch(synth.perspective_resection_problem, jax.random.key(1), 2000, m=10, sigma=1.0)
     ippe_s = min(ippe_seconds_per_call(ippe_pb.X, ippe_pb.Y, ippe_pb.camera.K) for _ in range(3))
     print(f"OpenCV IPPE: {ippe_s * 1e6:.1f} µs per call ({1 / ippe_s:.3e}/s)", flush=True)
@@ -182,8 +216,10 @@ def main():
     lm = closed_form_vs_lm(500 if args.quick else 2000, repeats)
     everything = rows + corr + [lm]
     print("all floors met:", all(r["meets_floor"] for r in everything))
-    path = save_json("throughput", {"peaks": peaks, "ippe_s_per_call": ippe_s, "resection": rows,
-                                    "correction": corr, "closed_form_vs_lm": lm})
+    path = save_json(
+        "throughput",
+        {"peaks": peaks, "ippe_s_per_call": ippe_s, "resection": rows, "correction": corr, "closed_form_vs_lm": lm},
+    )
     print(f"wrote {path}")
 
 

@@ -33,7 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--batch", type=_positive_int, default=10_000, help="problems per line (default 10000)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     demo.add_argument(
-        "--dtype", choices=["float32", "float64", "both"], default="both",
+        "--dtype",
+        choices=["float32", "float64", "both"],
+        default="both",
         help="which precision(s) to run; float64 needs JAX_ENABLE_X64=1 (default: both if available)",
     )
     from ._cli_resect import add_parser as add_resect
@@ -61,18 +63,22 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     if args.command == "info":
-        import equinox
-        import optimistix
-
         import os
         import platform
+
+        import equinox
+        import optimistix
 
         from . import __version__
 
         print(f"jaxaffine {__version__}, equinox {equinox.__version__}, optimistix {optimistix.__version__}")
         info = {
-            "platform": platform.platform(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
-            "jax": jax.__version__, "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()],
             "x64": bool(jax.config.jax_enable_x64),
         }
         for k, v in info.items():

@@ -80,7 +80,9 @@ def _floor(F, S, w):
     padding views and points, whose blocks are 0, stay invertible)."""
     w2 = w * w
     h = _h(S)
-    diag = jnp.sum(w2 * jnp.sum(h * h, axis=1)[None, :]) * 2 + jnp.sum(w2 * jnp.sum(F[:, :, :2] ** 2, axis=(1, 2))[:, None])
+    diag = jnp.sum(w2 * jnp.sum(h * h, axis=1)[None, :]) * 2 + jnp.sum(
+        w2 * jnp.sum(F[:, :, :2] ** 2, axis=(1, 2))[:, None]
+    )
     n = 6 * F.shape[0] + 2 * S.shape[0]
     return jnp.finfo(F.dtype).eps * diag / n + jnp.finfo(F.dtype).tiny
 
@@ -211,6 +213,7 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
     c0 = cost(F, S)
     state = (F, S, c0, jnp.asarray(_MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), c0 <= tiny, c0 <= tiny)
     F, S, c, _, _, k, _, converged = jax.lax.while_loop(cond, body, state)
+
     # Newton polish: LM stops once cost decreases fall below the cost's rounding, with
     # the parameters still ~sqrt(eps) from the optimum; undamped Newton steps on the full
     # Hessian (quadratic convergence; Gauss–Newton is only linear with non-zero
@@ -237,8 +240,9 @@ def refine_affine(F0, S0, Y, w, max_steps: int, rtol):
 
 
 def _refine(F0, S0, Y, w, max_steps, rtol):
-    F, S, k, converged = _lm(jax.lax.stop_gradient(F0), jax.lax.stop_gradient(S0), jax.lax.stop_gradient(Y),
-                             w, max_steps, rtol)
+    F, S, k, converged = _lm(
+        jax.lax.stop_gradient(F0), jax.lax.stop_gradient(S0), jax.lax.stop_gradient(Y), w, max_steps, rtol
+    )
     F, S = _attach(F, S, Y, w)
     return F, S, k, converged
 

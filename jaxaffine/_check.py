@@ -53,9 +53,7 @@ def check_points(X, name: str, dims: Sequence[int], dtype, min_points: int = 0):
         want = " or ".join(f"(m, {d})" for d in dims)
         raise ValueError(f"`{name}` must have shape {want}, got {tuple(X.shape)}")
     if X.shape[0] < min_points:
-        raise ValueError(
-            f"`{name}` must have at least {min_points} points (rows), got {X.shape[0]}"
-        )
+        raise ValueError(f"`{name}` must have at least {min_points} points (rows), got {X.shape[0]}")
     return X
 
 

@@ -22,8 +22,12 @@ import sys
 
 import numpy as np
 
-MODELS = {"orthographic": "orthographic", "weak-perspective": "weak_perspective",
-          "paraperspective": "paraperspective", "perspective": "perspective"}
+MODELS = {
+    "orthographic": "orthographic",
+    "weak-perspective": "weak_perspective",
+    "paraperspective": "paraperspective",
+    "perspective": "perspective",
+}
 
 
 class InputError(Exception):
@@ -56,8 +60,9 @@ def read_csv(path):
     names = [c.strip().lower() for c in header]
     missing = [c for c in ("x", "y", "u", "v") if c not in names]
     if missing:
-        raise InputError(f"{path}:{line}: header misses column(s) {','.join(missing)} "
-                         f"(expected x,y[,z],u,v; got {','.join(names)})")
+        raise InputError(
+            f"{path}:{line}: header misses column(s) {','.join(missing)} (expected x,y[,z],u,v; got {','.join(names)})"
+        )
     cols = ["x", "y"] + (["z"] if "z" in names else []) + ["u", "v"]
     idx = {c: names.index(c) for c in cols + [c for c in ("weight", "problem") if c in names]}
     data = []
@@ -93,8 +98,10 @@ def read_npz(path, batch):
     if batch and X.ndim == 3 and "problem" not in arrays:
         w = arrays.get("weights", np.ones(X.shape[:2]))
         if Y.shape != X.shape[:2] + (2,) or X.shape[2] not in (2, 3) or w.shape != X.shape[:2]:
-            raise InputError(f"{path}: with a problem axis, X must be (B, m, 2|3), Y (B, m, 2), weights (B, m); "
-                             f"got X {X.shape}, Y {Y.shape}, weights {w.shape}")
+            raise InputError(
+                f"{path}: with a problem axis, X must be (B, m, 2|3), Y (B, m, 2), weights (B, m); "
+                f"got X {X.shape}, Y {Y.shape}, weights {w.shape}"
+            )
         _finite(path, X=X, Y=Y, weights=w)
         return X, Y, w, None
     if X.ndim != 2 or X.shape[1] not in (2, 3):
@@ -112,7 +119,9 @@ def _finite(path, **arrays):
     for name, a in arrays.items():
         bad = np.argwhere(~np.isfinite(a))
         if bad.size:
-            raise InputError(f"{path}: array {name!r} holds a non-finite value at index {tuple(int(i) for i in bad[0])}")
+            raise InputError(
+                f"{path}: array {name!r} holds a non-finite value at index {tuple(int(i) for i in bad[0])}"
+            )
 
 
 def group(X, Y, w, problem, path):
@@ -147,8 +156,10 @@ def read_K(path):
     if not np.all(np.isfinite(K)):
         raise InputError(f"{path}: K holds a non-finite value")
     if abs(K[1, 0]) + abs(K[2, 0]) + abs(K[2, 1]) > 0 or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] == 0:
-        raise InputError(f"{path}: K must be upper triangular with fx, fy > 0 and K[2,2] != 0, got "
-                         f"{np.array2string(K, separator=',').replace(chr(10), '')}")
+        raise InputError(
+            f"{path}: K must be upper triangular with fx, fy > 0 and K[2,2] != 0, got "
+            f"{np.array2string(K, separator=',').replace(chr(10), '')}"
+        )
     return K
 
 
@@ -225,14 +236,24 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
     names = ja.result_names(out.result if out is not None else sols.result)
     records = []
     for b in range(B):
-        rec = {"result": names[b], "model": model, "solutions": [
-            {"R": np.asarray(sols.R[b, s]).tolist(), "t": np.asarray(sols.t[b, s]).tolist(),
-             "scale": float(sols.scale[b, s]), "cost": float(sols.cost[b, s]), "valid": bool(sols.valid[b, s])}
-            for s in range(2)]}
+        rec = {
+            "result": names[b],
+            "model": model,
+            "solutions": [
+                {
+                    "R": np.asarray(sols.R[b, s]).tolist(),
+                    "t": np.asarray(sols.t[b, s]).tolist(),
+                    "scale": float(sols.scale[b, s]),
+                    "cost": float(sols.cost[b, s]),
+                    "valid": bool(sols.valid[b, s]),
+                }
+                for s in range(2)
+            ],
+        }
         if model == "paraperspective" or (model == "perspective"):
             rec["d"] = np.asarray(sols.d[b]).tolist()
         if out is not None:
-            cam = jax.tree.map(lambda a: np.asarray(a[b]), out.camera)
+            cam = jax.tree.map(lambda a: np.asarray(a[b]), out.camera)  # noqa: B023
             rec["camera"] = {"R": cam.R.tolist(), "t": cam.t.tolist()}
             if model == "perspective":
                 rec["camera"]["K"] = cam.K.tolist()
@@ -293,8 +314,10 @@ def run(args) -> int:
         print(text)
     if failed:  # --batch: the JSON holds every problem, the line names the first failure
         i, n = failed[0]
-        print(f"error: {args.file}: problem {i}: the solver reported '{n}'; {len(failed)} of {len(ids)} "
-              f"problems failed", file=sys.stderr)
+        print(
+            f"error: {args.file}: problem {i}: the solver reported '{n}'; {len(failed)} of {len(ids)} problems failed",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

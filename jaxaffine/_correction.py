@@ -43,17 +43,17 @@ from jaxtyping import Array, Float, Int
 
 from ._cameras import para_rows
 from ._check import check_shape, float_dtype, sanitize
+from ._jit import public
 from ._linalg import (
     barrier,
     cross3,
-    svd2x3_parts,
     eps,
     frob2,
     safe_sqrt,
+    svd2x3_parts,
 )
 from ._results import RESULTS, first_failure
 from ._rotations import so3_exp
-from ._jit import public
 
 
 class CorrectionResult(eqx.Module):
@@ -79,9 +79,9 @@ class CorrectionResult(eqx.Module):
     scale: Float[Array, ""]
     cost: Float[Array, ""]
     rank: Int[Array, ""]
-    axis: Float[Array, "3"]
-    d: Float[Array, "2"]
-    singular_values: Float[Array, "2"]
+    axis: Float[Array, 3]
+    d: Float[Array, 2]
+    singular_values: Float[Array, 2]
     result: RESULTS
 
     @property
@@ -212,12 +212,16 @@ def _polar_tangent(R, P, d, dP, dd):
     Mi = barrier([[c00 * inv, c01 * inv, c02 * inv], [c11 * inv, c12 * inv, c22 * inv]], one)
     (i00, i01, i02), (i11, i12, i22) = Mi
     b = [T[2][1] - T[1][2], T[0][2] - T[2][0], T[1][0] - T[0][1]]
-    w = [i00 * b[0] + i01 * b[1] + i02 * b[2],
-         i01 * b[0] + i11 * b[1] + i12 * b[2],
-         i02 * b[0] + i12 * b[1] + i22 * b[2]]
+    w = [
+        i00 * b[0] + i01 * b[1] + i02 * b[2],
+        i01 * b[0] + i11 * b[1] + i12 * b[2],
+        i02 * b[0] + i12 * b[1] + i22 * b[2],
+    ]
     # dR = R [ω]×: column j of [ω]× is ω × e_j
-    dR = [[Rl[i][1] * w[2] - Rl[i][2] * w[1], Rl[i][2] * w[0] - Rl[i][0] * w[2], Rl[i][0] * w[1] - Rl[i][1] * w[0]]
-          for i in range(3)]
+    dR = [
+        [Rl[i][1] * w[2] - Rl[i][2] * w[1], Rl[i][2] * w[0] - Rl[i][0] * w[2], Rl[i][0] * w[1] - Rl[i][1] * w[0]]
+        for i in range(3)
+    ]
     AR = sum(A[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
     dAR = sum(dA[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
     inv_nD2 = 1 / nD2 if d is None else barrier(1 / nD2, one)
@@ -326,7 +330,7 @@ def correct_paraperspective(P, d) -> CorrectionResult:
     return _correct(P, d, "paraperspective")
 
 
-@public(arrays=('angle',))
+@public(arrays=("angle",))
 def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3 3"]:
     """Members of the set of equally optimal rotations (paper 001 Table 1, §3.2, §4.2,
     appendix A).

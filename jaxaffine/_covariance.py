@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ._check import check_model_args
 from ._implicit import (
     PlaneMap,
     PoseMap,
@@ -41,7 +42,6 @@ from ._implicit import (
     stack_mat,
     tr_,
 )
-from ._check import check_model_args
 from ._jit import public
 from ._resection import _solve_pp, _solve_wp
 from ._resection_core import (
@@ -55,7 +55,6 @@ from ._resection_core import (
 )
 from ._resection_or import _solve_or_jvp
 from ._results import RESULTS
-
 
 
 class PoseCovariance(eqx.Module):
@@ -77,7 +76,7 @@ class PoseCovariance(eqx.Module):
 
     rotation: Float[Array, "2 3 3"]
     translation: Float[Array, "2 2 2"]
-    scale: Float[Array, "2"]
+    scale: Float[Array, 2]
     full: Float[Array, "2 k k"]
     solutions: ResectionResult
     result: RESULTS
@@ -133,8 +132,9 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     # of the formulas below)
     cov = _covariance_lists(mo, Rl, gamma, fr, dl, k, model == "orthographic")
     full = sigma * sigma * cov
-    sol = finish_resection(X, Y, w, mo, d_arr if para else None, Rl, gamma, fr, finite, model,
-                           s=s if model == "orthographic" else None)
+    sol = finish_resection(
+        X, Y, w, mo, d_arr if para else None, Rl, gamma, fr, finite, model, s=s if model == "orthographic" else None
+    )
     full = jnp.where(sol.valid[:, None, None], full, 0)
     var_scale = jnp.zeros((2,), X.dtype) if model == "orthographic" else full[:, 5, 5]
     return PoseCovariance(full[:, :3, :3], full[:, 3:5, 3:5], var_scale, full, sol, sol.result)
@@ -171,7 +171,7 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     # Cov₋ = Q Cov₊ Qᵀ with Q = (-M) ⊕ 1
     mirror = k == 2
     pm = PoseMap(Rn, gamma[0], Ct, Kt, d, known_scale, mirror=mirror)
-    D, Mm = pm.D, pm.M
+    D = pm.D
     # H⁺ of the reduced Hessian: the solvers' own pseudo-inverse (PoseMap), S₋ = M S₊ M
     g = gamma[0]
     inv_W = _recip(mo.W, mo.W)
@@ -217,7 +217,6 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     return jnp.stack([stack_mat(b, g) for b in out], -3)
 
 
-
 def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
     """``Cov(φ[, γ]) / σ² = A F Aᵀ`` of one solution (see :func:`_covariance_lists`);
     ``sl`` its :class:`~jaxaffine._implicit.PoseMap` slot."""
@@ -227,8 +226,11 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
         u = D[a]
         for c in range(3):
             v = [R[0][c], R[1][c], R[2][c]]
-            ax = [_sub(_mul(u[2], v[1]), _mul(u[1], v[2])), _sub(_mul(u[0], v[2]), _mul(u[2], v[0])),
-                  _sub(_mul(u[1], v[0]), _mul(u[0], v[1]))]  # ax(u vᵀ)
+            ax = [
+                _sub(_mul(u[2], v[1]), _mul(u[1], v[2])),
+                _sub(_mul(u[0], v[2]), _mul(u[2], v[0])),
+                _sub(_mul(u[1], v[0]), _mul(u[0], v[1])),
+            ]  # ax(u vᵀ)
             entry = [_mul(-2.0, _mul(g, x)) for x in ax]
             if not known_scale:
                 entry.append(_mul(-2.0, _dot(u, v)))

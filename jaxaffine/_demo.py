@@ -117,7 +117,17 @@ def _correction_rows(key, n, dtype):
         solve = jax.jit(jax.vmap(fn))
         first, med, res = time_jitted(solve, pb, repeats=5)
         err = float(jnp.max(rotation_angle_deg(res.R, pb.R)))
-        rows.append(Row("affine correction", f"correct_{model} (exact cameras)", n, "max rotation error (deg)", err, first - med, med))
+        rows.append(
+            Row(
+                "affine correction",
+                f"correct_{model} (exact cameras)",
+                n,
+                "max rotation error (deg)",
+                err,
+                first - med,
+                med,
+            )
+        )
     return rows
 
 
@@ -133,14 +143,26 @@ def _resection_rows(key, n, dtype):
         ("paraperspective", lambda pb: resect_paraperspective(pb.X[:, :2], pb.Y, pb.camera.d)),
     ]
     for model, fn in cases:
-        gen = jax.jit(jax.vmap(lambda k, model=model: synth.resection_problem(
-            k, m=10, model=model, min_tilt_deg=5.0, dtype=dtype)))
+        gen = jax.jit(
+            jax.vmap(
+                lambda k, model=model: synth.resection_problem(k, m=10, model=model, min_tilt_deg=5.0, dtype=dtype)
+            )
+        )
         pb = gen(jax.random.split(jax.random.fold_in(key, 4), n))
         solve = jax.jit(jax.vmap(fn))
         first, med, res = time_jitted(solve, pb, repeats=5)
         err = jnp.minimum(rotation_angle_deg(res.R[:, 0], pb.camera.R), rotation_angle_deg(res.R[:, 1], pb.camera.R))
-        rows.append(Row("planar resection", f"resect_{model} m=10 (noise-free)", n, "max rotation error (deg)",
-                        float(jnp.max(err)), first - med, med))
+        rows.append(
+            Row(
+                "planar resection",
+                f"resect_{model} m=10 (noise-free)",
+                n,
+                "max rotation error (deg)",
+                float(jnp.max(err)),
+                first - med,
+                med,
+            )
+        )
     return rows
 
 
@@ -151,15 +173,27 @@ def _refine_rows(key, n, dtype):
     from ._resection_or import resect_orthographic
 
     n = min(n, 2000)  # LM is ~1000× slower per problem than the closed forms
-    gen = jax.jit(jax.vmap(lambda k: synth.resection_problem(k, m=10, model="orthographic", sigma=1.0,
-                                                             min_tilt_deg=5.0, dtype=dtype)))
+    gen = jax.jit(
+        jax.vmap(
+            lambda k: synth.resection_problem(k, m=10, model="orthographic", sigma=1.0, min_tilt_deg=5.0, dtype=dtype)
+        )
+    )
     pb = gen(jax.random.split(jax.random.fold_in(key, 5), n))
     alg = jax.jit(jax.vmap(lambda X, Y: resect_orthographic(X, Y)))(pb.X, pb.Y)
     solve = jax.jit(jax.vmap(lambda c, X, Y: refine_resection(c, X, Y)))
     first, med, res = time_jitted(solve, alg.camera(0), pb.X, pb.Y, repeats=2)
     gap = jnp.max((alg.cost[:, 0] - res.cost) / jnp.maximum(res.cost, jnp.finfo(dtype).tiny))
-    return [Row("LM refinement", "refine_resection from ALG_OR m=10", n, "max rel. cost decrease (≤ eps)",
-                float(gap), first - med, med)]
+    return [
+        Row(
+            "LM refinement",
+            "refine_resection from ALG_OR m=10",
+            n,
+            "max rel. cost decrease (≤ eps)",
+            float(gap),
+            first - med,
+            med,
+        )
+    ]
 
 
 def _psfm_rows(key, n, dtype):
@@ -173,8 +207,13 @@ def _psfm_rows(key, n, dtype):
     # large batches at default settings (docs/scaling.md); the demo stays below that
     n = min(n, 256)
     for M, method, missing in ((3, "exact", 0.0), (4, "approximate", 0.0), (8, "approximate", 0.3)):
-        gen = jax.jit(jax.vmap(lambda k, M=M, missing=missing: synth.planar_sfm_scene(
-            k, N=20, M=M, sigma_n=0.0, missing=missing, dtype=dtype)))
+        gen = jax.jit(
+            jax.vmap(
+                lambda k, M=M, missing=missing: synth.planar_sfm_scene(
+                    k, N=20, M=M, sigma_n=0.0, missing=missing, dtype=dtype
+                )
+            )
+        )
         scs = gen(jax.random.split(jax.random.fold_in(key, 6 + M), n if missing == 0 else min(n, 128)))
         if missing:
             solve = jax.jit(jax.vmap(lambda Y, V: psfm_orthographic(Y, V)))
@@ -211,7 +250,10 @@ def run_demo(n: int = 10_000, seed: int = 0, dtypes=None, sections=None) -> list
     for dtype in dtypes:
         dname = jnp.dtype(dtype).name
         print(f"\n== {dname} ==")
-        header = f"{'section':20s} {'problem / solver':36s} {'accuracy vs ground truth':32s} {'value':>10s} {'problems/s':>12s} {'compile s':>9s}"
+        header = (
+            f"{'section':20s} {'problem / solver':36s} {'accuracy vs ground truth':32s} {'value':>10s}"
+            f" {'problems/s':>12s} {'compile s':>9s}"
+        )
         print(header)
         print("-" * len(header))
         for section in sections or SECTIONS:

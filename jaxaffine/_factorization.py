@@ -34,12 +34,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._check import check_shape, float_dtype, sanitize
-from ._linalg import adjugate_solve3, cho_solve, cholesky, eigh_sym3, eps, jacobi_svd, safe_div
 from ._affine_refine import refine_affine, residuals
+from ._check import check_shape, float_dtype, sanitize
+from ._jit import public
+from ._linalg import adjugate_solve3, cho_solve, cholesky, eigh_sym3, eps, jacobi_svd, safe_div
 from ._lm import tolerances
 from ._results import RESULTS, first_failure
-from ._jit import public
 
 
 class AffineFactorization(eqx.Module):
@@ -72,7 +72,7 @@ class AffineFactorization(eqx.Module):
     SA: Float[Array, "N 2"]
     t: Float[Array, "M 2"]
     residual: Float[Array, ""]
-    singular_values: Float[Array, "2"]
+    singular_values: Float[Array, 2]
     view_used: Bool[Array, " M"]
     point_used: Bool[Array, " N"]
     visible: Bool[Array, "M N"]

@@ -262,7 +262,8 @@ class PlaneMap:
         Ct = _lin((1.0, C), (_neg(lam[2]), _outer(n, n)))
         # the map's coefficients, materialised once (primal values)
         (self.n, self.u, self.inv_gap, self.P, self.Ct, self.K, self.Kt, self.Kn) = _freeze(
-            (n, u, inv_gap, P, Ct, K, mm(K, P), _mv(K, n)), one)
+            (n, u, inv_gap, P, Ct, K, mm(K, P), _mv(K, n)), one
+        )
 
     def __call__(self, dC, dK):
         n, P, Ct, K = self.n, self.P, self.Ct, self.K
@@ -323,8 +324,13 @@ class PoseMap:
                 tGC, tN = _trace(GC), _trace(N)
                 g2 = self.g2
                 Hpp = _lin(
-                    (g2, GC), (g2, tr_(GC)), (-2 * g2 * tGC, _eye3()), (2 * g2, _t_form(self.G, Cp)),
-                    (-g, N), (-g, tr_(N)), (2 * g * tN, _eye3()),
+                    (g2, GC),
+                    (g2, tr_(GC)),
+                    (-2 * g2 * tGC, _eye3()),
+                    (2 * g2, _t_form(self.G, Cp)),
+                    (-g, N),
+                    (-g, tr_(N)),
+                    (2 * g * tN, _eye3()),
                 )
                 if self.free:
                     Hpp = _lin((1.0, Hpp), (-inv_h, _outer(hpg, hpg)))

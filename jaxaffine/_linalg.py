@@ -168,9 +168,7 @@ def frozen(x):
     """
     leaves, treedef = jax.tree_util.tree_flatten(x)
     leaves = [jnp.asarray(leaf) for leaf in leaves]
-    same = len(leaves) > 1 and all(
-        leaf.shape == leaves[0].shape and leaf.dtype == leaves[0].dtype for leaf in leaves
-    )
+    same = len(leaves) > 1 and all(leaf.shape == leaves[0].shape and leaf.dtype == leaves[0].dtype for leaf in leaves)
     if same:  # one reduction for all leaves
         stacked = _freeze_leaf(jnp.stack(leaves))
         leaves = [stacked[i] for i in range(len(leaves))]
@@ -218,9 +216,7 @@ def perpendicular(v):
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     big_x = frozen(jnp.abs(x) > jnp.abs(z))
     zero = jnp.zeros_like(x)
-    w = jnp.stack(
-        [jnp.where(big_x, -y, zero), jnp.where(big_x, x, -z), jnp.where(big_x, zero, y)], axis=-1
-    )
+    w = jnp.stack([jnp.where(big_x, -y, zero), jnp.where(big_x, x, -z), jnp.where(big_x, zero, y)], axis=-1)
     return normalize(w)
 
 
@@ -434,6 +430,7 @@ def svd2x3(P):
 # ----------------------------------------------------------------------------------
 # 3×3 symmetric eigen-decomposition (closed form + exact 2×2 deflation)
 
+
 def _mv3(A, x):
     """``A x`` for ``A`` given as nested lists of arrays and ``x`` as a list."""
     return [A[i][0] * x[0] + A[i][1] * x[1] + A[i][2] * x[2] for i in range(3)]
@@ -469,17 +466,34 @@ def cross3(a, b):
 # nearest branch point is s = -1). Max error 2.7e-15 (degree 16) and 8e-8 (degree 8,
 # float32), checked against mpmath in tests/test_linalg.py.
 _TOP_ROOT_F64 = (
-    1.8793852415718169, 0.1316436145448893, -0.012862827975313, 0.002213309912186825,
-    -0.0004672905593530966, 0.00010982882984860116, -2.7582550949885596e-05,
-    7.2466267134404224e-06, -1.967103817071741e-06, 5.471932557578563e-07,
-    -1.5521203883666006e-07, 4.50556907391097e-08, -1.3198018744550025e-08,
-    3.5378122684984523e-09, -1.0246361441507808e-09, 5.151628290789114e-10,
+    1.8793852415718169,
+    0.1316436145448893,
+    -0.012862827975313,
+    0.002213309912186825,
+    -0.0004672905593530966,
+    0.00010982882984860116,
+    -2.7582550949885596e-05,
+    7.2466267134404224e-06,
+    -1.967103817071741e-06,
+    5.471932557578563e-07,
+    -1.5521203883666006e-07,
+    4.50556907391097e-08,
+    -1.3198018744550025e-08,
+    3.5378122684984523e-09,
+    -1.0246361441507808e-09,
+    5.151628290789114e-10,
     -1.632524710788732e-10,
 )
 _TOP_ROOT_F32 = (
-    1.8793852415718169, 0.13164359124662459, -0.0128628213285929, 0.002213618630749679,
-    -0.00046737861782706935, 0.00010873601419082119, -2.727098518770643e-05,
-    8.647501053774294e-06, -2.3660484598244168e-06,
+    1.8793852415718169,
+    0.13164359124662459,
+    -0.0128628213285929,
+    0.002213618630749679,
+    -0.00046737861782706935,
+    0.00010873601419082119,
+    -2.727098518770643e-05,
+    8.647501053774294e-06,
+    -2.3660484598244168e-06,
 )
 
 

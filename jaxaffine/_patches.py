@@ -62,7 +62,6 @@ from ._resection_or import resect_orthographic
 from ._results import RESULTS
 
 
-
 class PatchResult(eqx.Module):
     """Per-patch poses of a locally planar surface, with the ambiguity chosen jointly.
 
@@ -348,8 +347,14 @@ def resect_patches(
     t = jnp.take_along_axis(sol.t, pick[:, :, None], axis=1)[:, 0]
     scale_out = jnp.take_along_axis(sol.scale, pick, axis=1)[:, 0]
     return PatchResult(
-        solutions=sol, choice=choice, R=R, normal=R[:, :, 2], scale=scale_out, t=t,
-        component=component, result=sol.result,
+        solutions=sol,
+        choice=choice,
+        R=R,
+        normal=R[:, :, 2],
+        scale=scale_out,
+        t=t,
+        component=component,
+        result=sol.result,
     )
 
 

@@ -25,7 +25,7 @@ from ._resection_core import ResectionResult
 
 def _check_last(x, name, shape):
     x = jnp.asarray(x)
-    if x.shape[x.ndim - len(shape):] != shape or x.ndim < len(shape):
+    if x.shape[x.ndim - len(shape) :] != shape or x.ndim < len(shape):
         raise ValueError(f"`{name}` must have trailing shape {shape}, got {x.shape}")
     if not jnp.issubdtype(x.dtype, jnp.floating):
         raise ValueError(f"`{name}` must be a floating array, got {x.dtype}")

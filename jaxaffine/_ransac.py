@@ -241,6 +241,7 @@ def ransac_resection(
     inliers = present & (r2[pick] < tau2)  # 6
     n_in = jnp.sum(inliers).astype(jnp.int32)
     ok = jnp.isfinite(best_score) & (n_in >= 3) & jnp.asarray(sol.result == RESULTS.successful)
-    result = RESULTS.where(finite, RESULTS.where(ok, RESULTS.successful, RESULTS.degenerate_points),
-                           RESULTS.nonfinite_input)
+    result = RESULTS.where(
+        finite, RESULTS.where(ok, RESULTS.successful, RESULTS.degenerate_points), RESULTS.nonfinite_input
+    )
     return RansacResult(camera, sol, inliers, n_in, best_score, result)

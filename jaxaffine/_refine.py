@@ -35,10 +35,10 @@ from ._cameras import (
     lift_points,
 )
 from ._check import check_points, check_shape, check_weights, float_dtype
+from ._jit import public
 from ._lm import least_squares, tolerances
 from ._results import RESULTS
 from ._rotations import so3_cayley
-from ._jit import public
 
 _CAMERAS = (OrthographicCamera, WeakPerspectiveCamera, ParaperspectiveCamera, PerspectiveCamera)
 
@@ -92,7 +92,7 @@ def _resection_residuals(params, args):
     return (sw[:, None] * (cam.project(X) - Y)).reshape(-1)
 
 
-@public(arrays=('rtol', 'atol'))
+@public(arrays=("rtol", "atol"))
 def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
     """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
 
@@ -170,7 +170,7 @@ def _ba_residuals(params, args):
     return (sv[..., None] * (proj - Y)).reshape(-1), S, cams
 
 
-@public(arrays=('rtol', 'atol'))
+@public(arrays=("rtol", "atol"))
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
     """Joint refinement of planar structure and per-view cameras — paper 002 OBA / PBA.
 

@@ -28,7 +28,7 @@ from jaxtyping import Array, Bool, Float
 from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
 from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
 from ._implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
-from ._linalg import eigh_sym2_parts, barrier, eigh_sym3_lists, eps
+from ._linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
 from ._results import RESULTS, first_failure
 from ._sums import multi_sum
 
@@ -59,10 +59,10 @@ class ResectionResult(eqx.Module):
 
     R: Float[Array, "2 3 3"]
     t: Float[Array, "2 2"]
-    scale: Float[Array, "2"]
-    cost: Float[Array, "2"]
-    valid: Bool[Array, "2"]
-    d: Float[Array, "2"]
+    scale: Float[Array, 2]
+    cost: Float[Array, 2]
+    valid: Bool[Array, 2]
+    d: Float[Array, 2]
     result: RESULTS
     model: str = eqx.field(static=True)
 
@@ -97,8 +97,8 @@ class Moments(eqx.Module):
     Python 0 for (m, 2) input), ``y_mean`` [2]; ``C`` the upper triangle of the centred
     scatter ``Σ w (x - x̄)(x - x̄)ᵀ`` (k (k + 1) / 2 entries, row-major) and ``K`` [2][k]
     the centred cross-moment ``Σ w (y - ȳ)(x - x̄)ᵀ`` (k = 2 or 3, the model points'
-    dimension); ``Syy`` the upper triangle of ``Σ w (y - ȳ)(y - ȳ)ᵀ``; ``n_eff`` the number of present points; ``finite``: every present point
-    is finite. The resection solutions depend on the data only through ``C`` and ``K``
+    dimension); ``Syy`` the upper triangle of ``Σ w (y - ȳ)(y - ȳ)ᵀ``; ``n_eff`` the number of present points;
+    ``finite``: every present point is finite. The resection solutions depend on the data only through ``C`` and ``K``
     (the translation also through the means).
     """
 
@@ -170,13 +170,17 @@ def _moments(X, Y, w) -> Moments:
     xc = [jnp.where(ok, x - m, 0) for x, m in zip(xr, xm_c)]
     yc = [jnp.where(ok, y - m, 0) for y, m in zip(yr, ym_c)]
     pairs = [(i, j) for i in range(k) for j in range(i, k)]
-    mom = _weighted_sums(w, [xc[i] * xc[j] for i, j in pairs] + [yc[a] * xc[i] for a in range(2) for i in range(k)]
-                         + [yc[0] * yc[0], yc[0] * yc[1], yc[1] * yc[1]])
+    mom = _weighted_sums(
+        w,
+        [xc[i] * xc[j] for i, j in pairs]
+        + [yc[a] * xc[i] for a in range(2) for i in range(k)]
+        + [yc[0] * yc[0], yc[0] * yc[1], yc[1] * yc[1]],
+    )
     # materialised in both directions: the per-point cotangent pass then reads the
     # moments' cotangents instead of recomputing the solver's pullback for every point
     one = jnp.where(jnp.isfinite(W), 1 + 0 * jax.lax.stop_gradient(W), 1)
     nc, nk = len(pairs), 2 * k
-    W, xm, ym, C, K, Syy = barrier((W, xm, ym, tuple(mom[:nc]), tuple(mom[nc:nc + nk]), tuple(mom[nc + nk:])), one)
+    W, xm, ym, C, K, Syy = barrier((W, xm, ym, tuple(mom[:nc]), tuple(mom[nc : nc + nk]), tuple(mom[nc + nk :])), one)
     n_eff = jnp.sum(w > 0, axis=-1)
     return Moments(W, xm + [0.0] * (3 - k), ym, C, K, Syy, n_eff, finite)
 
@@ -326,8 +330,10 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         pose = PoseMap(Rn, gamma[0], Ct, Kt, list(d) if has_d else None, known_scale, mirror=k == 2)
         res = pose(dCt, dKt, list(dd) if has_d else None, ds if known_scale else None)
         like = gamma[0]
-        dR = tuple(tuple(tuple(as_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
-                   for i, (dphi, _) in enumerate(res))
+        dR = tuple(
+            tuple(tuple(as_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
+            for i, (dphi, _) in enumerate(res)
+        )
         dg = (ds, ds) if known_scale else tuple(as_array(g, like) for _, g in res)
         return (Rl, gamma, fr), (dR, dg, jax.tree.map(_zero_tangent, fr))
 

@@ -38,20 +38,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._jit import public
 from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
 from ._resection_core import (
     ResectionResult,
     as_pair,
-    finish_resection,
-    resection_inputs,
-    implicit_pose,
     degeneracy_floor,
+    finish_resection,
+    implicit_pose,
     moments,
     plane_frame,
+    resection_inputs,
 )
 from ._rotations import FLIP, complete_rotation, so3_exp
-from ._jit import public
 
 ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
@@ -67,25 +67,80 @@ def sextic_coefficients(u, v, K, D):
     ``u, v, K → 0`` and ``c₀ … c₃`` vanish to fourth … first order."""
     c0 = D**4 * (u * v - K) * (4 * K + (u - v) ** 2)
     c1 = D**3 * (
-        D * (-4 * K**2 + 6 * K * u * v + 2 * K * u - 2 * K * v**2 - 10 * K * v - 2 * u**2 * v**2
-             - 4 * u**2 * v + 2 * u * v**3 + 6 * u * v**2 - 2 * v**3)
-        + (-4 * K**2 - 2 * K * u**2 + 6 * K * u * v - 10 * K * u + 2 * K * v + 2 * u**3 * v - 2 * u**3
-           - 2 * u**2 * v**2 + 6 * u**2 * v - 4 * u * v**2)
+        D
+        * (
+            -4 * K**2
+            + 6 * K * u * v
+            + 2 * K * u
+            - 2 * K * v**2
+            - 10 * K * v
+            - 2 * u**2 * v**2
+            - 4 * u**2 * v
+            + 2 * u * v**3
+            + 6 * u * v**2
+            - 2 * v**3
+        )
+        + (
+            -4 * K**2
+            - 2 * K * u**2
+            + 6 * K * u * v
+            - 10 * K * u
+            + 2 * K * v
+            + 2 * u**3 * v
+            - 2 * u**3
+            - 2 * u**2 * v**2
+            + 6 * u**2 * v
+            - 4 * u * v**2
+        )
     )
     c2 = D**2 * (
-        D**2 * (-(K**2) + K * u * v + K * u - K * v**2 - 13 * K * v - u**2 * v + u * v**3 + 8 * u * v**2
-                + 5 * u * v - 5 * v**3 - 4 * v**2)
-        + D * (-2 * K**2 + 4 * K * u * v - 8 * K * u - 8 * K * v + 16 * K - 2 * u**2 * v**2 - 2 * u**2 * v
-               + 8 * u**2 - 2 * u * v**2 - 18 * u * v + 8 * v**2)
-        + (-(K**2) - K * u**2 + K * u * v - 13 * K * u + K * v + u**3 * v - 5 * u**3 + 8 * u**2 * v
-           - 4 * u**2 - u * v**2 + 5 * u * v)
+        D**2
+        * (
+            -(K**2)
+            + K * u * v
+            + K * u
+            - K * v**2
+            - 13 * K * v
+            - u**2 * v
+            + u * v**3
+            + 8 * u * v**2
+            + 5 * u * v
+            - 5 * v**3
+            - 4 * v**2
+        )
+        + D
+        * (
+            -2 * K**2
+            + 4 * K * u * v
+            - 8 * K * u
+            - 8 * K * v
+            + 16 * K
+            - 2 * u**2 * v**2
+            - 2 * u**2 * v
+            + 8 * u**2
+            - 2 * u * v**2
+            - 18 * u * v
+            + 8 * v**2
+        )
+        + (
+            -(K**2)
+            - K * u**2
+            + K * u * v
+            - 13 * K * u
+            + K * v
+            + u**3 * v
+            - 5 * u**3
+            + 8 * u**2 * v
+            - 4 * u**2
+            - u * v**2
+            + 5 * u * v
+        )
     )
     c3 = D * (
         D**3 * (-4 * K * v + 2 * u * v**2 + 2 * u * v - 4 * v**3 - 6 * v**2 - 2 * v)
-        + D**2 * (-12 * K * v + 24 * K - 2 * u**2 * v + 2 * u**2 + 4 * u * v**2 - 14 * u * v - 10 * u
-                  + 16 * v**2 + 12 * v)
-        + D * (-12 * K * u + 24 * K + 4 * u**2 * v + 16 * u**2 - 2 * u * v**2 - 14 * u * v + 12 * u
-               + 2 * v**2 - 10 * v)
+        + D**2
+        * (-12 * K * v + 24 * K - 2 * u**2 * v + 2 * u**2 + 4 * u * v**2 - 14 * u * v - 10 * u + 16 * v**2 + 12 * v)
+        + D * (-12 * K * u + 24 * K + 4 * u**2 * v + 16 * u**2 - 2 * u * v**2 - 14 * u * v + 12 * u + 2 * v**2 - 10 * v)
         + (-4 * K * u - 4 * u**3 + 2 * u**2 * v - 6 * u**2 + 2 * u * v - 2 * u)
     )
     c4 = (
@@ -121,9 +176,7 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
     """Real roots (and critical points) of the sextic in ``β ∈ [-1, ∞)``: returns
     ``(betas (..., 11), valid (..., 11))`` — 6 root slots, then 5 critical points."""
     # (constant, lower-triangular T: written out elementwise, no tiny matmul kernel)
-    Pc = jnp.stack(
-        [sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1
-    )
+    Pc = jnp.stack([sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1)
     # normalise (the overall scale is arbitrary; keeps the iterates in range)
     Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), jnp.finfo(c.dtype).tiny)
     lo = -0.5 - 1e-7
@@ -219,8 +272,7 @@ def _beta_candidates(Zn, sn, beta, valid):
 def _cost_B(entries, Zn, sn):
     """``||B W - Z||²_F`` on the entries of ``B`` (elementwise: no reduction)."""
     b00, b01, b10, b11 = entries
-    return ((b00 - Zn[0, 0]) ** 2 + (b01 * sn - Zn[0, 1]) ** 2
-            + (b10 - Zn[1, 0]) ** 2 + (b11 * sn - Zn[1, 1]) ** 2)
+    return (b00 - Zn[0, 0]) ** 2 + (b01 * sn - Zn[0, 1]) ** 2 + (b10 - Zn[1, 0]) ** 2 + (b11 * sn - Zn[1, 1]) ** 2
 
 
 def _complete(B):
@@ -341,7 +393,7 @@ def _solve_or(Cu, Ku, d, s, floor, finite):
 _solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)
 
 
-@public(arrays=('scale',))
+@public(arrays=("scale",))
 def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
     """Globally optimal planar resection of the orthographic camera — paper 000 §4,
     Table 3 (ALGOR) with the stable sextic of the study notes.

@@ -17,13 +17,9 @@ class RESULTS(eqx.Enumeration):
 
     successful = ""
     degenerate_points = (
-        "Fewer than three effective points, or colinear / coincident model points: "
-        "the pose is not determined."
+        "Fewer than three effective points, or colinear / coincident model points: the pose is not determined."
     )
-    rank_deficient = (
-        "The input matrix is (numerically) zero or of too low rank for the quantity "
-        "to be recovered."
-    )
+    rank_deficient = "The input matrix is (numerically) zero or of too low rank for the quantity to be recovered."
     ambiguous = (
         "The optimum is not unique (e.g. a rank-1 affine camera, whose closest metric "
         "camera is a one-parameter SO(2) family); one member was returned."
@@ -57,8 +53,16 @@ def first_failure(*pairs):
 
 
 NAMES = (
-    "successful", "degenerate_points", "rank_deficient", "ambiguous", "nonfinite_input",
-    "max_steps_reached", "solver_failed", "no_solution", "degenerate_motion", "incomplete_data",
+    "successful",
+    "degenerate_points",
+    "rank_deficient",
+    "ambiguous",
+    "nonfinite_input",
+    "max_steps_reached",
+    "solver_failed",
+    "no_solution",
+    "degenerate_motion",
+    "incomplete_data",
 )
 """Every item of :class:`RESULTS`, by name (the enumeration's public API compares items,
 ``result == RESULTS.successful``; this list gives their names without its internals)."""

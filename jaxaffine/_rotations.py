@@ -238,9 +238,7 @@ def tilt_angle(R):
     return safe_atan2(safe_norm(R[..., :2, 2]), R[..., 2, 2])
 
 
-def random_rotation_with_tilt(
-    key, max_tilt_deg=80.0, shape=(), dtype=None, distribution="uniform", min_tilt_deg=0.0
-):
+def random_rotation_with_tilt(key, max_tilt_deg=80.0, shape=(), dtype=None, distribution="uniform", min_tilt_deg=0.0):
     """Random rotations with tilt in ``[min_tilt_deg, max_tilt_deg]`` (paper 000 §6.2.1).
 
     ``distribution="uniform"`` draws the tilt uniformly in degrees; ``"haar"`` draws it

@@ -32,7 +32,7 @@ class Similarity2D(eqx.Module):
 
     scale: Float[Array, ""]
     Q: Float[Array, "2 2"]
-    t: Float[Array, "2"]
+    t: Float[Array, 2]
 
     def apply(self, S):
         """Map points ``S`` ``(N, 2)``."""

@@ -221,7 +221,7 @@ class PerspectiveResectionProblem(eqx.Module):
     camera: PerspectiveCamera
     tilt: Float[Array, ""]
     sigma: Float[Array, ""]
-    d: Float[Array, "2"]
+    d: Float[Array, 2]
     scale: Float[Array, ""]
 
 
@@ -285,7 +285,7 @@ class CorrectionProblem(eqx.Module):
     P_clean: Float[Array, "2 3"]
     R: Float[Array, "3 3"]
     scale: Float[Array, ""]
-    d: Float[Array, "2"]
+    d: Float[Array, 2]
     noise: Float[Array, ""]
 
 
@@ -342,7 +342,7 @@ class SfMScene(eqx.Module):
     S: Float[Array, "N 2"]
     R: Float[Array, "M 3 3"]
     t: Float[Array, "M 2"]
-    k: Float[Array, "M"]
+    k: Float[Array, " M"]
     Y: Float[Array, "M N 2"]
     Y_clean: Float[Array, "M N 2"]
     visible: Bool[Array, "M N"]
@@ -573,7 +573,19 @@ def deformed_sheet(
     K = jnp.diag(jnp.stack([f, f, jnp.ones((), dtype)]))
     d = paraperspective_direction(jnp.mean(Y, axis=1), K)
     return DeformedSheet(
-        X=X, Y=Y, Y_clean=Y_clean, points=pts, depth=pts[..., 2], normal=R[:, :, 2], R=R,
-        centre=centre, centre_points=pc @ Rc.T + Z0 * e3, neighbors=_grid_neighbors(ny, nx),
-        d=d, K=K, scale=s, sigma=jnp.asarray(sigma, dtype), grid=(ny, nx),
+        X=X,
+        Y=Y,
+        Y_clean=Y_clean,
+        points=pts,
+        depth=pts[..., 2],
+        normal=R[:, :, 2],
+        R=R,
+        centre=centre,
+        centre_points=pc @ Rc.T + Z0 * e3,
+        neighbors=_grid_neighbors(ny, nx),
+        d=d,
+        K=K,
+        scale=s,
+        sigma=jnp.asarray(sigma, dtype),
+        grid=(ny, nx),
     )

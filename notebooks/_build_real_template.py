@@ -72,7 +72,7 @@ else:
     t0 = time.perf_counter()
     matches = {n: T.asift_matches(template, p) for n, p in photos.items()}
     print(f"matches: ASIFT, {time.perf_counter() - t0:.0f} s")
-for n, (X, Y) in matches.items():
+for n, (X, _) in matches.items():
     print(f"{n}: {len(X)} matches")
 print("K =", np.array2string(K, precision=2))
 """)

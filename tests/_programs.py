@@ -77,16 +77,22 @@ def entries():
         "resect_weak_perspective": (ja.resect_weak_perspective, (D["X"], D["Y"])),
         "resect_paraperspective": (ja.resect_paraperspective, (D["X"], D["Y"], D["d"])),
         "refine_resection": (lambda X, Y: ja.refine_resection(wp, X, Y), (D["X"], D["Y"])),
-        "pose_covariance": (lambda X, Y: ja.pose_covariance(X, Y, model="weak_perspective", sigma=0.5),
-                            (D["X"], D["Y"])),
+        "pose_covariance": (
+            lambda X, Y: ja.pose_covariance(X, Y, model="weak_perspective", sigma=0.5),
+            (D["X"], D["Y"]),
+        ),
         "ransac_resection (orthographic)": (
             lambda X, Y: ja.ransac_resection(X, Y, key, model="orthographic", threshold=3.0, scale=0.8),
-            (D["Xr"], D["Yr"])),
+            (D["Xr"], D["Yr"]),
+        ),
         "ransac_resection (weak_perspective)": (
-            lambda X, Y: ja.ransac_resection(X, Y, key, model="weak_perspective", threshold=3.0), (D["Xr"], D["Yr"])),
+            lambda X, Y: ja.ransac_resection(X, Y, key, model="weak_perspective", threshold=3.0),
+            (D["Xr"], D["Yr"]),
+        ),
         "ransac_resection (perspective)": (
             lambda X, Y: ja.ransac_resection(X, Y, key, model="perspective", threshold=3.0, K=D["K"]),
-            (D["Xr"], D["Yp"])),
+            (D["Xr"], D["Yp"]),
+        ),
         "resect_patches": (lambda X, Y: ja.resect_patches(X, Y, neighbors=D["nb"]), (D["Xp"], D["Yp2"])),
         "affine_factorization": (ja.affine_factorization, (D["Ys"],)),
         "affine_factorization (missing)": (ja.affine_factorization, (D["Ys"], D["V"])),
@@ -98,8 +104,11 @@ def entries():
         "bundle_adjust": (lambda S, Y: ja.bundle_adjust(S, orth, Y), (D["Ss"], D["Ys"])),
     }
     out = {name: (f, args, "eager") for name, (f, args) in e.items()}
-    for name, f in (("resect_weak_perspective", ja.resect_weak_perspective),
-                    ("resect_orthographic", ja.resect_orthographic)):
+    for name, f in (
+        ("resect_weak_perspective", ja.resect_weak_perspective),
+        ("resect_orthographic", ja.resect_orthographic),
+    ):
+
         def loss(X, Y, f=f):
             res = f(X, Y)
             return jnp.sum(res.R) + jnp.sum(res.t) + jnp.sum(res.scale) + jnp.sum(res.cost)
@@ -125,4 +134,3 @@ def hlo_instructions(name: str) -> int:
     options = EAGER_COMPILER_OPTIONS if kind == "eager" else None
     compiled = jax.jit(f, compiler_options=options).lower(*args).compile()
     return count_hlo(compiled.as_text())
-

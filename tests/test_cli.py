@@ -18,7 +18,9 @@ def test_help_lists_every_subcommand(capsys):
 def test_demo_runs_on_a_tiny_batch():
     out = subprocess.run(
         [sys.executable, "-m", "jaxaffine", "demo", "--batch", "32", "--dtype", "float32"],
-        capture_output=True, text=True, timeout=600,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert out.returncode == 0, out.stderr
     assert "problems/s" in out.stdout

@@ -52,8 +52,9 @@ def test_npz_ransac_and_output_file(tmp_path, problem, capsys):
     Y[:3] += 150.0  # three gross outliers
     np.savez(tmp_path / "pts.npz", X=X, Y=Y)
     out_path = tmp_path / "out.json"
-    rc, out, err = _run([str(tmp_path / "pts.npz"), "--model", "weak-perspective", "--ransac", "2.0", "-o",
-                         str(out_path)], capsys)
+    rc, out, err = _run(
+        [str(tmp_path / "pts.npz"), "--model", "weak-perspective", "--ransac", "2.0", "-o", str(out_path)], capsys
+    )
     assert rc == 0, err
     assert out == ""
     doc = json.loads(out_path.read_text())
@@ -83,8 +84,9 @@ def test_batch_axis_and_problem_column(tmp_path, capsys):
     doc = json.loads(out)
     assert [p["problem"] for p in doc["problems"]] == [0, 1, 2]
     ref = jax.vmap(ja.resect_weak_perspective)(pb.X, pb.Y)
-    np.testing.assert_allclose(np.array([[s["R"] for s in p["solutions"]] for p in doc["problems"]]),
-                               np.asarray(ref.R), atol=1e-12)
+    np.testing.assert_allclose(
+        np.array([[s["R"] for s in p["solutions"]] for p in doc["problems"]]), np.asarray(ref.R), atol=1e-12
+    )
     # the same as rows with a problem column (problem 7 has one point fewer: padded)
     X = np.asarray(pb.X).reshape(-1, 3)
     Y = np.asarray(pb.Y).reshape(-1, 2)
@@ -96,8 +98,9 @@ def test_batch_axis_and_problem_column(tmp_path, capsys):
     assert rc == 0, err
     doc2 = json.loads(out)
     assert [p["problem"] for p in doc2["problems"]] == [5, 6, 7]
-    np.testing.assert_allclose(doc2["problems"][0]["solutions"][0]["R"], doc["problems"][0]["solutions"][0]["R"],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        doc2["problems"][0]["solutions"][0]["R"], doc["problems"][0]["solutions"][0]["R"], atol=1e-12
+    )
     ref7 = ja.resect_weak_perspective(pb.X[2, :7], pb.Y[2, :7])
     np.testing.assert_allclose(doc2["problems"][2]["solutions"][0]["R"], np.asarray(ref7.R[0]), atol=1e-12)
 
@@ -114,8 +117,11 @@ BAD = {
     "too few points": ("x,y,u,v\n0,0,1,1\n1,0,2,1\n", "pts.csv", ["pts.csv", "at least 3"]),
     "nan": ("x,y,u,v\n0,0,1,1\n1,0,2,1\n0,1,nan,2\n", "pts.csv", ["pts.csv:4", "non-finite"]),
     "short row": ("x,y,u,v\n0,0,1,1\n1,0,2\n", "pts.csv", ["pts.csv:3", "3 fields"]),
-    "colinear": ("x,y,u,v\n0,0,1,1\n1,1,2,2\n2,2,3,3\n3,3,4,5\n", "pts.csv",
-                 ["pts.csv", "degenerate_points", "colinear"]),
+    "colinear": (
+        "x,y,u,v\n0,0,1,1\n1,1,2,2\n2,2,3,3\n3,3,4,5\n",
+        "pts.csv",
+        ["pts.csv", "degenerate_points", "colinear"],
+    ),
     "not a csv": ("\x00\x01", "pts.npz", ["pts.npz", "cannot read as .npz"]),
 }
 
@@ -131,12 +137,15 @@ def test_bad_input_gives_one_line(case, tmp_path, capsys):
         assert n in err, (n, err)
 
 
-@pytest.mark.parametrize("K_text, needle", [
-    ("1 0 0\n0 1 0\n", "9 numbers"),
-    ("800 0 320\n0 800 240\n0 0 x\n", "not a number"),
-    ("800 0 320\n5 800 240\n0 0 1\n", "upper triangular"),
-    ("-800 0 320\n0 800 240\n0 0 1\n", "fx, fy > 0"),
-])
+@pytest.mark.parametrize(
+    "K_text, needle",
+    [
+        ("1 0 0\n0 1 0\n", "9 numbers"),
+        ("800 0 320\n0 800 240\n0 0 x\n", "not a number"),
+        ("800 0 320\n5 800 240\n0 0 1\n", "upper triangular"),
+        ("-800 0 320\n0 800 240\n0 0 1\n", "fx, fy > 0"),
+    ],
+)
 def test_malformed_K(K_text, needle, tmp_path, problem, capsys):
     X, Y = problem
     path = _csv(tmp_path / "pts.csv", X, Y)
@@ -155,8 +164,9 @@ def test_missing_K_and_file(tmp_path, capsys):
 
 def test_subprocess_never_prints_a_traceback(tmp_path):
     path = _lines(tmp_path, "bad.csv", "x,y,u,v\n0,0,1,1\n1,zz,2,1\n")
-    out = subprocess.run([sys.executable, "-m", "jaxaffine", "resect", str(path)], capture_output=True, text=True,
-                         timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxaffine", "resect", str(path)], capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 2
     assert "Traceback" not in out.stderr and out.stderr.strip().count("\n") == 0
     assert "bad.csv:3" in out.stderr

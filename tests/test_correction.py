@@ -37,8 +37,10 @@ def _paper_costs(P, d):
     D = np.concatenate([np.broadcast_to(np.eye(2), (len(d), 2, 2)), d[:, :, None]], axis=2)
     Ud, sd, _ = np.linalg.svd(D)
     U = np.einsum("nji,njk->nik", Ud, Up)
-    v_pp = ((sd[:, 1] * sp[:, 0] - sd[:, 0] * sp[:, 1]) ** 2 * U[:, 1, 1] ** 2
-            + (sd[:, 0] * sp[:, 0] - sd[:, 1] * sp[:, 1]) ** 2 * U[:, 0, 1] ** 2) / np.sum(sd**2, axis=1)
+    v_pp = (
+        (sd[:, 1] * sp[:, 0] - sd[:, 0] * sp[:, 1]) ** 2 * U[:, 1, 1] ** 2
+        + (sd[:, 0] * sp[:, 0] - sd[:, 1] * sp[:, 1]) ** 2 * U[:, 0, 1] ** 2
+    ) / np.sum(sd**2, axis=1)
     return {"orthographic": v_or, "weak_perspective": v_wp, "paraperspective": v_pp}
 
 
@@ -49,8 +51,16 @@ def _cost(P, R, scale, d):
 
 def test_reference_covers_the_required_cases():
     assert len(P_ALL) >= 2000
-    for cat in ["generic", "scaled", "near_rank1_1e-12", "rank1", "equal_sv", "zero",
-                "metric_noise_0", "metric_noise_100"]:
+    for cat in [
+        "generic",
+        "scaled",
+        "near_rank1_1e-12",
+        "rank1",
+        "equal_sv",
+        "zero",
+        "metric_noise_0",
+        "metric_noise_100",
+    ]:
         assert np.sum(CAT == cat) >= 100
     assert np.sum(np.all(D_ALL == 0, axis=1)) >= 500 and np.sum(np.abs(D_ALL).max(1) > 5) >= 100
 
@@ -115,7 +125,9 @@ def test_result_codes(model):
     dd = np.zeros((3, 2))
     dd[2, 0] = np.nan
     res = _solve(model, bad, dd)
-    expect = ["nonfinite_input", "nonfinite_input"] + (["nonfinite_input"] if model == "paraperspective" else ["successful"])
+    expect = ["nonfinite_input", "nonfinite_input"] + (
+        ["nonfinite_input"] if model == "paraperspective" else ["successful"]
+    )
     assert _names(res) == expect
     for leaf in (res.R, res.scale, res.cost):
         assert np.all(np.isfinite(np.asarray(leaf)))
@@ -166,7 +178,9 @@ def test_rank2_is_unique_and_rank0_is_unrecoverable(model, rng):
     Z = np.zeros((2, 3))
     d = rng.normal(size=2) if model == "paraperspective" else np.zeros(2)
     res = ja.correct_paraperspective(Z, d) if model == "paraperspective" else solve[model](Z)
-    assert ja.result_name(res.result) == "rank_deficient" and float(res.scale) == (1.0 if model == "orthographic" else 0.0)
+    assert ja.result_name(res.result) == "rank_deficient" and float(res.scale) == (
+        1.0 if model == "orthographic" else 0.0
+    )
     Rs = np.asarray(ja.random_rotation(jax.random.key(5), shape=(10,)))
     c = _cost(np.zeros((10, 2, 3)), Rs, np.full(10, float(res.scale)), np.broadcast_to(d, (10, 2)))
     np.testing.assert_allclose(c, float(res.cost))  # every rotation is optimal
@@ -201,8 +215,21 @@ def test_check_grads_random_and_equal_singular_values(model, rng):
 
 @pytest.mark.parametrize("model", list(SOLVERS))
 def test_gradients_finite_for_every_rank2_reference_input(model):
-    keep = np.isin(CAT, ["generic", "scaled", "near_rank1_1e-4", "near_rank1_1e-8", "near_rank1_1e-12",
-                         "equal_sv_one", "equal_sv", "nearly_equal_sv", "metric_noise_0", "metric_noise_50"])
+    keep = np.isin(
+        CAT,
+        [
+            "generic",
+            "scaled",
+            "near_rank1_1e-4",
+            "near_rank1_1e-8",
+            "near_rank1_1e-12",
+            "equal_sv_one",
+            "equal_sv",
+            "nearly_equal_sv",
+            "metric_noise_0",
+            "metric_noise_50",
+        ],
+    )
     P = jnp.asarray(P_ALL[keep])
     d = jnp.asarray(D_ALL[keep])
     f = _outputs(model)
@@ -232,13 +259,16 @@ def test_jit_eager_vmap_loop(model):
     batched = _solve(model, P, d)
     s = np.linalg.svd(P, compute_uv=False)
     for i in range(len(P)):
-        eager = ja.correct_paraperspective(P[i], d[i]) if model == "paraperspective" else (
-            ja.correct_orthographic if model == "orthographic" else ja.correct_weak_perspective)(P[i])
+        eager = (
+            ja.correct_paraperspective(P[i], d[i])
+            if model == "paraperspective"
+            else (ja.correct_orthographic if model == "orthographic" else ja.correct_weak_perspective)(P[i])
+        )
         # R is ill-conditioned near rank 1 (different rounding moves it by eps σ₁/σ₂)
         if s[i, 1] > 1e-3 * s[i, 0]:
             np.testing.assert_allclose(np.asarray(eager.R), np.asarray(batched.R[i]), atol=1e-12)
         np.testing.assert_allclose(float(eager.cost), float(batched.cost[i]), atol=1e-12 * max(1, NORM2[::100][i]))
-        assert ja.result_name(eager.result) == ja.result_name(jax.tree.map(lambda x: x[i], batched.result))
+        assert ja.result_name(eager.result) == ja.result_name(jax.tree.map(lambda x: x[i], batched.result))  # noqa: B023
 
 
 FLOAT32_TOL = {"R": 2e-4, "scale": 2e-6, "cost": 2e-5}  # documented in the README
@@ -253,7 +283,10 @@ def test_float32_within_documented_tolerance(model):
     assert r32.R.dtype == jnp.float32 and r32.cost.dtype == jnp.float32
     scale = np.maximum(1, NORM2[keep])
     assert np.max(np.abs(np.asarray(r32.R) - np.asarray(r64.R))) < FLOAT32_TOL["R"]
-    assert np.max(np.abs(np.asarray(r32.scale) - np.asarray(r64.scale)) / np.maximum(1, np.asarray(r64.scale))) < FLOAT32_TOL["scale"]
+    assert (
+        np.max(np.abs(np.asarray(r32.scale) - np.asarray(r64.scale)) / np.maximum(1, np.asarray(r64.scale)))
+        < FLOAT32_TOL["scale"]
+    )
     assert np.max(np.abs(np.asarray(r32.cost) - np.asarray(r64.cost)) / scale) < FLOAT32_TOL["cost"]
 
 

@@ -63,15 +63,25 @@ def test_covariance_matches_monte_carlo(i):
 
 
 @pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("dtype, points", [(jnp.float64, "z=0 (m, 2)"), (jnp.float32, "z=0 (m, 2)"),
-                                           (jnp.float64, "general plane (m, 3)")])
+@pytest.mark.parametrize(
+    "dtype, points", [(jnp.float64, "z=0 (m, 2)"), (jnp.float32, "z=0 (m, 2)"), (jnp.float64, "general plane (m, 3)")]
+)
 def test_moment_reduction_equals_the_full_jacobian(model, dtype, points):
     """Σ from the moments equals σ² J diag(1/w) Jᵀ with J = jacfwd of the public solver
     with respect to all image coordinates (non-uniform weights, one padded point), every
     entry of both slots (the z = 0 path mirrors slot 0 into slot 1)."""
     general = points.startswith("general")
-    pb = synth.resection_problem(jax.random.key(3), m=11, model=model, sigma=0.5, min_tilt_deg=25,
-                                 max_tilt_deg=50, general_plane=general, translation_sigma=20.0, dtype=dtype)
+    pb = synth.resection_problem(
+        jax.random.key(3),
+        m=11,
+        model=model,
+        sigma=0.5,
+        min_tilt_deg=25,
+        max_tilt_deg=50,
+        general_plane=general,
+        translation_sigma=20.0,
+        dtype=dtype,
+    )
     X = pb.X if general else pb.X[:, :2]
     d = pb.camera.d if model == "paraperspective" else None
     w = jnp.linspace(0.5, 2.0, 11, dtype=dtype).at[4].set(0)
@@ -102,7 +112,9 @@ def test_frontal_and_degenerate_views_stay_finite(model):
     cov = ja.pose_covariance(pb.X, pb.Y, model=model, sigma=0.3, **_kw(model, d))
     assert bool(jnp.all(jnp.isfinite(cov.full)))
     assert float(jnp.trace(cov.translation[0])) > 0
-    g = jax.grad(lambda Y: jnp.trace(ja.pose_covariance(pb.X, Y, model=model, sigma=0.3, **_kw(model, d)).rotation[0]))(pb.Y)
+    g = jax.grad(lambda Y: jnp.trace(ja.pose_covariance(pb.X, Y, model=model, sigma=0.3, **_kw(model, d)).rotation[0]))(
+        pb.Y
+    )
     assert bool(jnp.all(jnp.isfinite(g)))
     Xc = jnp.stack([jnp.linspace(-50.0, 50.0, 10), jnp.linspace(-20.0, 20.0, 10)], 1)
     bad = ja.pose_covariance(Xc, pb.Y, model=model, sigma=0.3, **_kw(model, d))
@@ -112,7 +124,9 @@ def test_frontal_and_degenerate_views_stay_finite(model):
 
 def test_covariance_is_vmap_and_jit_clean():
     pbs = synth.batch(synth.resection_problem, jax.random.key(5), 6, m=10, model="weak_perspective", sigma=0.5)
-    batched = jax.jit(jax.vmap(lambda X, Y: ja.pose_covariance(X, Y, model="weak_perspective", sigma=0.5)))(pbs.X, pbs.Y)
+    batched = jax.jit(jax.vmap(lambda X, Y: ja.pose_covariance(X, Y, model="weak_perspective", sigma=0.5)))(
+        pbs.X, pbs.Y
+    )
     for b in range(6):
         one = ja.pose_covariance(pbs.X[b], pbs.Y[b], model="weak_perspective", sigma=0.5)
         np.testing.assert_allclose(batched.full[b], one.full, rtol=1e-10, atol=1e-16)
@@ -172,8 +186,9 @@ def test_loss_gradients_match_finite_differences_away_from_ties(tau):
 
 @pytest.mark.parametrize("model, tau", [("orthographic", 0.0), ("weak_perspective", 0.05), ("paraperspective", 0.0)])
 def test_loss_through_the_solver_matches_finite_differences(model, tau):
-    pb = synth.resection_problem(jax.random.key(2), m=10, model=model, sigma=0.5, min_tilt_deg=30,
-                                 max_tilt_deg=50, translation_sigma=5.0)
+    pb = synth.resection_problem(
+        jax.random.key(2), m=10, model=model, sigma=0.5, min_tilt_deg=30, max_tilt_deg=50, translation_sigma=5.0
+    )
     d = pb.camera.d if model == "paraperspective" else None
     solve = _solver(model, pb.X, d)
 

@@ -21,15 +21,30 @@ from hypothesis import strategies as st
 import jaxaffine as ja
 
 M = 8  # points per problem, the last two padding where a case uses padding
-SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
-RESECTION_CASES = ("general", "frontal", "colinear", "near_colinear", "coincident", "few_weights",
-                   "nan_present", "inf_padding", "collapsed_image", "far_plane")
-EXPECTED = {"colinear": "degenerate_points", "coincident": "degenerate_points",
-            "few_weights": "degenerate_points", "nan_present": "nonfinite_input",
-            "general": "successful", "frontal": "successful", "inf_padding": "successful",
-            "far_plane": "successful"}
+RESECTION_CASES = (
+    "general",
+    "frontal",
+    "colinear",
+    "near_colinear",
+    "coincident",
+    "few_weights",
+    "nan_present",
+    "inf_padding",
+    "collapsed_image",
+    "far_plane",
+)
+EXPECTED = {
+    "colinear": "degenerate_points",
+    "coincident": "degenerate_points",
+    "few_weights": "degenerate_points",
+    "nan_present": "nonfinite_input",
+    "general": "successful",
+    "frontal": "successful",
+    "inf_padding": "successful",
+    "far_plane": "successful",
+}
 
 
 def _functional(res, key):
@@ -57,9 +72,13 @@ RESECT = {
 def _rotation(rng):
     q = rng.normal(size=4)
     a, b, c, d = q / np.linalg.norm(q)
-    return np.array([[a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
-                     [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
-                     [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]])
+    return np.array(
+        [
+            [a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+            [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
+            [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
+        ]
+    )
 
 
 def resection_case(case, dims, log_x, log_y, seed, model):
@@ -112,8 +131,13 @@ def _check_finite(tree, what):
 
 @pytest.mark.parametrize("model", sorted(RESECT))
 @SETTINGS
-@given(case=st.sampled_from(RESECTION_CASES), dims=st.sampled_from([2, 3]),
-       log_x=st.floats(-8, 8), log_y=st.floats(-8, 8), seed=st.integers(0, 2**31 - 1))
+@given(
+    case=st.sampled_from(RESECTION_CASES),
+    dims=st.sampled_from([2, 3]),
+    log_x=st.floats(-8, 8),
+    log_y=st.floats(-8, 8),
+    seed=st.integers(0, 2**31 - 1),
+)
 def test_resection_fuzz(model, case, dims, log_x, log_y, seed):
     X, Y, w, d = resection_case(case, dims, log_x, log_y, seed, model)
     if dims == 2:  # one compiled program per solver: (m, 2) points go in as z = 0
@@ -128,8 +152,12 @@ def test_resection_fuzz(model, case, dims, log_x, log_y, seed):
 
 
 @SETTINGS
-@given(case=st.sampled_from(["general", "colinear", "nan_present", "far_plane", "frontal"]),
-       log_x=st.floats(-4, 4), log_y=st.floats(-4, 4), seed=st.integers(0, 2**31 - 1))
+@given(
+    case=st.sampled_from(["general", "colinear", "nan_present", "far_plane", "frontal"]),
+    log_x=st.floats(-4, 4),
+    log_y=st.floats(-4, 4),
+    seed=st.integers(0, 2**31 - 1),
+)
 def test_resection_fuzz_float32(case, log_x, log_y, seed):
     X, Y, w, d = resection_case(case, 3, log_x, log_y, seed, "weak_perspective")
     args = [jnp.asarray(a, jnp.float32) for a in (X, Y, w, d)]
@@ -196,8 +224,13 @@ def test_correction_fuzz(model, case, log_s, seed):
 
 @pytest.mark.parametrize("model", sorted(RESECT))
 @SETTINGS
-@given(case=st.sampled_from(["colinear", "coincident"]), dims=st.sampled_from([2, 3]),
-       log_x=st.floats(-8, 8), log_y=st.floats(-8, 8), seed=st.integers(0, 2**31 - 1))
+@given(
+    case=st.sampled_from(["colinear", "coincident"]),
+    dims=st.sampled_from([2, 3]),
+    log_x=st.floats(-8, 8),
+    log_y=st.floats(-8, 8),
+    seed=st.integers(0, 2**31 - 1),
+)
 def test_degenerate_model_points_get_their_code(model, case, dims, log_x, log_y, seed):
     """Colinear points: the first wave compared square roots of the scatter's eigenvalues
     (``σ₂ ≤ 100 eps σ₁``) and called about half of them successful."""

@@ -29,8 +29,14 @@ def _matrices_2x2(rng, n=4000):
     rank1 = rng.normal(size=(n, 2, 1)) * rng.normal(size=(n, 1, 2))
     zero = np.zeros((10, 2, 2))
     ident = np.tile(np.eye(2), (10, 1, 1))
-    return {"random": gen, "repeated": rep, "rank1": rank1, "zero": zero, "identity": ident,
-            "scaled": gen * 10.0 ** rng.uniform(-3, 3, size=(n, 1, 1))}
+    return {
+        "random": gen,
+        "repeated": rep,
+        "rank1": rank1,
+        "zero": zero,
+        "identity": ident,
+        "scaled": gen * 10.0 ** rng.uniform(-3, 3, size=(n, 1, 1)),
+    }
 
 
 def _matrices_2x3(rng, n=4000):
@@ -40,8 +46,7 @@ def _matrices_2x3(rng, n=4000):
     rep = np.einsum("nij,njk->nik", U, V) * rng.uniform(0.1, 10, size=(n, 1, 1))
     rank1 = rng.normal(size=(n, 2, 1)) * rng.normal(size=(n, 1, 3))
     near1 = rank1 + 1e-9 * rng.normal(size=(n, 2, 3))
-    return {"random": gen, "repeated": rep, "rank1": rank1, "near_rank1": near1,
-            "zero": np.zeros((10, 2, 3))}
+    return {"random": gen, "repeated": rep, "rank1": rank1, "near_rank1": near1, "zero": np.zeros((10, 2, 3))}
 
 
 def _sym3(rng, n=20000):
@@ -49,10 +54,15 @@ def _sym3(rng, n=20000):
     R = _random_rotations(rng, n, 3)
     out = {"random": B + np.swapaxes(B, 1, 2)}
     for name, ev in {
-        "double_top": [2.0, 2.0, 1.0], "double_bottom": [2.0, 1.0, 1.0],
-        "cluster": [1.0, 1.0 + 1e-9, 2.0], "triple": [3.0, 3.0, 3.0],
-        "near_triple": [3.0, 3.0 + 1e-10, 3.0 - 1e-10], "rank1": [5.0, 0.0, 0.0],
-        "rank2": [5.0, 2.0, 0.0], "scaled": [1e6, 1.0, 1e-6], "negative": [-1.0, -1.0, -3.0],
+        "double_top": [2.0, 2.0, 1.0],
+        "double_bottom": [2.0, 1.0, 1.0],
+        "cluster": [1.0, 1.0 + 1e-9, 2.0],
+        "triple": [3.0, 3.0, 3.0],
+        "near_triple": [3.0, 3.0 + 1e-10, 3.0 - 1e-10],
+        "rank1": [5.0, 0.0, 0.0],
+        "rank2": [5.0, 2.0, 0.0],
+        "scaled": [1e6, 1.0, 1e-6],
+        "negative": [-1.0, -1.0, -3.0],
     }.items():
         out[name] = np.einsum("nij,j,nkj->nik", R, np.asarray(ev), R)
     out["zero"] = np.zeros((10, 3, 3))
@@ -141,8 +151,20 @@ def test_eigh_sym2_matches_lapack(rng):
 
 @pytest.mark.parametrize(
     "case",
-    ["random", "double_top", "double_bottom", "cluster", "triple", "near_triple", "rank1",
-     "rank2", "scaled", "negative", "zero", "diagonal"],
+    [
+        "random",
+        "double_top",
+        "double_bottom",
+        "cluster",
+        "triple",
+        "near_triple",
+        "rank1",
+        "rank2",
+        "scaled",
+        "negative",
+        "zero",
+        "diagonal",
+    ],
 )
 def test_eigh_sym3_matches_lapack(rng, case):
     A = _sym3(rng)[case]
@@ -211,8 +233,13 @@ GRAD_FUNS = {
     "sqrtm_psd2": lambda A: L.sqrtm_psd2(A @ A.T),
     "rank1_factor": lambda x: L.rank1_factor(jnp.outer(x, x)),
 }
-SHAPES = {"svd2x3 values": (2, 3), "svd2x3 right projector": (2, 3), "eigh_sym3 values": (3, 3),
-          "eigh_sym3 projector": (3, 3), "rank1_factor": (3,)}
+SHAPES = {
+    "svd2x3 values": (2, 3),
+    "svd2x3 right projector": (2, 3),
+    "eigh_sym3 values": (3, 3),
+    "eigh_sym3 projector": (3, 3),
+    "rank1_factor": (3,),
+}
 
 
 @pytest.mark.parametrize("name", list(GRAD_FUNS))
@@ -337,8 +364,14 @@ def test_top_svd_matches_lapack_and_its_gradient_checks(rng, m, n, noise):
     np.testing.assert_allclose(np.asarray(U @ U.T), U0[:, :2] @ U0[:, :2].T, atol=1e-12)
     assert float(ritz) < 1e-12  # the accuracy check
     # the rank-2 approximation U S Vᵀ (sign- and rotation-invariant), forward and reverse
-    check_grads(lambda A: (lambda o: (o[0] * o[1][None]) @ o[2].T)(top_svd(A, 2)), (jnp.asarray(A),), order=1,
-                modes=["fwd", "rev"], atol=1e-6, rtol=1e-6)
+    check_grads(
+        lambda A: (lambda o: (o[0] * o[1][None]) @ o[2].T)(top_svd(A, 2)),
+        (jnp.asarray(A),),
+        order=1,
+        modes=["fwd", "rev"],
+        atol=1e-6,
+        rtol=1e-6,
+    )
 
 
 JSVD = jax.jit(L.jacobi_svd)

@@ -57,7 +57,7 @@ def counts():
     out = subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True, timeout=900, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    counts = json.loads(line[len("RESULT "):])
+    counts = json.loads(line[len("RESULT ") :])
     print("memory mappings added:", counts)
     return counts
 

@@ -41,8 +41,9 @@ def _programs(f, args):
 
 
 def _resection_case(name):
-    pb = synth.batch(synth.resection_problem, jax.random.key(0), B, m=M, model="paraperspective", sigma=0.5,
-                     general_plane=True)
+    pb = synth.batch(
+        synth.resection_problem, jax.random.key(0), B, m=M, model="paraperspective", sigma=0.5, general_plane=True
+    )
     w = jnp.ones((B, M))
     f = {
         "resect_weak_perspective": lambda X, Y, w, d: ja.resect_weak_perspective(X, Y, w),
@@ -84,21 +85,27 @@ def _psfm_case(name):
     best = lambda r: (r.S[0], r.R[0], r.t[0], r.cost[0])  # noqa: E731
     f = {
         "affine_factorization": lambda Y, V: (lambda a: (a.MA, a.SA, a.t, a.residual))(ja.affine_factorization(Y)),
-        "affine_factorization_missing": lambda Y, V: (lambda a: (a.MA, a.SA, a.t, a.residual))(ja.affine_factorization(Y, V)),
+        "affine_factorization_missing": lambda Y, V: (lambda a: (a.MA, a.SA, a.t, a.residual))(
+            ja.affine_factorization(Y, V)
+        ),
         "psfm_orthographic": lambda Y, V: best(ja.psfm_orthographic(Y)),
         "psfm_orthographic_missing": lambda Y, V: best(ja.psfm_orthographic(Y, V)),
         "psfm_orthographic_exact": lambda Y, V: best(ja.psfm_orthographic(Y, method="exact")),
         "psfm_mova": lambda Y, V: best(ja.psfm_mova(Y)),
         "psfm_tk_factor": lambda Y, V: best(ja.psfm_tk_factor(Y)),
         "psfm_paraperspective": lambda Y, V: best(ja.psfm_paraperspective(100 * Y + 300, K, V)),
-        "sfm_degeneracy": lambda Y, V: (ja.sfm_degeneracy(Y[0], jnp.tile(jnp.eye(3), (M3, 1, 1))).rank_B.astype(Y.dtype),),
+        "sfm_degeneracy": lambda Y, V: (
+            ja.sfm_degeneracy(Y[0], jnp.tile(jnp.eye(3), (M3, 1, 1))).rank_B.astype(Y.dtype),
+        ),
     }[name]
     # visibility travels as a float (jvp/vjp take float tangents for every argument)
     return (lambda Y, Vf: f(Y, Vf > 0.5)), (sc.Y, sc.visible.astype(sc.Y.dtype))
 
 
 def _patches_case(_):
-    sh = jax.vmap(lambda k: synth.deformed_sheet(k, grid=(3, 3), m=M, sigma=0.3))(jax.random.split(jax.random.key(5), B))
+    sh = jax.vmap(lambda k: synth.deformed_sheet(k, grid=(3, 3), m=M, sigma=0.3))(
+        jax.random.split(jax.random.key(5), B)
+    )
 
     def f(X, Y):
         r = ja.resect_patches(X, Y, neighbors=synth._grid_neighbors(3, 3))
@@ -112,9 +119,20 @@ CASES = {
     **{n: _resection_case for n in ("resect_weak_perspective", "resect_paraperspective", "resect_orthographic")},
     **{n: _correction_case for n in ("correct_orthographic", "correct_weak_perspective", "correct_paraperspective")},
     "refine_resection": _refine_case,
-    **{n: _psfm_case for n in ("affine_factorization", "affine_factorization_missing", "psfm_orthographic",
-                               "psfm_orthographic_missing", "psfm_orthographic_exact", "psfm_mova", "psfm_tk_factor",
-                               "psfm_paraperspective", "sfm_degeneracy")},
+    **{
+        n: _psfm_case
+        for n in (
+            "affine_factorization",
+            "affine_factorization_missing",
+            "psfm_orthographic",
+            "psfm_orthographic_missing",
+            "psfm_orthographic_exact",
+            "psfm_mova",
+            "psfm_tk_factor",
+            "psfm_paraperspective",
+            "sfm_degeneracy",
+        )
+    },
 }
 
 

@@ -84,8 +84,9 @@ def test_forest_labels_match_scipy_spanning_forest(rng, symmetric):
     x, comp = jax.jit(spanning_forest_labels)(jnp.asarray(r), jnp.asarray(w), jnp.asarray(nbs))
     x_ref = _reference_labels(P, edges, r_e, w_e)
     np.testing.assert_array_equal(np.asarray(x), x_ref)
-    n, lab = connected_components(coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(P, P)),
-                                  directed=False)
+    n, lab = connected_components(
+        coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(P, P)), directed=False
+    )
     first = np.array([np.min(np.where(lab == lab[i])[0]) for i in range(P)])
     np.testing.assert_array_equal(np.asarray(comp), first)
     assert n > 1  # the random graph has isolated nodes / several components
@@ -111,8 +112,9 @@ def test_forest_labels_exact_when_consistent(rng):
 
 
 def test_deformed_sheet_geometry():
-    sh = ja.synth.deformed_sheet(jax.random.key(3), grid=(6, 7), m=12, surface="cylinder", bend_deg=10.0,
-                                 camera="perspective", sigma=0.0)
+    sh = ja.synth.deformed_sheet(
+        jax.random.key(3), grid=(6, 7), m=12, surface="cylinder", bend_deg=10.0, camera="perspective", sigma=0.0
+    )
     P = 42
     assert sh.X.shape == (P, 12, 2) and sh.Y.shape == (P, 12, 2) and sh.neighbors.shape == (P, 4)
     R = np.asarray(sh.R)
@@ -128,8 +130,9 @@ def test_deformed_sheet_geometry():
     np.testing.assert_allclose(np.asarray(sh.depth), np.asarray(sh.points)[..., 2])
     # perspective images, principal point 0
     f = float(sh.K[0, 0])
-    np.testing.assert_allclose(np.asarray(sh.Y_clean), f * np.asarray(sh.points)[..., :2] / np.asarray(sh.points)[..., 2:],
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(sh.Y_clean), f * np.asarray(sh.points)[..., :2] / np.asarray(sh.points)[..., 2:], rtol=1e-12
+    )
     # pairwise distances shrink by at most the chord / arc ratio of the cylinder
     i, j = 0, len(X) - 1
     d3 = np.linalg.norm(pts[i] - pts[j])
@@ -160,7 +163,9 @@ def test_deformed_sheet_is_isometric(surface):
 
 
 def test_deformed_sheet_deterministic_jit_vmap():
-    gen = lambda key: ja.synth.deformed_sheet(key, grid=(4, 5), m=9, surface="folds", sigma=0.3)
+    def gen(key):
+        return ja.synth.deformed_sheet(key, grid=(4, 5), m=9, surface="folds", sigma=0.3)
+
     a = gen(jax.random.key(1))
     b = jax.jit(gen)(jax.random.key(1))
     np.testing.assert_allclose(np.asarray(a.Y), np.asarray(b.Y), rtol=1e-12)
@@ -202,8 +207,13 @@ def _scores(res, sheet):
             ch = np.where(sel, 1 - ch, ch)
     idx = np.arange(len(ch))
     differ = sep > 5.0
-    return (np.median(err[idx, ch]), np.median(err.min(1)), np.mean((ch == oracle)[differ]), differ.mean(),
-            len(np.unique(comp)))
+    return (
+        np.median(err[idx, ch]),
+        np.median(err.min(1)),
+        np.mean((ch == oracle)[differ]),
+        differ.mean(),
+        len(np.unique(comp)),
+    )
 
 
 CASES = [
@@ -221,8 +231,9 @@ def test_resect_patches_acceptance(surface, camera, model):
     within 1.5× the oracle best-of-two + 0.5°, and the choice is the closer solution on
     ≥ 95 % of the patches whose two solutions differ by more than 5°."""
     for seed in range(2):
-        sh = ja.synth.deformed_sheet(jax.random.key(seed), grid=(12, 12), m=16, surface=surface, camera=camera,
-                                     bend_deg=5.0, sigma=0.3, folds=2)
+        sh = ja.synth.deformed_sheet(
+            jax.random.key(seed), grid=(12, 12), m=16, surface=surface, camera=camera, bend_deg=5.0, sigma=0.3, folds=2
+        )
         kw = {"d": sh.d} if model == "paraperspective" else {}
         if model == "orthographic":
             kw["scale"] = sh.scale
@@ -290,7 +301,9 @@ def test_resect_patches_failed_patch_is_isolated():
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_resect_patches_dtype_jit_vmap(dtype):
-    gen = lambda key: ja.synth.deformed_sheet(key, grid=(6, 6), m=9, sigma=0.3, bend_deg=5.0, dtype=dtype)
+    def gen(key):
+        return ja.synth.deformed_sheet(key, grid=(6, 6), m=9, sigma=0.3, bend_deg=5.0, dtype=dtype)
+
     sheets = jax.vmap(gen)(jax.random.split(jax.random.key(0), 3))
     fn = jax.jit(jax.vmap(lambda X, Y, nb: ja.resect_patches(X, Y, neighbors=nb)))
     out = fn(sheets.X, sheets.Y, sheets.neighbors)
@@ -318,8 +331,9 @@ def test_resect_patches_gradients_match_finite_differences():
         np.testing.assert_array_equal(np.asarray(ja.resect_patches(sh.X, sh.Y + s * D, neighbors=nb).choice), c0)
     np.testing.assert_allclose(float(jnp.sum(g * D)), float(fd), rtol=1e-6)
     # and through paraperspective (the orthographic solver's derivatives: test_resection_or)
-    gm = jax.grad(lambda Y: jnp.sum(ja.resect_patches(sh.X, Y, model="paraperspective", neighbors=nb,
-                                                      d=sh.d).normal * v))(sh.Y)
+    gm = jax.grad(
+        lambda Y: jnp.sum(ja.resect_patches(sh.X, Y, model="paraperspective", neighbors=nb, d=sh.d).normal * v)
+    )(sh.Y)
     assert np.all(np.isfinite(np.asarray(gm)))
 
 

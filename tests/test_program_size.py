@@ -11,7 +11,6 @@ import pathlib
 
 import jax
 import pytest
-
 from _programs import hlo_instructions
 
 BUDGET = json.loads((pathlib.Path(__file__).parent / "data" / "hlo_budget.json").read_text())
@@ -29,4 +28,5 @@ def test_program_within_its_hlo_budget(name):
     budget = int(entry["budget"] * SLACK)
     assert 0 < n <= budget, (
         f"{name}: {n} optimised HLO instructions, over its budget {budget} (measured "
-        f"{entry['hlo_instructions']} with jax {BUDGET['jax']}): an unrolled loop or a copied body?")
+        f"{entry['hlo_instructions']} with jax {BUDGET['jax']}): an unrolled loop or a copied body?"
+    )

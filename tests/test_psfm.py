@@ -221,8 +221,10 @@ def test_noise_free_complete_data_recovers_ground_truth(M, N, n):
         _check_recovery(EXACT(scs.Y_clean), scs, M, N, f"exact N={N}")
 
 
-_SCENE = jax.jit(lambda k, missing: synth.planar_sfm_scene(k, N=N_PAD, M=M_PAD, sigma_n=0.0, missing=missing),
-                 static_argnames="missing")
+_SCENE = jax.jit(
+    lambda k, missing: synth.planar_sfm_scene(k, N=N_PAD, M=M_PAD, sigma_n=0.0, missing=missing),
+    static_argnames="missing",
+)
 _DEGENERATE = jax.jit(lambda S, R: ja.sfm_degeneracy(S, R).degenerate)
 
 
@@ -234,7 +236,11 @@ def _padded(seed, M, N, missing, tries=100):
         full = _SCENE(jax.random.PRNGKey(seed * 1000 + k), missing)
         S, R = full.S[:N] - full.S[:N].mean(0), full.R[:M]
         vis = full.visible[:M, :N]
-        if bool(_DEGENERATE(jnp.zeros((N_PAD, 2)).at[:N].set(S).at[N:].set(S[0]), jnp.concatenate([R, R[:1].repeat(M_PAD - M, 0)]))):
+        if bool(
+            _DEGENERATE(
+                jnp.zeros((N_PAD, 2)).at[:N].set(S).at[N:].set(S[0]), jnp.concatenate([R, R[:1].repeat(M_PAD - M, 0)])
+            )
+        ):
             continue
         if np.all(np.asarray(vis).sum(0) >= 1) and np.all(np.asarray(vis).sum(1) >= 3):
             break
@@ -273,7 +279,10 @@ def test_exact_solutions_reach_the_affine_residual_theorem6():
     res = EXACT(scs.Y)
     ok = np.asarray(res.valid)
     assert 0.6 < ok[:, 0].mean() < 1.0  # the paper: 82-94 % of scenes have a solution
-    rel = np.abs(np.asarray(res.cost) - np.asarray(res.affine.residual)[:, None]) / np.asarray(res.affine.residual)[:, None]
+    rel = (
+        np.abs(np.asarray(res.cost) - np.asarray(res.affine.residual)[:, None])
+        / np.asarray(res.affine.residual)[:, None]
+    )
     assert np.max(rel[ok]) < 1e-8
     # both solutions (when two) are admissible upgrades
     assert np.all(np.asarray(res.upgrade_cost)[ok] < 1e-20)
@@ -438,7 +447,9 @@ def test_theorem2_a_special_fourth_view_leaves_two_structures():
     assert a4 is not None
     G4 = jnp.outer(a4, a4)
     coef = jnp.linalg.lstsq(jnp.stack([vec(G[0]) - vec(G[2]), vec(G[1]) - vec(G[2])], 1), vec(G4) - vec(G[2]))[0]
-    np.testing.assert_allclose(vec(G[2]) + jnp.stack([vec(G[0]) - vec(G[2]), vec(G[1]) - vec(G[2])], 1) @ coef, vec(G4), atol=1e-12)
+    np.testing.assert_allclose(
+        vec(G[2]) + jnp.stack([vec(G[0]) - vec(G[2]), vec(G[1]) - vec(G[2])], 1) @ coef, vec(G4), atol=1e-12
+    )
     # a rotation whose third row has in-plane part a4
     n = jnp.concatenate([a4, jnp.sqrt(1 - jnp.sum(a4 * a4))[None]])
     u = jnp.cross(n, jnp.array([0.0, 0.0, 1.0]))
@@ -568,6 +579,7 @@ def test_structure_gradients_pass_check_grads_in_general_position():
     f = jax.jit(lambda Y: ja.psfm_orthographic(Y).S[0])
     check_grads(f, (sc.Y,), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
     sc3 = _take(_scenes(61, 1, N=6, M=3, sigma_n=1.0), 0)
+
     def g_full(Y):
         r = ja.psfm_orthographic(Y, method="exact")
         return r.S[0], r.valid[0].astype(Y.dtype)

@@ -36,8 +36,7 @@ SOLVERS = {
 def test_forty_percent_outliers_under_vmap(model, rng):
     """Acceptance: inlier precision and recall ≥ 0.95 and a median rotation error within
     1.5× the inlier-only solve, per affine model, on a vmapped batch."""
-    pb = synth.batch(synth.resection_problem, jax.random.key(0), B, m=M, model=model, sigma=0.5,
-                     min_tilt_deg=10.0)
+    pb = synth.batch(synth.resection_problem, jax.random.key(0), B, m=M, model=model, sigma=0.5, min_tilt_deg=10.0)
     Y, out = _with_outliers(pb.Y, rng)
     d = pb.camera.d if model == "paraperspective" else jnp.zeros((B, 2))
     keys = jax.random.split(jax.random.key(1), B)
@@ -69,13 +68,16 @@ def test_perspective_lift_and_refine(rng):
     keys = jax.random.split(jax.random.key(3), 16)
     K = pb.camera.K
     res = jax.vmap(lambda X, Y, k, K: ja.ransac_resection(X, Y, k, model="perspective", threshold=2.0, K=K))(
-        pb.X, Y, keys, K)
+        pb.X, Y, keys, K
+    )
     inl, truth = np.asarray(res.inliers), ~out
     assert (inl & truth).sum() / inl.sum() >= 0.95 and (inl & truth).sum() / truth.sum() >= 0.95
     assert isinstance(res.camera, ja.PerspectiveCamera)
     # perspective refinement resolves the planar ambiguity: the camera itself is accurate
     err = np.asarray(ja.metrics.rotation_error_deg(res.camera.R, pb.camera.R))
-    t_err = np.linalg.norm(np.asarray(res.camera.t - pb.camera.t), axis=-1) / np.linalg.norm(np.asarray(pb.camera.t), axis=-1)
+    t_err = np.linalg.norm(np.asarray(res.camera.t - pb.camera.t), axis=-1) / np.linalg.norm(
+        np.asarray(pb.camera.t), axis=-1
+    )
     assert np.median(err) < 1.0 and np.median(t_err) < 0.01, (np.median(err), np.median(t_err))
     # inlier residuals are below the threshold under the returned camera
     r = np.linalg.norm(np.asarray(jax.vmap(lambda c, X: c.project(X))(res.camera, pb.X)) - np.asarray(Y), axis=-1)
@@ -105,8 +107,10 @@ def test_deterministic_padding_and_errors(rng):
     assert np.all(np.isfinite(np.asarray(bad.camera.R)))
     # a present NaN point is reported
     Yn = Y.at[3, 0].set(jnp.nan)
-    assert ja.ransac_resection(pb.X, Yn, jax.random.key(5), model="weak_perspective",
-                               threshold=2.0).result == ja.RESULTS.nonfinite_input
+    assert (
+        ja.ransac_resection(pb.X, Yn, jax.random.key(5), model="weak_perspective", threshold=2.0).result
+        == ja.RESULTS.nonfinite_input
+    )
     with pytest.raises(ValueError, match="`model`"):
         ja.ransac_resection(pb.X, Y, jax.random.key(0), model="affine", threshold=2.0)
     with pytest.raises(ValueError, match="`K`"):

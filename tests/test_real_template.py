@@ -30,9 +30,13 @@ def test_real_photos_against_opencv():
     K = jnp.asarray(DATA["K"])
     thr = float(DATA["threshold"])
     keys = jax.random.split(jax.random.key(0), len(X))
-    res = jax.jit(jax.vmap(lambda X, Y, w, k: ja.ransac_resection(
-        X, Y, k, model="perspective", threshold=thr, K=K, weights=w, hypotheses=512)))(
-        jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w), keys)
+    res = jax.jit(
+        jax.vmap(
+            lambda X, Y, w, k: ja.ransac_resection(
+                X, Y, k, model="perspective", threshold=thr, K=K, weights=w, hypotheses=512
+            )
+        )
+    )(jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w), keys)
     assert bool(jnp.all(res.result == ja.RESULTS.successful))
     for i, p in enumerate(DATA["photos"]):
         n = int(w[i].sum())

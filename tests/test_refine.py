@@ -68,7 +68,7 @@ def test_vmap_with_different_initial_guesses_matches_a_loop():
     f = jax.jit(lambda c, X, Y: ja.refine_resection(c, X, Y))
     batched = jax.jit(jax.vmap(f))(starts, pb.X, pb.Y)
     for i in range(6):
-        one = f(jax.tree.map(lambda x: x[i], starts), pb.X[i], pb.Y[i])
+        one = f(jax.tree.map(lambda x: x[i], starts), pb.X[i], pb.Y[i])  # noqa: B023
         np.testing.assert_allclose(np.asarray(one.camera.R), np.asarray(batched.camera.R[i]), atol=1e-9)
         np.testing.assert_allclose(float(one.cost), float(batched.cost[i]), rtol=1e-9)
 
@@ -163,8 +163,16 @@ def test_bundle_adjustment_from_ground_truth_does_not_increase_the_cost():
 
 def test_float32_refinement_keeps_the_dtype_under_x64():
     # optimistix's trust region starts in float64 under x64; the solver must still work
-    pb = synth.batch(synth.resection_problem, jax.random.key(13), 16, m=8, model="weak_perspective", sigma=1.0,
-                     min_tilt_deg=10.0, dtype=jnp.float32)
+    pb = synth.batch(
+        synth.resection_problem,
+        jax.random.key(13),
+        16,
+        m=8,
+        model="weak_perspective",
+        sigma=1.0,
+        min_tilt_deg=10.0,
+        dtype=jnp.float32,
+    )
     alg = jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y))(pb.X, pb.Y)
     start = jax.vmap(_perturb)(alg.camera(0), jax.random.split(jax.random.key(14), 16))
     start = jax.tree.map(lambda x: x.astype(jnp.float32), start)

@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _reference import pose_loss as _pose_loss
 from jax.test_util import check_grads
 
 import jaxaffine as ja
 from jaxaffine import synth
-from _reference import pose_loss as _pose_loss
 
 REF = np.load(pathlib.Path(__file__).parent / "data" / "resection_reference.npz")
 MODELS = ("weak_perspective", "paraperspective")
@@ -69,12 +69,20 @@ def test_both_solutions_are_stationary_points(model):
     ref = _ref(model)
     loss = _pose_loss(model)
     grad = jax.jit(jax.vmap(jax.grad(loss), in_axes=(None, 0)))
-    for m, sel, X, Y, d, w in _by_m(ref):
+    for _m, _sel, X, Y, d, w in _by_m(ref):
         res = SOLVE[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(d), jnp.asarray(w))
         scale = np.sum((Y - Y.mean(1, keepdims=True)) ** 2, axis=(1, 2))
         for i in range(2):
-            data = (res.R[:, i], res.t[:, i], res.scale[:, i], jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w),
-                    jnp.asarray(d), jnp.ones(len(X)))
+            data = (
+                res.R[:, i],
+                res.t[:, i],
+                res.scale[:, i],
+                jnp.asarray(X),
+                jnp.asarray(Y),
+                jnp.asarray(w),
+                jnp.asarray(d),
+                jnp.ones(len(X)),
+            )
             g = np.asarray(grad(jnp.zeros(6), data))
             # relative to the cost's natural scale: rotation gradients ~ Σ|y'|², t ~ √(Σ|y'|²)
             assert np.max(np.abs(g[:, :3]) / scale[:, None]) < 1e-8
@@ -84,8 +92,9 @@ def test_both_solutions_are_stationary_points(model):
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("general_plane", [False, True])
 def test_noise_free_ground_truth_is_recovered(model, general_plane):
-    pb = synth.batch(synth.resection_problem, jax.random.key(4), 400, m=7, model=model,
-                     min_tilt_deg=5.0, general_plane=general_plane)
+    pb = synth.batch(
+        synth.resection_problem, jax.random.key(4), 400, m=7, model=model, min_tilt_deg=5.0, general_plane=general_plane
+    )
     d = pb.camera.d if model == "paraperspective" else jnp.zeros((400, 2))
     res = SOLVE[model](pb.X, pb.Y, d, jnp.ones((400, 7)))
     err = np.stack([np.asarray(ja.rotation_angle_deg(res.R[:, i], pb.camera.R)) for i in range(2)])
@@ -163,9 +172,14 @@ def test_degenerate_input_gives_result_codes_and_finite_outputs(model):
     badw = ones.copy()
     badw[3] = np.nan
     cases["nan_weight"] = (X, Y, badw)
-    expect = {"two_effective": "degenerate_points", "colinear": "degenerate_points",
-              "coincident": "degenerate_points", "nan_image": "nonfinite_input",
-              "inf_model": "nonfinite_input", "nan_weight": "nonfinite_input"}
+    expect = {
+        "two_effective": "degenerate_points",
+        "colinear": "degenerate_points",
+        "coincident": "degenerate_points",
+        "nan_image": "nonfinite_input",
+        "inf_model": "nonfinite_input",
+        "nan_weight": "nonfinite_input",
+    }
     for name, (Xc, Yc, w) in cases.items():
         res, g = SOLVE_AND_GRAD[model](jnp.asarray(Xc), jnp.asarray(Yc), jnp.asarray(d), jnp.asarray(w))
         assert _result_names(res) == [expect[name]], name
@@ -232,20 +246,26 @@ BRANCH = {(m, k): jax.jit(_branch(m, k)) for m in MODELS for k in (0, 1)}
 @pytest.mark.parametrize("model", MODELS)
 def test_check_grads_on_each_branch(model):
     for seed, general in [(1, False), (2, True)]:
-        pb = synth.resection_problem(jax.random.key(seed), m=6, model=model, sigma=1.0, min_tilt_deg=20.0,
-                                     general_plane=general)
+        pb = synth.resection_problem(
+            jax.random.key(seed), m=6, model=model, sigma=1.0, min_tilt_deg=20.0, general_plane=general
+        )
         d = pb.camera.d if model == "paraperspective" else jnp.zeros(2)
         for slot in (0, 1):
-            check_grads(BRANCH[model, slot], (pb.X, pb.Y, d), order=1, modes=("fwd", "rev"),
-                        eps=1e-6, atol=1e-5, rtol=1e-5)
+            check_grads(
+                BRANCH[model, slot], (pb.X, pb.Y, d), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5, rtol=1e-5
+            )
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_gradients_finite_at_frontal_views(model):
     pb = synth.resection_problem(jax.random.key(3), m=5, model=model, max_tilt_deg=0.0)
     d = pb.camera.d if model == "paraperspective" else jnp.zeros(2)
-    jacs = jax.jit(lambda X, Y, d: (jax.jacfwd(_branch(model, 0), argnums=(0, 1))(X, Y, d),
-                                    jax.jacrev(_branch(model, 1), argnums=(0, 1))(X, Y, d)))
+    jacs = jax.jit(
+        lambda X, Y, d: (
+            jax.jacfwd(_branch(model, 0), argnums=(0, 1))(X, Y, d),
+            jax.jacrev(_branch(model, 1), argnums=(0, 1))(X, Y, d),
+        )
+    )
     J = jacs(pb.X, pb.Y, d)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(J))
 
@@ -270,7 +290,10 @@ def test_float32_within_documented_tolerance(model):
     pb = synth.batch(synth.resection_problem, jax.random.key(9), 300, m=10, model=model, sigma=1.0, min_tilt_deg=5.0)
     d = pb.camera.d if model == "paraperspective" else jnp.zeros((300, 2))
     r64 = SOLVE[model](pb.X, pb.Y, d, jnp.ones((300, 10)))
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
+
+    def f32(x):
+        return jnp.asarray(x, jnp.float32)
+
     r32 = jax.jit(jax.vmap(_solver(model)))(f32(pb.X), f32(pb.Y), f32(d), jnp.ones((300, 10), jnp.float32))
     assert r32.R.dtype == jnp.float32
     err = np.asarray(ja.rotation_angle_deg(jnp.asarray(r32.R, jnp.float64), r64.R))

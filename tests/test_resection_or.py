@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _reference import pose_loss as _pose_loss
 from jax.test_util import check_grads
 
 import jaxaffine as ja
 from jaxaffine import synth
-from _reference import pose_loss as _pose_loss
 from jaxaffine._resection_or import sextic_coefficients, sextic_real_roots
 
 REF = np.load(pathlib.Path(__file__).parent / "data" / "resection_reference.npz")
@@ -54,15 +54,23 @@ def test_cost_is_the_brute_force_global_minimum_in_every_case():
 def test_solutions_are_rotations_and_stationary():
     loss = _pose_loss("orthographic")
     grad = jax.jit(jax.vmap(jax.grad(loss), in_axes=(None, 0)))
-    for m, sel, X, Y, w in _groups():
+    for _m, _sel, X, Y, w in _groups():
         res = SOLVE(jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w))
         R = np.asarray(res.R)
         assert np.max(np.abs(np.linalg.det(R) - 1)) < 1e-12
         assert np.max(np.abs(np.einsum("nkji,nkjl->nkil", R, R) - np.eye(3))) < 1e-12
         scale = np.sum((Y - Y.mean(1, keepdims=True)) ** 2, axis=(1, 2))
         for i in range(2):
-            data = (res.R[:, i], res.t[:, i], res.scale[:, i], jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w),
-                    jnp.zeros((len(X), 2)), jnp.ones(len(X)))
+            data = (
+                res.R[:, i],
+                res.t[:, i],
+                res.scale[:, i],
+                jnp.asarray(X),
+                jnp.asarray(Y),
+                jnp.asarray(w),
+                jnp.zeros((len(X), 2)),
+                jnp.ones(len(X)),
+            )
             g = np.asarray(grad(jnp.zeros(5), data))
             assert np.max(np.abs(g[:, :3]) / (scale[:, None] + 1e-300)) < 1e-7
             assert np.max(np.abs(g[:, 3:]) / np.sqrt(scale + 1e-300)[:, None]) < 1e-7
@@ -71,8 +79,16 @@ def test_solutions_are_rotations_and_stationary():
 @pytest.mark.parametrize("tilt", [(5.0, 80.0), (0.5, 2.0), (0.01, 0.011)])
 def test_noise_free_rotation_recovery(tilt):
     lo, hi = tilt
-    pb = synth.batch(synth.resection_problem, jax.random.key(21), 300, m=6, model="orthographic",
-                     min_tilt_deg=lo, max_tilt_deg=hi, translation_sigma=10.0)
+    pb = synth.batch(
+        synth.resection_problem,
+        jax.random.key(21),
+        300,
+        m=6,
+        model="orthographic",
+        min_tilt_deg=lo,
+        max_tilt_deg=hi,
+        translation_sigma=10.0,
+    )
     res = SOLVE(pb.X, pb.Y, jnp.ones((300, 6)))
     err = np.minimum(*[np.asarray(ja.rotation_angle_deg(res.R[:, i], pb.camera.R)) for i in range(2)])
     assert np.max(err) < 1e-6, (tilt, np.max(err))
@@ -80,8 +96,9 @@ def test_noise_free_rotation_recovery(tilt):
 
 
 def test_known_scale_is_used():
-    pb = synth.batch(synth.resection_problem, jax.random.key(22), 100, m=5, model="orthographic", scale=0.37,
-                     min_tilt_deg=5.0)
+    pb = synth.batch(
+        synth.resection_problem, jax.random.key(22), 100, m=5, model="orthographic", scale=0.37, min_tilt_deg=5.0
+    )
     res = jax.jit(jax.vmap(lambda X, Y: ja.resect_orthographic(X, Y, scale=0.37)))(pb.X, pb.Y)
     np.testing.assert_allclose(np.asarray(res.scale), 0.37)
     err = np.minimum(*[np.asarray(ja.rotation_angle_deg(res.R[:, i], pb.camera.R)) for i in range(2)])
@@ -134,8 +151,11 @@ def test_degenerate_input():
     nan = Y.copy()
     nan[0, 1] = np.nan
     f = jax.jit(lambda X, Y, w: ja.resect_orthographic(X, Y, w))
-    for Xc, Yc, w, name in [(X, Y, np.array([1.0, 1, 0, 0, 0, 0]), "degenerate_points"),
-                            (col, Y, np.ones(6), "degenerate_points"), (X, nan, np.ones(6), "nonfinite_input")]:
+    for Xc, Yc, w, name in [
+        (X, Y, np.array([1.0, 1, 0, 0, 0, 0]), "degenerate_points"),
+        (col, Y, np.ones(6), "degenerate_points"),
+        (X, nan, np.ones(6), "nonfinite_input"),
+    ]:
         res = f(jnp.asarray(Xc), jnp.asarray(Yc), jnp.asarray(w))
         assert ja.result_name(res.result) == name
         assert all(np.all(np.isfinite(np.asarray(x))) for x in (res.R, res.t, res.cost))
@@ -149,7 +169,9 @@ def test_check_grads_on_each_branch_and_finite_at_frontal():
     for k in (0, 1):
         check_grads(BRANCH[k], (pb.X, pb.Y), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5, rtol=1e-5)
     fr = synth.resection_problem(jax.random.key(25), m=5, model="orthographic", max_tilt_deg=0.0)
-    J = jax.jit(lambda X, Y: (jax.jacfwd(BRANCH[0], argnums=(0, 1))(X, Y), jax.jacrev(BRANCH[1], argnums=(0, 1))(X, Y)))(fr.X, fr.Y)
+    J = jax.jit(
+        lambda X, Y: (jax.jacfwd(BRANCH[0], argnums=(0, 1))(X, Y), jax.jacrev(BRANCH[1], argnums=(0, 1))(X, Y))
+    )(fr.X, fr.Y)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(J))
 
 
@@ -168,11 +190,17 @@ FLOAT32_TOL_DEG = 5e-3  # rotation difference float32 vs float64, tilt ≥ 5° (
 
 
 def test_float32_within_documented_tolerance():
-    pb = synth.batch(synth.resection_problem, jax.random.key(26), 200, m=10, model="orthographic", sigma=1.0,
-                     min_tilt_deg=5.0)
+    pb = synth.batch(
+        synth.resection_problem, jax.random.key(26), 200, m=10, model="orthographic", sigma=1.0, min_tilt_deg=5.0
+    )
     r64 = SOLVE(pb.X, pb.Y, jnp.ones((200, 10)))
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
+
+    def f32(x):
+        return jnp.asarray(x, jnp.float32)
+
     r32 = SOLVE(f32(pb.X), f32(pb.Y), jnp.ones((200, 10), jnp.float32))
     assert r32.R.dtype == jnp.float32
-    e = np.minimum(*[np.asarray(ja.rotation_angle_deg(jnp.asarray(r32.R[:, 0], jnp.float64), r64.R[:, i])) for i in range(2)])
+    e = np.minimum(
+        *[np.asarray(ja.rotation_angle_deg(jnp.asarray(r32.R[:, 0], jnp.float64), r64.R[:, i])) for i in range(2)]
+    )
     assert np.max(e) < FLOAT32_TOL_DEG

@@ -1,5 +1,6 @@
 """Result codes and the trace-time argument checks."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,7 +28,7 @@ def test_first_failure_priority_under_vmap():
         return first_failure((a, ja.RESULTS.nonfinite_input), (b, ja.RESULTS.degenerate_points))
 
     out = jax.vmap(f)(jnp.asarray([True, False, False, True]), jnp.asarray([True, True, False, False]))
-    names = [ja.result_name(jax.tree.map(lambda x: x[i], out)) for i in range(4)]
+    names = [ja.result_name(jax.tree.map(lambda x: x[i], out)) for i in range(4)]  # noqa: B023
     assert names == ["nonfinite_input", "degenerate_points", "successful", "nonfinite_input"]
     with pytest.raises(RuntimeError, match="degenerate_points"):
         ja.error_if_failed(out)
@@ -69,11 +70,11 @@ def test_throw_is_opt_in_and_raises_on_failures_only():
     colinear = X.at[:, 1].set(0.0)
     assert ja.result_name(ja.resect_weak_perspective(colinear, Y).result) == "degenerate_points"  # no raise
     assert ja.result_name(ja.resect_weak_perspective(X, Y, throw=True).result) == "successful"
-    with pytest.raises(Exception, match="colinear"):
+    with pytest.raises(eqx.EquinoxRuntimeError, match="colinear"):
         jax.block_until_ready(ja.resect_weak_perspective(colinear, Y, throw=True))
     batched = jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y, throw=True))
     jax.block_until_ready(batched(jnp.stack([X, X]), jnp.stack([Y, Y])))
-    with pytest.raises(Exception):
+    with pytest.raises(eqx.EquinoxRuntimeError, match="colinear"):
         jax.block_until_ready(batched(jnp.stack([X, colinear]), jnp.stack([Y, Y])))
     # ambiguous is an answer (a documented SO(2) family), not a failure
     rank1 = jnp.outer(jnp.ones(2), jnp.asarray([1.0, 0.0, 0.0]))

@@ -67,7 +67,9 @@ def test_exp_log_roundtrip(rng):
 def test_exp_log_gradients():
     check_grads(ja.so3_exp, (jnp.asarray([0.3, -0.2, 0.5]),), order=2, modes=("fwd", "rev"))
     J0 = jax.jacfwd(ja.so3_exp)(jnp.zeros(3))
-    np.testing.assert_allclose(np.asarray(J0), np.asarray(jax.vmap(rot.hat, in_axes=1, out_axes=2)(jnp.eye(3))), atol=1e-15)
+    np.testing.assert_allclose(
+        np.asarray(J0), np.asarray(jax.vmap(rot.hat, in_axes=1, out_axes=2)(jnp.eye(3))), atol=1e-15
+    )
     check_grads(ja.so3_log, (ja.so3_exp(jnp.asarray([0.3, -0.2, 0.5])),), order=1, modes=("fwd", "rev"))
     g = jax.jacrev(ja.so3_log)(jnp.eye(3))
     assert np.all(np.isfinite(np.asarray(g)))

@@ -24,8 +24,13 @@ def _run(script, args=(), xla_flags=None, timeout=480):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if xla_flags:
         env["XLA_FLAGS"] = xla_flags
-    out = subprocess.run([sys.executable, str(SCRIPTS / script), *map(str, args)], capture_output=True, text=True,
-                         timeout=timeout, env=env)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPTS / script), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     lines = out.stdout.strip().splitlines()
     assert lines[-1] == "OK", out.stdout[-3000:]
@@ -41,8 +46,14 @@ def test_resection_gradients_at_batch_1e5_return_without_flags():
 def test_sharded_solvers_and_gradients_equal_the_single_device_result():
     rows = _run("sharded_solvers.py", [32, 8], xla_flags="--xla_force_host_platform_device_count=4")
     assert {r["solver"] for r in rows} == {
-        "resect_weak_perspective", "resect_paraperspective", "resect_orthographic",
-        "correct_orthographic", "correct_weak_perspective", "correct_paraperspective", "refine_resection"}
+        "resect_weak_perspective",
+        "resect_paraperspective",
+        "resect_orthographic",
+        "correct_orthographic",
+        "correct_weak_perspective",
+        "correct_paraperspective",
+        "refine_resection",
+    }
     for r in rows:
         assert r["devices"] == 4 and r["outputs_sharded"] and r["max_abs_diff"] < 1e-8, r
 

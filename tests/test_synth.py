@@ -51,7 +51,7 @@ def test_generators_deterministic_and_jit_vmap_clean():
         c = synth.batch(gen, jax.random.key(1), 5, **kw)
         assert not _leaves_equal(a, c)
         eager = gen(jax.random.split(KEY, 5)[2], **kw)
-        jitted = jax.jit(lambda k: gen(k, **kw))(jax.random.split(KEY, 5)[2])
+        jitted = jax.jit(lambda k: gen(k, **kw))(jax.random.split(KEY, 5)[2])  # noqa: B023
         for x, y, z in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted), jax.tree.leaves(a)):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-9)
             np.testing.assert_allclose(np.asarray(x), np.asarray(z)[2], atol=1e-9)
@@ -88,6 +88,7 @@ def test_perspective_problem():
     depth = np.asarray(Xc[..., 2]).mean(1)
     np.testing.assert_allclose(depth, 8000.0, rtol=0.02)
     np.testing.assert_allclose(np.asarray(pb.scale), 0.5)
+
     # the paraperspective camera with the helper's d is the first-order approximation:
     # it predicts the perspective image far better than weak perspective does
     def affine_err(c, X, Y, d, s):
@@ -118,7 +119,9 @@ def test_affine_camera_problem():
         if model != "paraperspective":
             np.testing.assert_array_equal(pb.d, 0.0)
     pb = synth.batch(synth.affine_camera_problem, KEY, 300, noise=0.25)
-    rel = np.linalg.norm(np.asarray(pb.P - pb.P_clean), axis=(1, 2)) / np.linalg.norm(np.asarray(pb.P_clean), axis=(1, 2))
+    rel = np.linalg.norm(np.asarray(pb.P - pb.P_clean), axis=(1, 2)) / np.linalg.norm(
+        np.asarray(pb.P_clean), axis=(1, 2)
+    )
     np.testing.assert_allclose(rel, 0.25, rtol=1e-12)
 
 

@@ -36,7 +36,9 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
     w, v = mova_upgrade(fac.MA, fac.view_used)
     v = v & (fac.result == RESULTS.successful)
     W, valid = w[None], v[None]
-    Cw = jnp.where(valid, upgrade_cost(w, jnp.where(fac.view_used[:, None], constraint_rows(fac.MA), 0)), jnp.inf)  # (1,)
+    Cw = jnp.where(
+        valid, upgrade_cost(w, jnp.where(fac.view_used[:, None], constraint_rows(fac.MA), 0)), jnp.inf
+    )  # (1,)
     result = upgrade_result(fac, jnp.asarray(True), v)
     return assemble(W, valid, Cw, fac, Y, "mova", result, jnp.asarray(False))
 
@@ -72,11 +74,20 @@ def psfm_tk_factor(Y) -> PSfMResult:
     Sa = rs[:, None] * V3
 
     def sym_row(a, b):  # coefficients of a Z bᵀ in (Z11, Z12, Z13, Z22, Z23, Z33)
-        return jnp.stack([a[0] * b[0], a[0] * b[1] + a[1] * b[0], a[0] * b[2] + a[2] * b[0],
-                          a[1] * b[1], a[1] * b[2] + a[2] * b[1], a[2] * b[2]])
+        return jnp.stack(
+            [
+                a[0] * b[0],
+                a[0] * b[1] + a[1] * b[0],
+                a[0] * b[2] + a[2] * b[0],
+                a[1] * b[1],
+                a[1] * b[2] + a[2] * b[1],
+                a[2] * b[2],
+            ]
+        )
 
-    rows = jnp.concatenate([jnp.stack([sym_row(m[0], m[0]), sym_row(m[1], m[1]), sym_row(m[0], m[1])])
-                            for m in [Ma[i] for i in range(M)]])
+    rows = jnp.concatenate(
+        [jnp.stack([sym_row(m[0], m[0]), sym_row(m[1], m[1]), sym_row(m[0], m[1])]) for m in [Ma[i] for i in range(M)]]
+    )
     rhs = jnp.tile(jnp.array([1.0, 1.0, 0.0], dtype), M)
     # least squares by the SVD of the (3M, 6) design (one-sided Jacobi: no LAPACK, the
     # normal matrix's condition number is not squared)
@@ -101,5 +112,17 @@ def psfm_tk_factor(Y) -> PSfMResult:
     R, t, kk, costs, _ = resect_all(S2[None], Yv, V)
     total = jnp.where(ok, jnp.sum(costs, axis=1), jnp.inf)
     result = first_failure((fac.result != RESULTS.successful, fac.result), (~ok, RESULTS.no_solution))
-    return PSfMResult(S2[None], R, t, kk, total, jnp.zeros((1, 3), dtype), jnp.full((1,), jnp.inf, dtype), ok[None],
-                      jnp.asarray(False), fac, result, "tk_factor")
+    return PSfMResult(
+        S2[None],
+        R,
+        t,
+        kk,
+        total,
+        jnp.zeros((1, 3), dtype),
+        jnp.full((1,), jnp.inf, dtype),
+        ok[None],
+        jnp.asarray(False),
+        fac,
+        result,
+        "tk_factor",
+    )

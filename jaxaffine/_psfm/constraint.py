@@ -70,8 +70,6 @@ def grad_hess_gram(w, G, b):
     return 2 * J.T @ e, 2 * (J.T @ GJ + e[3] * _HPHI.astype(w.dtype))
 
 
-
-
 def w_to_X(w):
     """Eq. (13): upper-triangular ``X`` with ``X Xᵀ = f(w)`` (for positive-definite f(w))."""
     w3 = jnp.where(w[2] > 0, w[2], 1)

@@ -39,7 +39,7 @@ class SfMDegeneracy(eqx.Module):
     unique: Bool[Array, ""]
 
 
-@public(arrays=('tol',))
+@public(arrays=("tol",))
 def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     """Evaluate the Theorem 1–2 predicates for structure ``S`` (N, 2) and rotations ``R``
     (M, 3, 3) (ground truth, or estimates from a solver — the predicates are properties of

@@ -29,8 +29,16 @@ def _normalised(Y, K):
 
 
 @public
-def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
-                          max_steps: int = 100, refine: bool = False) -> PSfMResult:
+def psfm_weak_perspective(
+    Y,
+    K,
+    visible=None,
+    *,
+    method: str = "approximate",
+    fallback: bool = False,
+    max_steps: int = 100,
+    refine: bool = False,
+) -> PSfMResult:
     """Weak-perspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 7
     case 1 via Theorem 8).
 
@@ -55,8 +63,16 @@ def psfm_weak_perspective(Y, K, visible=None, *, method: str = "approximate", fa
 
 
 @public
-def psfm_paraperspective(Y, K, visible=None, *, method: str = "approximate", fallback: bool = False,
-                         max_steps: int = 100, refine: bool = False) -> PSfMResult:
+def psfm_paraperspective(
+    Y,
+    K,
+    visible=None,
+    *,
+    method: str = "approximate",
+    fallback: bool = False,
+    max_steps: int = 100,
+    refine: bool = False,
+) -> PSfMResult:
     """Paraperspective planar SfM with known intrinsics (paper 002 §III-E, Theorem 8,
     Table IV).
 
@@ -90,5 +106,6 @@ def _reresect(res, Yn, model, d, method):
     R, t, k, costs, _ = resect_all(res.S, Yn, V, model, d=d)
     used = res.affine.view_used
     total = jnp.where(res.valid, jnp.sum(jnp.where(used[None], costs, 0), axis=1), jnp.inf)
-    return PSfMResult(res.S, R, t, k, total, res.w, res.upgrade_cost, res.valid, res.fallback,
-                      res.affine, res.result, method)
+    return PSfMResult(
+        res.S, R, t, k, total, res.w, res.upgrade_cost, res.valid, res.fallback, res.affine, res.result, method
+    )

@@ -38,8 +38,9 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
 
 
 @public
-def psfm_orthographic(Y, visible=None, *, method: str = "approximate", fallback: bool = False,
-                      max_steps: int = 100, refine: bool = False) -> PSfMResult:
+def psfm_orthographic(
+    Y, visible=None, *, method: str = "approximate", fallback: bool = False, max_steps: int = 100, refine: bool = False
+) -> PSfMResult:
     """Planar structure-from-motion with orthographic cameras — paper 002 PSfM-O.
 
     Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
@@ -101,6 +102,16 @@ def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
     reprojection error (slot 0 of the sorted result), as a one-slot :class:`PSfMResult`."""
     one = lambda a: a[:1]  # noqa: E731
     return PSfMResult(
-        one(res.S), one(res.R), one(res.t), one(res.scale), one(res.cost), one(res.w),
-        one(res.upgrade_cost), one(res.valid), res.fallback, res.affine, res.result, res.method + "_lre",
+        one(res.S),
+        one(res.R),
+        one(res.t),
+        one(res.scale),
+        one(res.cost),
+        one(res.w),
+        one(res.upgrade_cost),
+        one(res.valid),
+        res.fallback,
+        res.affine,
+        res.result,
+        res.method + "_lre",
     )

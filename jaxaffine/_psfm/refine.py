@@ -58,5 +58,17 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_st
     cost = jnp.where(better, total, res.cost)
     order = jnp.argsort(jnp.where(res.valid, cost, jnp.inf), stable=True)
     take = lambda a: a[order]  # noqa: E731
-    return PSfMResult(take(S), take(R), take(t), take(k), take(cost), take(res.w), take(res.upgrade_cost),
-                      take(res.valid), res.fallback, fac, res.result, res.method + "_refined")
+    return PSfMResult(
+        take(S),
+        take(R),
+        take(t),
+        take(k),
+        take(cost),
+        take(res.w),
+        take(res.upgrade_cost),
+        take(res.valid),
+        res.fallback,
+        fac,
+        res.result,
+        res.method + "_refined",
+    )

@@ -57,11 +57,17 @@ class PSfMResult(eqx.Module):
     result: RESULTS
     method: str = eqx.field(static=True)
 
-    def best(self) -> "PSfMSolution":
+    def best(self) -> PSfMSolution:
         """The lowest-reprojection-error solution (slot 0: slots are sorted), without the
         slot axis; batched results keep their leading axes."""
-        return PSfMSolution(self.S[..., 0, :, :], self.R[..., 0, :, :, :, :], self.t[..., 0, :, :],
-                            self.scale[..., 0, :], self.cost[..., 0], self.valid[..., 0])
+        return PSfMSolution(
+            self.S[..., 0, :, :],
+            self.R[..., 0, :, :, :, :],
+            self.t[..., 0, :, :],
+            self.scale[..., 0, :],
+            self.cost[..., 0],
+            self.valid[..., 0],
+        )
 
 
 class PSfMSolution(eqx.Module):
@@ -126,8 +132,18 @@ def assemble(W, valid, Cw, fac, Y, method, result, fallback, model="orthographic
     order = jnp.argsort(jnp.where(valid, 0, 1) if method == "exact" else total, stable=True)
     take = lambda a: a[order]  # noqa: E731
     return PSfMResult(
-        take(S), take(R), take(t), take(k), take(total), take(W), take(Cw), take(valid),
-        fallback, fac, result, method,
+        take(S),
+        take(R),
+        take(t),
+        take(k),
+        take(total),
+        take(W),
+        take(Cw),
+        take(valid),
+        fallback,
+        fac,
+        result,
+        method,
     )
 
 

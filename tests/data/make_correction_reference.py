@@ -6,7 +6,9 @@ Independent of jaxaffine: for each P (and d), every model's cost is minimised ov
 rotation vectors by multi-start BFGS (scipy) on the reduced problem — for fixed R the
 optimal scale is closed form, so the cost is ``||P||² + 2 - 2<P, R[:2]>`` (orthographic)
 and ``||P||² - max(0, <DᵀP, R>)² / ||D||²`` (weak-perspective: D = [I 0];
-paraperspective: D = [I d]) — from 8 random starts, the best one then polished by a Riemannian Newton polish with the exact gradient and Hessian. Categories follow the study notes (§9): generic, scaled (1e-3 … 1e3), near rank 1
+paraperspective: D = [I d]) — from 8 random starts, the best one then polished by a
+Riemannian Newton polish with the exact gradient and Hessian. Categories follow the study
+notes (§9): generic, scaled (1e-3 … 1e3), near rank 1
 (σ₂/σ₁ = 1e-4, 1e-8, 1e-12), exact rank 1, σ₁ = σ₂ (σ = 1, random σ, σ₁/σ₂ - 1 = 1e-9),
 P = 0, metric cameras with 0 / 10 / 50 / 100 % noise; d cycles over 0, 1e-6, N(0, 1),
 10 N(0, 1). Deterministic (seeded); takes a few minutes on 2 cores.
@@ -69,9 +71,20 @@ def make_P(rng, category):
 
 
 CATEGORIES = [
-    "generic", "scaled", "near_rank1_1e-4", "near_rank1_1e-8", "near_rank1_1e-12", "rank1",
-    "equal_sv_one", "equal_sv", "nearly_equal_sv", "zero",
-    "metric_noise_0", "metric_noise_10", "metric_noise_50", "metric_noise_100",
+    "generic",
+    "scaled",
+    "near_rank1_1e-4",
+    "near_rank1_1e-8",
+    "near_rank1_1e-12",
+    "rank1",
+    "equal_sv_one",
+    "equal_sv",
+    "nearly_equal_sv",
+    "zero",
+    "metric_noise_0",
+    "metric_noise_10",
+    "metric_noise_50",
+    "metric_noise_100",
 ]
 
 
@@ -95,15 +108,18 @@ def _maximise_inner(A, rng):
 
     best_val, best_w = -np.inf, None
     for _ in range(STARTS):
-        r = minimize(f, Rotation.random(random_state=rng).as_rotvec(), method="BFGS",
-                     options=dict(gtol=1e-14, maxiter=500))
+        r = minimize(
+            f, Rotation.random(random_state=rng).as_rotvec(), method="BFGS", options=dict(gtol=1e-14, maxiter=500)
+        )
         if -r.fun > best_val:
             best_val, best_w = -r.fun, r.x
     return _newton_polish(A, Rotation.from_rotvec(best_w).as_matrix(), best_val)
 
 
-_E = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-               [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=float)
+_E = np.array(
+    [[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]], [[0, -1, 0], [1, 0, 0], [0, 0, 0]]],
+    dtype=float,
+)
 
 
 def _newton_polish(A, R, val, iters=40):
@@ -166,8 +182,15 @@ def main():
         print(f"{category:20s} done ({time.time() - t0:.0f} s)", flush=True)
     out = pathlib.Path(__file__).with_name("correction_reference.npz")
     costs = np.asarray(costs)
-    np.savez_compressed(out, P=np.asarray(Ps), d=np.asarray(ds), category=np.asarray(cats),
-                        cost_or=costs[:, 0], cost_wp=costs[:, 1], cost_pp=costs[:, 2])
+    np.savez_compressed(
+        out,
+        P=np.asarray(Ps),
+        d=np.asarray(ds),
+        category=np.asarray(cats),
+        cost_or=costs[:, 0],
+        cost_wp=costs[:, 1],
+        cost_pp=costs[:, 2],
+    )
     print(f"wrote {out}: {len(Ps)} problems")
 
 

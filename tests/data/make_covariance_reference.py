@@ -26,8 +26,12 @@ DRAWS = 2000
 CASES = [
     (model, m, tilt, sigma, general)
     for model in ("orthographic", "weak_perspective", "paraperspective")
-    for (m, tilt, sigma, general) in ((10, 20.0, 0.5, False), (10, 60.0, 0.5, False), (25, 40.0, 0.25, False),
-                                      (12, 35.0, 0.5, True))
+    for (m, tilt, sigma, general) in (
+        (10, 20.0, 0.5, False),
+        (10, 60.0, 0.5, False),
+        (25, 40.0, 0.25, False),
+        (12, 35.0, 0.5, True),
+    )
 ]
 
 

@@ -18,7 +18,6 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import jax  # noqa: E402
-
 from _programs import entries, hlo_instructions  # noqa: E402
 
 

@@ -36,8 +36,16 @@ def main():
         for S, R, Y in zip(ref[f"ba{M}_S"], ref[f"ba{M}_R"], ref[f"ba{M}_Y"]):
             N = S.shape[0]
             p0 = np.r_[S.ravel(), Rotation.from_matrix(R).as_rotvec().ravel(), np.zeros(2 * M)]
-            res = least_squares(ref_script.ba_residuals, p0, args=(Y, M, N), method="lm", xtol=1e-15, ftol=1e-15,
-                                gtol=1e-15, max_nfev=20000)
+            res = least_squares(
+                ref_script.ba_residuals,
+                p0,
+                args=(Y, M, N),
+                method="lm",
+                xtol=1e-15,
+                ftol=1e-15,
+                gtol=1e-15,
+                max_nfev=20000,
+            )
             s = np.linalg.svd(res.jac, compute_uv=False)
             rc.append(s[-4] / s[0])
             costs.append(2 * res.cost)

@@ -81,9 +81,14 @@ def local_minima(B, rng):
     for _ in range(STARTS):
         w1, w3 = np.exp(rng.uniform(np.log(1e-3), np.log(1e4), 2)) * scale
         w2 = rng.uniform(-1, 1) * np.sqrt(w1 * w3)
-        res = minimize(lambda w: cost_grad_hess(w, B)[0], np.array([w1, w2, w3]),
-                       jac=lambda w: cost_grad_hess(w, B)[1], hess=lambda w: cost_grad_hess(w, B)[2],
-                       method="trust-exact", options={"gtol": 1e-13, "maxiter": 500})
+        res = minimize(
+            lambda w: cost_grad_hess(w, B)[0],
+            np.array([w1, w2, w3]),
+            jac=lambda w: cost_grad_hess(w, B)[1],
+            hess=lambda w: cost_grad_hess(w, B)[2],
+            method="trust-exact",
+            options={"gtol": 1e-13, "maxiter": 500},
+        )
         w = res.x
         for _ in range(5):  # Newton polish
             _, g, H = cost_grad_hess(w, B)
@@ -96,7 +101,11 @@ def local_minima(B, rng):
             continue
         ev = np.linalg.eigvalsh(H)
         pd = w[0] > 0 and w[2] > 0 and w[0] * w[2] - w[1] ** 2 > 0
-        if pd and ev[0] > 1e-12 * ev[-1] and np.linalg.norm(g) < 1e-9 * (1 + np.linalg.norm(B)) * (1 + np.linalg.norm(w)) ** 2:
+        if (
+            pd
+            and ev[0] > 1e-12 * ev[-1]
+            and np.linalg.norm(g) < 1e-9 * (1 + np.linalg.norm(B)) * (1 + np.linalg.norm(w)) ** 2
+        ):
             if not any(np.linalg.norm(w - f) < 1e-6 * (1 + np.linalg.norm(w)) for f in found):
                 found.append(w)
     found.sort(key=lambda w: cost_grad_hess(w, B)[0])
@@ -126,14 +135,18 @@ def ba_case(args):
     S, R, Y = scene(rng, 20, M, 2.0)
     N = 20
     p0 = np.r_[S.ravel(), Rotation.from_matrix(R).as_rotvec().ravel(), np.zeros(2 * M)]
-    res = least_squares(ba_residuals, p0, args=(Y, M, N), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                        max_nfev=20000)
+    res = least_squares(
+        ba_residuals, p0, args=(Y, M, N), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=20000
+    )
     return S, R, Y, 2 * res.cost
 
 
 def main():
-    cases = [(1000 + 100 * i + k, M, sigma) for i, (M, sigma) in enumerate(
-        [(M, s) for M in UP_MS for s in UP_NOISES]) for k in range(UP_PER)]
+    cases = [
+        (1000 + 100 * i + k, M, sigma)
+        for i, (M, sigma) in enumerate([(M, s) for M in UP_MS for s in UP_NOISES])
+        for k in range(UP_PER)
+    ]
     with mp.Pool(2) as pool:
         up = pool.map(upgrade_case, cases, chunksize=4)
         ba = {M: pool.map(ba_case, [(50000 + 1000 * M + k, M) for k in range(BA_PER)]) for M in BA_MS}
@@ -148,16 +161,24 @@ def main():
         count[c] = len(ws)
         for k, w in enumerate(ws[:SLOTS]):
             mins[c, k] = w
-    out = dict(upgrade_MA=MA, upgrade_used=used, upgrade_minima=mins, upgrade_count=count,
-               upgrade_M=np.array([c[1] for c in cases]), upgrade_sigma=np.array([c[2] for c in cases]))
+    out = dict(
+        upgrade_MA=MA,
+        upgrade_used=used,
+        upgrade_minima=mins,
+        upgrade_count=count,
+        upgrade_M=np.array([c[1] for c in cases]),
+        upgrade_sigma=np.array([c[2] for c in cases]),
+    )
     for M in BA_MS:
         out[f"ba{M}_S"] = np.stack([b[0] for b in ba[M]])
         out[f"ba{M}_R"] = np.stack([b[1] for b in ba[M]])
         out[f"ba{M}_Y"] = np.stack([b[2] for b in ba[M]])
         out[f"ba{M}_cost"] = np.array([b[3] for b in ba[M]])
     np.savez_compressed(OUT, **out)
-    print(f"wrote {OUT}: {n} upgrade problems (minima per problem: {np.bincount(count)}), "
-          f"{sum(len(v) for v in ba.values())} BA problems")
+    print(
+        f"wrote {OUT}: {n} upgrade problems (minima per problem: {np.bincount(count)}), "
+        f"{sum(len(v) for v in ba.values())} BA problems"
+    )
 
 
 if __name__ == "__main__":

@@ -99,16 +99,30 @@ def brute_force(args):
         R0 = Rs[i]
         D = np.c_[np.eye(2), d]
         A = X @ (D @ R0).T
-        g0 = 1.0 if model == "orthographic" else max(np.sum((A - A.mean(0)) * (Y - Y.mean(0))) / np.sum((A - A.mean(0)) ** 2), 1e-3)
+        g0 = (
+            1.0
+            if model == "orthographic"
+            else max(np.sum((A - A.mean(0)) * (Y - Y.mean(0))) / np.sum((A - A.mean(0)) ** 2), 1e-3)
+        )
         t0 = Y.mean(0) - g0 * A.mean(0)
         p0 = np.r_[np.zeros(3), t0, np.log(g0)][:n]
-        r = least_squares(_residual, p0, args=(X, Y, d, model, R0), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
+        r = least_squares(
+            _residual, p0, args=(X, Y, d, model, R0), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000
+        )
         cost = np.sum(r.fun**2)
         if cost < best[0]:
             best = (cost, (R0 @ Rotation.from_rotvec(r.x[:3]).as_matrix(), r.x))
     R1, p = best[1]
-    r = least_squares(_residual, np.r_[np.zeros(3), p[3:]], args=(X, Y, d, model, R1), method="lm",
-                      xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
+    r = least_squares(
+        _residual,
+        np.r_[np.zeros(3), p[3:]],
+        args=(X, Y, d, model, R1),
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=4000,
+    )
     return min(best[0], np.sum(r.fun**2))
 
 
@@ -180,10 +194,21 @@ def main():
             if k % 500 == 0:
                 print(f"{k}/{len(todo)} ({time.time() - t0:.0f} s)", flush=True)
     costs = [known[k] if k in known else new[j[0]] for j, k in zip(jobs, keys)]
-    np.savez_compressed(out, X=np.asarray(Xs), Y=np.asarray(Ys), d=np.asarray(ds), w=np.asarray(ws),
-                        model=np.asarray(models), group=np.asarray(groups), m=np.asarray(ms),
-                        noise=np.asarray(noises), tilt=np.asarray(tilts), scale_true=np.asarray(gts),
-                        R_true=np.asarray(Rgt), cost_bf=np.asarray(costs))
+    np.savez_compressed(
+        out,
+        X=np.asarray(Xs),
+        Y=np.asarray(Ys),
+        d=np.asarray(ds),
+        w=np.asarray(ws),
+        model=np.asarray(models),
+        group=np.asarray(groups),
+        m=np.asarray(ms),
+        noise=np.asarray(noises),
+        tilt=np.asarray(tilts),
+        scale_true=np.asarray(gts),
+        R_true=np.asarray(Rgt),
+        cost_bf=np.asarray(costs),
+    )
     print(f"wrote {out}: {len(jobs)} problems in {time.time() - t0:.0f} s")
 
 

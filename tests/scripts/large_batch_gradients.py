@@ -27,8 +27,9 @@ def main(n=100_000, m=10):
         "resect_orthographic": lambda X, Y, d: ja.resect_orthographic(X, Y, scale=0.8),
     }
     for name, f in solvers.items():
-        g = jax.jit(jax.vmap(jax.grad(lambda X, Y, d: jnp.sum(f(X, Y, d).R[0]) + jnp.sum(f(X, Y, d).t[0]),
-                                      argnums=(0, 1))))
+        g = jax.jit(
+            jax.vmap(jax.grad(lambda X, Y, d: jnp.sum(f(X, Y, d).R[0]) + jnp.sum(f(X, Y, d).t[0]), argnums=(0, 1)))  # noqa: B023
+        )
         t0 = time.perf_counter()
         gx, gy = jax.block_until_ready(g(X, Y, d))
         ok = bool(jnp.all(jnp.isfinite(gx)) & jnp.all(jnp.isfinite(gy)))

@@ -37,12 +37,26 @@ def main(n=2000, calls=8):
         if ref is None:
             ref = out
         # relative to each entry's magnitude (the sharded program sums in another order)
-        diff = max(float(jnp.max(jnp.where(jnp.isfinite(a), jnp.abs(a - b) / (1 + jnp.abs(b)), 0)))
-                   for a, b in zip(out[:3], ref[:3]))
+        diff = max(
+            float(jnp.max(jnp.where(jnp.isfinite(a), jnp.abs(a - b) / (1 + jnp.abs(b)), 0)))
+            for a, b in zip(out[:3], ref[:3])
+        )
         same_valid = bool(jnp.all(out[3] == ref[3]))
-        print(json.dumps({"config": label, "devices": len(out[0].sharding.device_set), "calls": calls, "scenes": n,
-                          "wall_s": round(wall, 2), "max_rel_diff": diff, "same_valid": same_valid,
-                          "finite": bool(all(jnp.all(jnp.isfinite(a)) for a in out[:2]))}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "config": label,
+                    "devices": len(out[0].sharding.device_set),
+                    "calls": calls,
+                    "scenes": n,
+                    "wall_s": round(wall, 2),
+                    "max_rel_diff": diff,
+                    "same_valid": same_valid,
+                    "finite": bool(all(jnp.all(jnp.isfinite(a)) for a in out[:2])),
+                }
+            ),
+            flush=True,
+        )
     print("OK")
 
 

@@ -20,8 +20,9 @@ from jaxaffine import synth  # noqa: E402
 
 
 def cases(n, m):
-    pb = synth.batch(synth.resection_problem, jax.random.key(0), n, m=m, model="paraperspective", sigma=0.5,
-                     general_plane=True)
+    pb = synth.batch(
+        synth.resection_problem, jax.random.key(0), n, m=m, model="paraperspective", sigma=0.5, general_plane=True
+    )
     w = jnp.ones((n, m))
     P = jax.random.normal(jax.random.key(1), (n, 2, 3))
     d = 0.3 * jax.random.normal(jax.random.key(2), (n, 2))
@@ -30,7 +31,11 @@ def cases(n, m):
     res = lambda r: (r.R, r.t, r.scale, r.cost)  # noqa: E731
     cor = lambda r: (r.R, r.scale, r.cost)  # noqa: E731
     yield "resect_weak_perspective", lambda X, Y, w: res(ja.resect_weak_perspective(X, Y, w)), (pb.X, pb.Y, w)
-    yield "resect_paraperspective", lambda X, Y, d, w: res(ja.resect_paraperspective(X, Y, d, w)), (pb.X, pb.Y, pb.camera.d, w)
+    yield (
+        "resect_paraperspective",
+        lambda X, Y, d, w: res(ja.resect_paraperspective(X, Y, d, w)),
+        (pb.X, pb.Y, pb.camera.d, w),
+    )
     yield "resect_orthographic", lambda X, Y, w: res(ja.resect_orthographic(X, Y, w)), (pb.X, pb.Y, w)
     yield "correct_orthographic", lambda P: cor(ja.correct_orthographic(P)), (P,)
     yield "correct_weak_perspective", lambda P: cor(ja.correct_weak_perspective(P)), (P,)
@@ -49,8 +54,9 @@ def main(n=64, m=8):
     mesh = Mesh(np.array(devices), ("batch",))
     shard = NamedSharding(mesh, PartitionSpec("batch"))
     for name, f, args in cases(n, m):
+
         def loss(*a):
-            out = jax.vmap(f)(*a)
+            out = jax.vmap(f)(*a)  # noqa: B023
             return sum(jnp.sum(jnp.sin(o)) for o in out), out
 
         # the forward pass and the gradient of a batch loss, in one program
@@ -60,11 +66,15 @@ def main(n=64, m=8):
         g, out = jax.block_until_ready(both(*sharded))
         # relative to each output's scale: the sharded program is compiled separately,
         # so results agree to rounding, amplified by the problem's conditioning
-        err = max(float(jnp.max(jnp.abs(a - b)) / (1 + jnp.max(jnp.abs(b))))
-                  for a, b in zip(jax.tree.leaves((out, g)), jax.tree.leaves((ref_out, ref_grad))))
+        err = max(
+            float(jnp.max(jnp.abs(a - b)) / (1 + jnp.max(jnp.abs(b))))
+            for a, b in zip(jax.tree.leaves((out, g)), jax.tree.leaves((ref_out, ref_grad)))
+        )
         kept = all(len(x.sharding.device_set) == len(devices) for x in jax.tree.leaves((out, g)))
-        print(json.dumps({"solver": name, "max_abs_diff": err, "outputs_sharded": kept,
-                          "devices": len(devices)}), flush=True)
+        print(
+            json.dumps({"solver": name, "max_abs_diff": err, "outputs_sharded": kept, "devices": len(devices)}),
+            flush=True,
+        )
         assert err < 1e-8 and kept, name
     print("OK")
 
