@@ -1,7 +1,5 @@
 """Command line: ``python -m jaxaffine {demo,resect,info} ...`` (``--help`` on each)."""
 
-from __future__ import annotations
-
 import argparse
 import sys
 

@@ -31,8 +31,6 @@ same camera held; exact for every gauge-invariant output (for the affine cameras
 points themselves it is the tangent in that gauge).
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

@@ -19,8 +19,6 @@ models. Cameras may carry leading batch dimensions (e.g. the output of a vmapped
 solver); ``project`` then broadcasts over them.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float

@@ -2,13 +2,23 @@
 shape is reported eagerly with the argument's name instead of surfacing as a
 broadcasting error deep inside a solver."""
 
-from __future__ import annotations
-
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Real
+
+# Argument annotations of the public solvers (jaxtyping: checked at run time where a
+# jaxtyping import hook is installed, as in the test suite; documentation otherwise).
+# Integer inputs are accepted and converted (float_dtype); the dimension names tie the
+# arguments of one call together (m points, M views, N points per view).
+ModelPoints = Real[ArrayLike, "m 2"] | Real[ArrayLike, "m 3"]
+ImagePoints = Real[ArrayLike, "m 2"]
+PointWeights = Real[ArrayLike, " m"] | None
+Direction = Real[ArrayLike, "2"]
+AffineCamera = Real[ArrayLike, "2 3"]
+Scalar = Real[ArrayLike, ""]
 
 _SUPPORTED = (np.dtype(np.float32), np.dtype(np.float64))
 

@@ -13,8 +13,6 @@ Every bad input ends in one line on stderr naming the file (and the CSV line) an
 status 2; a solver failure (e.g. colinear points) in exit status 1.
 """
 
-from __future__ import annotations
-
 import csv
 import json
 import math

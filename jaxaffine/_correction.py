@@ -34,15 +34,13 @@ Uniqueness (paper Table 1): the scale is always unique; the rotation is unique f
 ``P = 0`` (``rank_deficient``).
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from ._cameras import para_rows
-from ._check import check_shape, float_dtype, sanitize
+from ._check import AffineCamera, Direction, check_shape, float_dtype, sanitize
 from ._jit import public
 from ._linalg import (
     barrier,
@@ -79,9 +77,9 @@ class CorrectionResult(eqx.Module):
     scale: Float[Array, ""]
     cost: Float[Array, ""]
     rank: Int[Array, ""]
-    axis: Float[Array, 3]
-    d: Float[Array, 2]
-    singular_values: Float[Array, 2]
+    axis: Float[Array, "3"]
+    d: Float[Array, "2"]
+    singular_values: Float[Array, "2"]
     result: RESULTS
 
     @property
@@ -294,7 +292,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
 
 
 @public
-def correct_orthographic(P) -> CorrectionResult:
+def correct_orthographic(P: AffineCamera) -> CorrectionResult:
     """Closest orthographic camera to the affine camera ``P`` (2, 3) — paper 001 §3.
 
     Solves ``min_{R ∈ SO(3)} ||P - R[:2]||²_F`` (eq. 3) by ORAC (Table 3):
@@ -305,7 +303,7 @@ def correct_orthographic(P) -> CorrectionResult:
 
 
 @public
-def correct_weak_perspective(P) -> CorrectionResult:
+def correct_weak_perspective(P: AffineCamera) -> CorrectionResult:
     """Closest weak-perspective camera to ``P`` (2, 3) — paper 001 §4.
 
     Solves ``min_{α ≥ 0, R} ||P - α R[:2]||²_F`` (eq. 4) by WPAC (Table 4): ``R`` as for
@@ -316,7 +314,7 @@ def correct_weak_perspective(P) -> CorrectionResult:
 
 
 @public
-def correct_paraperspective(P, d) -> CorrectionResult:
+def correct_paraperspective(P: AffineCamera, d: Direction) -> CorrectionResult:
     """Closest paraperspective camera with known direction ``d`` (2,) to ``P`` (2, 3) —
     paper 001 §5.
 

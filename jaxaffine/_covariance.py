@@ -18,8 +18,6 @@ closed form on scalars (:func:`_covariance_lists`), independent of m. The tests 
 every entry with ``jax.jacfwd`` of the public solver and with Monte Carlo.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -76,7 +74,7 @@ class PoseCovariance(eqx.Module):
 
     rotation: Float[Array, "2 3 3"]
     translation: Float[Array, "2 2 2"]
-    scale: Float[Array, 2]
+    scale: Float[Array, "2"]
     full: Float[Array, "2 k k"]
     solutions: ResectionResult
     result: RESULTS

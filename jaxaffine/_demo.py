@@ -6,8 +6,6 @@ synthetic generators, the closed-form linear algebra, the corrections (paper 001
 resections (paper 000), the LM refinement and planar SfM (paper 002).
 """
 
-from __future__ import annotations
-
 import dataclasses
 import math
 import statistics

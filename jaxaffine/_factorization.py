@@ -26,8 +26,6 @@ Padding: a view with no visible point or a point seen in no view is padding (ign
 not an error), so problems of different sizes can share one compiled shape.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -72,7 +70,7 @@ class AffineFactorization(eqx.Module):
     SA: Float[Array, "N 2"]
     t: Float[Array, "M 2"]
     residual: Float[Array, ""]
-    singular_values: Float[Array, 2]
+    singular_values: Float[Array, "2"]
     view_used: Bool[Array, " M"]
     point_used: Bool[Array, " N"]
     visible: Bool[Array, "M N"]

@@ -47,8 +47,6 @@ into a few elementwise loops; Python zeros and ones (the structure of ``D`` for
 This module imports only the closed-form linear algebra.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

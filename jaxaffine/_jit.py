@@ -33,8 +33,6 @@ never raises, so that one bad problem never poisons a batch.
 This module imports nothing of the package but the result codes.
 """
 
-from __future__ import annotations
-
 import functools
 import inspect
 

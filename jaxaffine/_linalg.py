@@ -18,8 +18,6 @@ there the returned gradient is finite but conventional.
 This module imports nothing from the package.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

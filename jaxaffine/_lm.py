@@ -18,8 +18,6 @@ This module imports nothing of the package except the result codes and the fixed
 Cholesky of :mod:`jaxaffine._linalg`.
 """
 
-from __future__ import annotations
-
 from typing import Any
 
 import equinox as eqx

@@ -44,8 +44,6 @@ whose two solutions nearly coincide), so that each side becomes its own componen
 ``prior`` then fixes each side's reversal (notebooks/nonrigid_patches.ipynb shows both).
 """
 
-from __future__ import annotations
-
 import math
 
 import equinox as eqx

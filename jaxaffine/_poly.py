@@ -18,8 +18,6 @@ handles a vanishing leading coefficient, and also returns the critical points of
 This module imports nothing from the package.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

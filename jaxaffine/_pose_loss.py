@@ -16,8 +16,6 @@ the hard minimum's gradient is the average of the two slots' (``jnp.minimum``'s
 convention): finite, as is the soft minimum's everywhere.
 """
 
-from __future__ import annotations
-
 import jax.numpy as jnp
 
 from ._resection_core import ResectionResult

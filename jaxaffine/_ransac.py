@@ -28,8 +28,6 @@ Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
 6. **Inliers.** ``r < τ`` under the final camera.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp

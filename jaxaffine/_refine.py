@@ -20,8 +20,6 @@ built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
   to the initial guess (the solution does not depend on it locally).
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp

@@ -8,11 +8,10 @@ transformation ``R_d`` of Table 8 that maps the problem to a weak-perspective on
 solutions of the two-fold ambiguity (§3.4) are returned.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 
+from ._check import Direction, ImagePoints, ModelPoints, PointWeights
 from ._jit import public
 from ._linalg import hypot, safe_sqrt, svd2_lists
 from ._resection_core import (
@@ -120,7 +119,7 @@ _solve_pp = implicit_pose(lambda C, K, d, s, floor, fin: _solve_wp_pp(C, K, d, s
 
 
 @public
-def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
+def resect_weak_perspective(X: ModelPoints, Y: ImagePoints, weights: PointWeights = None) -> ResectionResult:
     """Optimal planar resection of the weak-perspective camera — paper 000 §5, Table 9.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ R[:2] x_j + t - y_j||²`` in closed form:
@@ -146,7 +145,12 @@ def resect_weak_perspective(X, Y, weights=None) -> ResectionResult:
 
 
 @public
-def resect_paraperspective(X, Y, d, weights=None) -> ResectionResult:
+def resect_paraperspective(
+    X: ModelPoints,
+    Y: ImagePoints,
+    d: Direction,
+    weights: PointWeights = None,
+) -> ResectionResult:
     """Optimal planar resection of the paraperspective camera — paper 000 §5, Table 4.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` with the known

@@ -17,8 +17,6 @@ fallback for degenerate problems. The weak-perspective and paraperspective solve
 are in ``_resection.py``, the orthographic one (§4) in ``_resection_or.py``.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -59,10 +57,10 @@ class ResectionResult(eqx.Module):
 
     R: Float[Array, "2 3 3"]
     t: Float[Array, "2 2"]
-    scale: Float[Array, 2]
-    cost: Float[Array, 2]
-    valid: Bool[Array, 2]
-    d: Float[Array, 2]
+    scale: Float[Array, "2"]
+    cost: Float[Array, "2"]
+    valid: Bool[Array, "2"]
+    d: Float[Array, "2"]
     result: RESULTS
     model: str = eqx.field(static=True)
 

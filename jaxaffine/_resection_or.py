@@ -30,14 +30,13 @@ the rotation (three parameters), which makes noise-free near-frontal problems re
 the rotation to high accuracy and never increases the cost.
 """
 
-from __future__ import annotations
-
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._check import ImagePoints, ModelPoints, PointWeights, Scalar
 from ._jit import public
 from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
 from ._poly import real_roots
@@ -394,7 +393,12 @@ _solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)
 
 
 @public(arrays=("scale",))
-def resect_orthographic(X, Y, weights=None, scale=1.0) -> ResectionResult:
+def resect_orthographic(
+    X: ModelPoints,
+    Y: ImagePoints,
+    weights: PointWeights = None,
+    scale: Scalar = 1.0,
+) -> ResectionResult:
     """Globally optimal planar resection of the orthographic camera — paper 000 §4,
     Table 3 (ALGOR) with the stable sextic of the study notes.
 

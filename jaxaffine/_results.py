@@ -6,8 +6,6 @@ finite outputs, the other problems are unaffected. Use ``result == RESULTS.succe
 (an array, vmappable) to build masks, or :func:`error_if_failed` to raise eagerly.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax.numpy as jnp
 

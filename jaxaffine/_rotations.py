@@ -7,8 +7,6 @@ radians unless the name ends in ``_deg``. This module imports nothing from the p
 except the closed-form linear algebra.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -19,8 +19,6 @@ pass). Batching moves the batch axes to the front. It lowers to one variadic
 This module imports nothing of the package.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 from jax.extend.core import Primitive

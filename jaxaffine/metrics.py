@@ -5,17 +5,17 @@ All functions work on single problems and broadcast over leading batch axes wher
 noted; they are jit / vmap clean.
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ._jit import public
 from ._linalg import cof2, det2, polar2, safe_div
 from ._rotations import rotation_angle_deg
 
 
+@public
 def rotation_error_deg(R_est, R_true):
     """Geodesic angle between rotations in degrees, ``(..., 3, 3)`` → ``(...)``.
 
@@ -32,7 +32,7 @@ class Similarity2D(eqx.Module):
 
     scale: Float[Array, ""]
     Q: Float[Array, "2 2"]
-    t: Float[Array, 2]
+    t: Float[Array, "2"]
 
     def apply(self, S):
         """Map points ``S`` ``(N, 2)``."""
@@ -46,6 +46,7 @@ class Similarity2D(eqx.Module):
         return L.at[2, 2].set(det2(Q))
 
 
+@public
 def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity2D:
     """Least-squares similarity aligning ``S_est`` ``(N, 2)`` onto ``S_true`` ``(N, 2)``:
     ``min_{s, Q, t} Σ_j w_j ||s Q s_est_j + t - s_true_j||²`` (Horn / Umeyama).
@@ -75,6 +76,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
     return Similarity2D(scale, Q, t)
 
 
+@public
 def structure_error(S_est, S_true, valid=None):
     """E_S of paper 002 eq. (26): mean point distance after ABSOR alignment, minimised
     over candidate structures.
@@ -100,6 +102,7 @@ def structure_error(S_est, S_true, valid=None):
     return masked[idx], idx, errs
 
 
+@public
 def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=None):
     """E_R and E_T of paper 002 eqs. (27)–(28) for M views.
 
@@ -129,11 +132,13 @@ def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=Non
     return jnp.mean(e_rot), jnp.mean(e_t), e_rot
 
 
+@public
 def reprojection_residuals(camera, X, Y):
     """Residuals ``camera.project(X) - Y`` ``(m, 2)``."""
     return camera.project(X) - Y
 
 
+@public
 def reprojection_error(camera, X, Y, weights=None):
     """Weighted sum of squared reprojection residuals
     ``Σ_j w_j ||camera.project(x_j) - y_j||²`` (px²), the cost of paper 000 eq. (1)."""
@@ -142,12 +147,14 @@ def reprojection_error(camera, X, Y, weights=None):
     return jnp.sum(w * jnp.sum(r * r, axis=-1))
 
 
+@public
 def rms_reprojection_error(camera, X, Y, weights=None):
     """Root-mean-square reprojection error (px) over the weighted points."""
     w = jnp.ones(jnp.shape(Y)[:-1], jnp.result_type(Y)) if weights is None else jnp.asarray(weights)
     return jnp.sqrt(safe_div(reprojection_error(camera, X, Y, w), jnp.sum(w)))
 
 
+@public
 def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
     """Paper 002 eq. (6): ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²`` for planar
     structure ``S`` (N, 2), rotations ``R`` (M, 3, 3), ``t`` (M, 2), ``Y`` (M, N, 2),
@@ -161,6 +168,7 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
     return jnp.sum(V * jnp.sum(r * r, axis=-1))
 
 
+@public
 def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
     """E_S, E_R, E_T of paper 002 §IV-B for a solver's slots.
 
@@ -180,6 +188,7 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
     return es, jnp.where(ok, er, jnp.inf), jnp.where(ok, et, jnp.inf), idx
 
 
+@public
 def success_rate(valid):
     """Percentage of problems with at least one valid solution (paper 002 §IV-B);
     ``valid`` (T, K) over T trials."""

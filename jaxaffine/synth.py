@@ -51,8 +51,6 @@ different distribution. The tilt is drawn uniformly in degrees by default
 restricted to the tilt range, under which near-frontal views are rare).
 """
 
-from __future__ import annotations
-
 import functools
 import math
 
@@ -69,6 +67,7 @@ from ._cameras import (
     WeakPerspectiveCamera,
     paraperspective_direction,
 )
+from ._jit import public
 from ._rotations import (
     euler_zyx,
     random_rotation,
@@ -103,6 +102,7 @@ def _batched(generator, options):
 # planar points
 
 
+@public
 def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None):
     """``m`` points ``(m, 2)`` i.i.d. uniform in a disk, centred on their centroid and
     rescaled so that their mean distance to it is exactly ``mean_distance``."""
@@ -152,6 +152,7 @@ class ResectionProblem(eqx.Module):
     sigma: Float[Array, ""]
 
 
+@public
 def resection_problem(
     key,
     m: int = 10,
@@ -221,10 +222,11 @@ class PerspectiveResectionProblem(eqx.Module):
     camera: PerspectiveCamera
     tilt: Float[Array, ""]
     sigma: Float[Array, ""]
-    d: Float[Array, 2]
+    d: Float[Array, "2"]
     scale: Float[Array, ""]
 
 
+@public
 def perspective_resection_problem(
     key,
     m: int = 10,
@@ -285,10 +287,11 @@ class CorrectionProblem(eqx.Module):
     P_clean: Float[Array, "2 3"]
     R: Float[Array, "3 3"]
     scale: Float[Array, ""]
-    d: Float[Array, 2]
+    d: Float[Array, "2"]
     noise: Float[Array, ""]
 
 
+@public
 def affine_camera_problem(
     key,
     model: str = "weak_perspective",
@@ -348,6 +351,7 @@ class SfMScene(eqx.Module):
     visible: Bool[Array, "M N"]
 
 
+@public
 def planar_sfm_scene(
     key,
     N: int = 20,

@@ -34,10 +34,63 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+# Every test gets the marker of its area (by file), so that a developer can run one area:
+# `python -m pytest -m psfm` (README, "Development"). The README's test command runs every
+# test whatever its markers.
+AREAS = {
+    "correction": ("test_correction.py",),
+    "resection": (
+        "test_resection.py",
+        "test_resection_or.py",
+        "test_refine.py",
+        "test_covariance.py",
+        "test_cameras.py",
+    ),
+    "psfm": ("test_psfm.py",),
+    "ransac": ("test_ransac.py", "test_real_template.py"),
+    "patches": ("test_patches.py",),
+    "cli": ("test_cli.py", "test_cli_resect.py", "test_notebooks.py"),
+    "core": (
+        "test_linalg.py",
+        "test_rotations.py",
+        "test_synth.py",
+        "test_metrics.py",
+        "test_results.py",
+        "test_import.py",
+        "test_annotations.py",
+        "test_fuzz.py",
+        "test_no_lapack.py",
+        "test_program_size.py",
+        "test_memory_mappings.py",
+        "test_scaling.py",
+    ),
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    area_of = {name: area for area, names in AREAS.items() for name in names}
+    for item in items:
+        area = area_of.get(pathlib.Path(str(item.fspath)).name)
+        if area is None:
+            raise pytest.UsageError(f"{item.nodeid}: its file has no area in tests/conftest.py AREAS")
+        item.add_marker(getattr(pytest.mark, area))
+
 
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)
+
+
+@pytest.fixture
+def without_jaxtyping():
+    """Run a test as a user without jaxtyping's import hook meets the package: the
+    annotations unchecked, so that the solvers' own trace-time checks (ValueError /
+    TypeError naming the argument) are the ones that fire."""
+    import jaxtyping
+
+    jaxtyping.config.update("jaxtyping_disable", True)
+    yield
+    jaxtyping.config.update("jaxtyping_disable", False)
 
 
 # Every compiled CPU program keeps its machine code in memory mappings, and a Linux
@@ -80,3 +133,40 @@ if os.environ.get("JAXAFFINE_TEST_MAPS"):
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
         with open(os.environ["JAXAFFINE_TEST_MAPS"], "a") as f:
             f.write(f"{worker} {_PEAK[0]}\n")
+
+
+# With JAXAFFINE_TEST_COMPILES=<file>, every worker appends one line per test to <file>:
+# its node id, its wall time, and the seconds JAX spent tracing, lowering and compiling
+# programs for it (jax.monitoring's compile events), with the number of XLA compiles.
+if os.environ.get("JAXAFFINE_TEST_COMPILES"):
+    import time
+
+    from jax import monitoring
+
+    _SPENT = {"trace": 0.0, "lower": 0.0, "compile": 0.0, "n": 0}
+    _EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+        "/jax/core/compile/backend_compile_duration": "compile",
+    }
+
+    def _listen(event, duration, **_):
+        key = _EVENTS.get(event)
+        if key:
+            _SPENT[key] += duration
+            _SPENT["n"] += key == "compile"
+
+    monitoring.register_event_duration_secs_listener(_listen)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        before = dict(_SPENT)
+        t0 = time.perf_counter()
+        yield
+        spent = {k: _SPENT[k] - before[k] for k in _SPENT}
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(os.environ["JAXAFFINE_TEST_COMPILES"], "a") as f:
+            f.write(
+                f"{worker}\t{item.nodeid}\t{time.perf_counter() - t0:.2f}\t{spent['trace']:.2f}"
+                f"\t{spent['lower']:.2f}\t{spent['compile']:.2f}\t{spent['n']}\n"
+            )

@@ -290,7 +290,7 @@ def test_float32_within_documented_tolerance(model):
     assert np.max(np.abs(np.asarray(r32.cost) - np.asarray(r64.cost)) / scale) < FLOAT32_TOL["cost"]
 
 
-def test_shape_errors_name_the_argument():
+def test_shape_errors_name_the_argument(without_jaxtyping):
     with pytest.raises(ValueError, match=r"`P` must have shape \(2, 3\)"):
         ja.correct_orthographic(np.zeros((3, 2)))
     with pytest.raises(ValueError, match=r"`d` must have shape \(2,\)"):

@@ -197,7 +197,7 @@ def test_degenerate_input_gives_result_codes_and_finite_outputs(model):
     assert _result_names(res) == ["successful"]
 
 
-def test_shape_errors_name_the_argument():
+def test_shape_errors_name_the_argument(without_jaxtyping):
     X, Y = np.zeros((5, 3)), np.zeros((5, 2))
     with pytest.raises(ValueError, match=r"`X` must have shape \(m, 2\) or \(m, 3\)"):
         ja.resect_weak_perspective(np.zeros((5, 4)), Y)

@@ -40,7 +40,7 @@ def test_first_failure_priority_under_vmap():
         ja.error_if_failed(amb)
 
 
-def test_checks():
+def test_checks(without_jaxtyping):
     assert _check.float_dtype(np.zeros(2, np.float32)) == np.float32
     assert _check.float_dtype(np.zeros(2, np.float64)) == np.float64
     assert _check.float_dtype(np.zeros(2, np.int32), np.zeros(2, np.float32)) == np.float32

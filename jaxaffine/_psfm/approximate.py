@@ -5,8 +5,6 @@ polynomial in the Lagrange multiplier (eq. 25), plus the zero-cost points of Alg
 that the polynomial misses when ``rank B = 3`` (M = 3 or a Theorem 2 configuration).
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

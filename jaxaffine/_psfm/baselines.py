@@ -2,8 +2,6 @@
 Tomasi–Kanade factorisation, metric upgrade, Cholesky, planarisation onto the two
 principal directions, then resection)."""
 
-from __future__ import annotations
-
 import jax.numpy as jnp
 
 from .._factorization import affine_factorization

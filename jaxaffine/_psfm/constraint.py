@@ -9,8 +9,6 @@ Given the affine reconstruction ``Q̂ ≈ M^A S^A``, the upgrade is a 2×2 ``X``
     (and det(M^A_i W M^A_iᵀ) ≤ 1)
 """
 
-from __future__ import annotations
-
 import jax.numpy as jnp
 import numpy as np
 

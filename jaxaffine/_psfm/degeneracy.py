@@ -1,8 +1,6 @@
 """Degeneracy and ambiguity predicates of planar SfM — paper 002 Theorems 1–2
 (§II-D–E, Appendices H–J), on ground-truth or estimated cameras."""
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool

@@ -5,8 +5,6 @@ The 3×4 system ``B (w, s) = 1``'s one-parameter solution family meets the quadr
 (Theorem 6).
 """
 
-from __future__ import annotations
-
 import jax.numpy as jnp
 
 from .._jit import public

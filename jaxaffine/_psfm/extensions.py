@@ -2,8 +2,6 @@
 paper 002 §III-E (the image normalised by ``K⁻¹``, then the orthographic upgrade and a
 weak-/paraperspective resection of every view)."""
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

@@ -3,8 +3,6 @@ factorisation, the Exact or Approximate metric upgrade, then one orthographic re
 view and structure slot, slots sorted by reprojection error (eq. 6).
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

@@ -5,8 +5,6 @@ evaluates its algebraic solutions as they are and BA separately): an option for 
 want the maximum-likelihood solution nearest to each algebraic one.
 """
 
-from __future__ import annotations
-
 import jax
 import jax.numpy as jnp
 

@@ -6,8 +6,6 @@ The result type, and the steps after an upgrade that every method shares: each s
 reprojection error (eq. 6).
 """
 
-from __future__ import annotations
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -57,7 +55,7 @@ class PSfMResult(eqx.Module):
     result: RESULTS
     method: str = eqx.field(static=True)
 
-    def best(self) -> PSfMSolution:
+    def best(self) -> "PSfMSolution":
         """The lowest-reprojection-error solution (slot 0: slots are sorted), without the
         slot axis; batched results keep their leading axes."""
         return PSfMSolution(

@@ -1,0 +1,61 @@
+"""The package's jaxtyping annotations are checked at run time in the test configuration
+(pyproject.toml: ``--jaxtyping-packages=jaxaffine,beartype.beartype``, as optimistix and
+lineax run theirs): a wrongly shaped array passed to a public solver raises jaxtyping's
+``TypeCheckError`` naming the parameter, before the solver's own check. If the
+annotations stop being checked (postponed annotations, a dropped hook, a solver that
+loses its annotations), these tests fail: the solver's own ``ValueError`` or a result
+comes back instead. Without the hook (a user's default), the solvers' own checks fire
+(``without_jaxtyping``: tests/test_resection.py, test_correction.py, test_results.py).
+"""
+
+import jax
+import jax.numpy as jnp
+import jaxtyping
+import numpy as np
+import pytest
+
+import jaxaffine as ja
+
+X5 = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.5, 2.0]])
+Y5 = 0.5 * X5
+
+
+@pytest.mark.parametrize(
+    "call, parameter",
+    [
+        (lambda: ja.resect_weak_perspective(X5, Y5[:4]), "Y"),  # m differs between X and Y
+        (lambda: ja.resect_weak_perspective(np.zeros((5, 4)), Y5), "X"),  # neither (m, 2) nor (m, 3)
+        (lambda: ja.resect_paraperspective(X5, Y5, np.zeros(3)), "d"),
+        (lambda: ja.resect_orthographic(X5, Y5, np.ones(4)), "weights"),
+        (lambda: ja.correct_orthographic(np.zeros((3, 2))), "P"),
+        (lambda: ja.correct_paraperspective(np.zeros((2, 3)), np.zeros((2, 1))), "d"),
+    ],
+    ids=["Y rows", "X columns", "d", "weights", "P", "d of a correction"],
+)
+def test_a_wrongly_shaped_argument_raises_the_jaxtyping_error(call, parameter):
+    with pytest.raises(jaxtyping.TypeCheckError, match=f"parameter '{parameter}'"):
+        call()
+
+
+def test_the_annotations_are_checked_under_vmap_and_jit():
+    # the per-problem shapes are checked at trace time: a batch of (5, 2) image points
+    # against (4, 2) model points fails inside vmap, and a correct batch passes
+    with pytest.raises(jaxtyping.TypeCheckError, match="parameter 'Y'"):
+        jax.vmap(ja.resect_weak_perspective)(jnp.zeros((3, 4, 2)), jnp.zeros((3, 5, 2)))
+    res = jax.jit(jax.vmap(ja.resect_weak_perspective))(jnp.stack([X5] * 3), jnp.stack([Y5] * 3))
+    assert res.R.shape == (3, 2, 3, 3)
+
+
+def test_result_fields_are_checked():
+    # an equinox Module's annotated fields are checked when it is built: a correction
+    # result with a (2, 3) rotation
+    z = jnp.zeros
+    fields = dict(scale=z(()), cost=z(()), rank=z((), int), axis=z(3), d=z(2), singular_values=z(2))
+    ja.CorrectionResult(R=z((3, 3)), **fields, result=ja.RESULTS.successful)
+    with pytest.raises(jaxtyping.TypeCheckError, match="parameter 'R'"):
+        ja.CorrectionResult(R=z((2, 3)), **fields, result=ja.RESULTS.successful)
+
+
+def test_without_the_hook_the_solvers_own_check_names_the_argument(without_jaxtyping):
+    with pytest.raises(ValueError, match=r"`Y` must have shape \(5, 2\)"):
+        ja.resect_weak_perspective(X5, Y5[:4])
