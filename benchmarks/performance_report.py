@@ -392,7 +392,7 @@ def psfm_table(d) -> str:
     t, m, ok, fw = d["targets"], d["measured"], d["met"], d["first_wave"]
     out += [
         "",
-        "| target | measured | target | met | first wave |",
+        "| target | measured | target | met | 0.1.0 |",
         "|---|---:|---:|:-:|---:|",
         f"| complete data, scenes/s (batch 1,000) | {m['complete_scenes_per_s']:,.0f} | "
         f"≥ {t['complete_scenes_per_s']:,.0f} | {'yes' if ok['complete_scenes_per_s'] else '**no**'} | "
