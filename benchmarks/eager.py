@@ -4,7 +4,7 @@
 
 Each public solver is called eagerly (no user ``jit``) on one problem: the first call
 (tracing + compilation) and the median of 20 later calls. The entry points are
-``eqx.filter_jit``-compiled (jaxaffine._jit.public), so a later call only dispatches the
+``eqx.filter_jit``-compiled (jaxaffine._core.jit.public), so a later call only dispatches the
 compiled program. A new value of a Python-number argument (``scale=1.1`` after
 ``scale=0.9``) must not compile again. Targets: ≤ 5 ms for the resections and
 corrections, ≤ 100 ms for planar SfM. Writes results/eager.json.

@@ -266,11 +266,11 @@ refinement, factorisation or planar-SfM programs contains a LAPACK custom call
 ## Derivatives
 
 The resections and corrections are differentiated by implicit tangents in closed form
-(`jaxaffine/_implicit.py`, `jaxaffine/_correction.py`): the optimality conditions of the
+(`jaxaffine/_resection/implicit.py`, `jaxaffine/_correction.py`): the optimality conditions of the
 pose cost are linearised on the weighted moments, so a tangent costs a few multiply-adds
 per point on top of a fixed small solve (the 2×2/3×3 Hessian blocks, their Schur
 complement and a closed-form 3×3 pseudo-inverse). Sums over the points are one linear
-primitive (`jaxaffine/_sums.py`) whose transpose is a broadcast, so reverse mode never
+primitive (`jaxaffine/_numerics/sums.py`) whose transpose is a broadcast, so reverse mode never
 materialises per-point intermediates twice.
 
 {gradients}

@@ -22,7 +22,7 @@ from _common import enable_x64, save_json
 enable_x64()
 
 import jaxaffine as ja  # noqa: E402
-import jaxaffine._resection_or as R  # noqa: E402
+import jaxaffine._resection.orthographic as R  # noqa: E402
 from jaxaffine import synth  # noqa: E402
 
 

@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="both",
         help="which precision(s) to run; float64 needs JAX_ENABLE_X64=1 (default: both if available)",
     )
-    from ._cli_resect import add_parser as add_resect
+    from ._cli.resect import add_parser as add_resect
 
     add_resect(sub)
     sub.add_parser(
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     if args.command == "resect":
-        from ._cli_resect import run
+        from ._cli.resect import run
 
         return run(args)
     import jax
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
             print(f"{k}: {v}")
         return 0
     if args.command == "demo":
-        from ._demo import run_demo
+        from ._cli.demo import run_demo
 
         x64 = bool(jax.config.jax_enable_x64)
         if args.dtype == "float64" and not x64:

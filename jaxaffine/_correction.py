@@ -39,10 +39,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from ._cameras import para_rows
-from ._check import AffineCamera, Direction, check_shape, float_dtype, sanitize
-from ._jit import public
-from ._linalg import (
+from ._core.cameras import para_rows
+from ._core.check import AffineCamera, Direction, check_shape, float_dtype, sanitize
+from ._core.jit import public
+from ._core.results import RESULTS, first_failure
+from ._core.rotations import so3_exp
+from ._numerics.linalg import (
     barrier,
     cross3,
     eps,
@@ -50,8 +52,6 @@ from ._linalg import (
     safe_sqrt,
     svd2x3_parts,
 )
-from ._results import RESULTS, first_failure
-from ._rotations import so3_exp
 
 
 class CorrectionResult(eqx.Module):

@@ -51,13 +51,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from ._check import check_model_args, check_shape, float_dtype
-from ._jit import public
-from ._linalg import barrier
-from ._resection import resect_paraperspective, resect_weak_perspective
-from ._resection_core import ResectionResult
-from ._resection_or import resect_orthographic
-from ._results import RESULTS
+from ._core.check import check_model_args, check_shape, float_dtype
+from ._core.jit import public
+from ._core.results import RESULTS
+from ._numerics.linalg import barrier
+from ._resection.core import ResectionResult
+from ._resection.orthographic import resect_orthographic
+from ._resection.weak_para import resect_paraperspective, resect_weak_perspective
 
 
 class PatchResult(eqx.Module):

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._cameras import (
+from ._core.cameras import (
     OrthographicCamera,
     ParaperspectiveCamera,
     PerspectiveCamera,
@@ -41,13 +41,13 @@ from ._cameras import (
     lift_points,
     paraperspective_direction,
 )
-from ._check import check_points, check_shape, check_weights, float_dtype
-from ._jit import public
-from ._refine import refine_resection
-from ._resection import resect_paraperspective, resect_weak_perspective
-from ._resection_core import ResectionResult
-from ._resection_or import resect_orthographic
-from ._results import RESULTS
+from ._core.check import check_points, check_shape, check_weights, float_dtype
+from ._core.jit import public
+from ._core.results import RESULTS
+from ._resection.core import ResectionResult
+from ._resection.orthographic import resect_orthographic
+from ._resection.refine import refine_resection
+from ._resection.weak_para import resect_paraperspective, resect_weak_perspective
 
 _MODELS = ("orthographic", "weak_perspective", "paraperspective", "perspective")
 

@@ -23,22 +23,22 @@ ascending). Accuracy and the reasons for each closed form: ``docs/design.md``.
 * :func:`safe_sqrt`, :func:`safe_div`, :func:`safe_norm` — with finite derivatives at 0.
 """
 
-from ._factorization import top_svd as top_svd
-from ._linalg import adjugate3 as adjugate3
-from ._linalg import adjugate_solve3 as adjugate_solve3
-from ._linalg import cho_solve as cho_solve
-from ._linalg import cholesky as cholesky
-from ._linalg import det2 as det2
-from ._linalg import eigh_sym2 as eigh_sym2
-from ._linalg import eigh_sym3 as eigh_sym3
-from ._linalg import inv2 as inv2
-from ._linalg import jacobi_svd as jacobi_svd
-from ._linalg import polar2 as polar2
-from ._linalg import rank1_factor as rank1_factor
-from ._linalg import safe_div as safe_div
-from ._linalg import safe_norm as safe_norm
-from ._linalg import safe_sqrt as safe_sqrt
-from ._linalg import singular_values as singular_values
-from ._linalg import sqrtm_psd2 as sqrtm_psd2
-from ._linalg import svd2 as svd2
-from ._linalg import svd2x3 as svd2x3
+from ._numerics.linalg import adjugate3 as adjugate3
+from ._numerics.linalg import adjugate_solve3 as adjugate_solve3
+from ._numerics.linalg import cho_solve as cho_solve
+from ._numerics.linalg import cholesky as cholesky
+from ._numerics.linalg import det2 as det2
+from ._numerics.linalg import eigh_sym2 as eigh_sym2
+from ._numerics.linalg import eigh_sym3 as eigh_sym3
+from ._numerics.linalg import inv2 as inv2
+from ._numerics.linalg import jacobi_svd as jacobi_svd
+from ._numerics.linalg import polar2 as polar2
+from ._numerics.linalg import rank1_factor as rank1_factor
+from ._numerics.linalg import safe_div as safe_div
+from ._numerics.linalg import safe_norm as safe_norm
+from ._numerics.linalg import safe_sqrt as safe_sqrt
+from ._numerics.linalg import singular_values as singular_values
+from ._numerics.linalg import sqrtm_psd2 as sqrtm_psd2
+from ._numerics.linalg import svd2 as svd2
+from ._numerics.linalg import svd2x3 as svd2x3
+from ._numerics.top_svd import top_svd as top_svd

@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._jit import public
-from ._linalg import cof2, det2, polar2, safe_div
-from ._rotations import rotation_angle_deg
+from ._core.jit import public
+from ._core.rotations import rotation_angle_deg
+from ._numerics.linalg import cof2, det2, polar2, safe_div
 
 
 @public

@@ -60,15 +60,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import (
+from ._core.cameras import (
     OrthographicCamera,
     ParaperspectiveCamera,
     PerspectiveCamera,
     WeakPerspectiveCamera,
     paraperspective_direction,
 )
-from ._jit import public
-from ._rotations import (
+from ._core.jit import public
+from ._core.rotations import (
     euler_zyx,
     random_rotation,
     random_rotation_with_tilt,

@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxaffine as ja
-import jaxaffine._jit
+import jaxaffine._core.jit
 
 # the options of the public wrapper's eager programs (none before they existed)
-EAGER_COMPILER_OPTIONS = getattr(jaxaffine._jit, "EAGER_COMPILER_OPTIONS", None)
+EAGER_COMPILER_OPTIONS = getattr(jaxaffine._core.jit, "EAGER_COMPILER_OPTIONS", None)
 
 F = np.float32
 

@@ -1,13 +1,13 @@
 """Reference implementations used only by the tests: the reprojection loss as a function
 of a local pose increment, and the implicit-function derivative of a solution computed
 by autodiff (``jacfwd`` of ``grad``) and a LAPACK eigen-decomposition — the first-wave
-method, which the closed forms of ``jaxaffine._implicit`` replace."""
+method, which the closed forms of ``jaxaffine._resection.implicit`` replace."""
 
 import jax
 import jax.numpy as jnp
 
-from jaxaffine._linalg import eigh_sym3
-from jaxaffine._rotations import hat, so3_exp
+from jaxaffine._core.rotations import hat, so3_exp
+from jaxaffine._numerics.linalg import eigh_sym3
 
 
 def lift_points(X):

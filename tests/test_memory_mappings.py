@@ -4,7 +4,7 @@ Every compiled XLA:CPU program keeps its machine code in memory mappings of its 
 Linux process may hold at most ``vm.max_map_count`` of them (65,530 by default): past
 it, LLVM fails to "materialize symbols" and Python raises ``MemoryError``. A notebook
 that calls the solvers at a few hundred shapes must stay far below. The public wrapper
-compiles an eager call as one code-generation module (``jaxaffine._jit``), so that one
+compiles an eager call as one code-generation module (``jaxaffine._core.jit``), so that one
 problem's program maps a handful of regions, the orthographic resection's at most 100.
 
 Run in a fresh process (clean counts, no cache clearing of any kind): one eager

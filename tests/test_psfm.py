@@ -161,7 +161,7 @@ def test_every_local_minimum_is_a_root_of_the_lagrange_polynomial():
     """Eq. (24)–(25): at each local minimum w* (M ≥ 4, rank B = 4) the multiplier
     ν* = (Bᵀ1)₄ - h₄·(w*, s*) is a real root of the degree-7 polynomial, and
     w(ν*) = g(ν*)/det M(ν*) gives w* back."""
-    from jaxaffine._poly import polyval
+    from jaxaffine._numerics.poly import polyval
     from jaxaffine._psfm.approximate import lagrange_polynomial
     from jaxaffine._psfm.constraint import _lift_w
 

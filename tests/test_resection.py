@@ -111,7 +111,7 @@ def test_frontal_views_give_coinciding_solutions(model):
     """The branches meet when the plane is fronto-parallel in the aligned frame: facing the
     optical axis (weak-perspective), facing the projection direction (-d, 1)
     (paraperspective: R = R_d Rz, paper Table 8)."""
-    from jaxaffine._resection import _table8
+    from jaxaffine._resection.weak_para import _table8
 
     pb = synth.batch(synth.resection_problem, jax.random.key(5), 100, m=6, model=model, max_tilt_deg=0.0)
     R_true, X, Y = pb.camera.R, pb.X, pb.Y

@@ -13,7 +13,7 @@ from jax.test_util import check_grads
 
 import jaxaffine as ja
 from jaxaffine import synth
-from jaxaffine._resection_or import sextic_coefficients, sextic_real_roots
+from jaxaffine._resection.orthographic import sextic_coefficients, sextic_real_roots
 
 REF = np.load(pathlib.Path(__file__).parent / "data" / "resection_reference.npz")
 SEL = REF["model"] == "orthographic"

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import jaxaffine as ja
-from jaxaffine import _check
-from jaxaffine._results import first_failure
+from jaxaffine._core import check as _check
+from jaxaffine._core.results import first_failure
 
 
 def test_results_members():
-    from jaxaffine._results import NAMES
+    from jaxaffine._core.results import NAMES
 
     assert len(NAMES) == len(ja.RESULTS) == len(set(NAMES))  # every item has its name
     for name in NAMES:

@@ -8,9 +8,9 @@ that the polynomial misses when ``rank B = 3`` (M = 3 or a Theorem 2 configurati
 import jax
 import jax.numpy as jnp
 
-from .._jit import public
-from .._linalg import adjugate_solve3, eigh_sym3, eps, jacobi_svd, safe_div
-from .._poly import polyval, real_roots
+from .._core.jit import public
+from .._numerics.linalg import adjugate_solve3, eigh_sym3, eps, jacobi_svd, safe_div
+from .._numerics.poly import polyval, real_roots
 from .constraint import constraint_rows, grad_hess, grad_hess_gram, gram, is_pd, upgrade_cost
 from .exact import stable_quadratic
 

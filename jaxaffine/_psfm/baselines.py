@@ -4,11 +4,11 @@ principal directions, then resection)."""
 
 import jax.numpy as jnp
 
-from .._factorization import affine_factorization
-from .._jit import public
-from .._linalg import cholesky, det2, eigh_sym3, eps, inv2, jacobi_svd
-from .._results import RESULTS, first_failure
+from .._core.jit import public
+from .._core.results import RESULTS, first_failure
+from .._numerics.linalg import cholesky, det2, eigh_sym3, eps, inv2, jacobi_svd
 from .constraint import constraint_rows, upgrade_cost
+from .factorization import affine_factorization
 from .result import PSfMResult, assemble, resect_all, upgrade_result
 
 

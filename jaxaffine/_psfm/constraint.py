@@ -12,8 +12,8 @@ Given the affine reconstruction ``Q̂ ≈ M^A S^A``, the upgrade is a 2×2 ``X``
 import jax.numpy as jnp
 import numpy as np
 
-from .._jit import public
-from .._linalg import det2, eps, safe_sqrt
+from .._core.jit import public
+from .._numerics.linalg import det2, eps, safe_sqrt
 
 # ----------------------------------------------------------------------------------
 # the upgrade constraint

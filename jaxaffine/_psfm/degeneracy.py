@@ -5,8 +5,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool
 
-from .._jit import public
-from .._linalg import eps, singular_values
+from .._core.jit import public
+from .._numerics.linalg import eps, singular_values
 from .constraint import constraint_rows
 
 # ----------------------------------------------------------------------------------

@@ -7,8 +7,8 @@ The 3×4 system ``B (w, s) = 1``'s one-parameter solution family meets the quadr
 
 import jax.numpy as jnp
 
-from .._jit import public
-from .._linalg import adjugate3, adjugate_solve3, eps, safe_div, safe_sqrt
+from .._core.jit import public
+from .._numerics.linalg import adjugate3, adjugate_solve3, eps, safe_div, safe_sqrt
 from .constraint import constraint_rows, is_pd, physical
 
 EXACT_SLOTS = 2

@@ -5,8 +5,8 @@ weak-/paraperspective resection of every view)."""
 import jax
 import jax.numpy as jnp
 
-from .._jit import public
-from .._linalg import adjugate3, inv2, safe_div, sqrtm_psd2
+from .._core.jit import public
+from .._numerics.linalg import adjugate3, inv2, safe_div, sqrtm_psd2
 from .orthographic import psfm_orthographic
 from .refine import refine_slots
 from .result import PSfMResult, resect_all

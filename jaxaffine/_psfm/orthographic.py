@@ -6,14 +6,14 @@ view and structure slot, slots sorted by reprojection error (eq. 6).
 import jax
 import jax.numpy as jnp
 
-from .._factorization import affine_factorization
-from .._jit import public
-from .._linalg import eps, singular_values
-from .._results import RESULTS
+from .._core.jit import public
+from .._core.results import RESULTS
+from .._numerics.linalg import eps, singular_values
 from .approximate import approximate_upgrade
 from .baselines import mova_upgrade
 from .constraint import constraint_rows, upgrade_cost
 from .exact import exact_upgrade
+from .factorization import affine_factorization
 from .refine import refine_slots
 from .result import PSfMResult, assemble, upgrade_result
 

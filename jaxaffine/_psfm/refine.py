@@ -8,9 +8,9 @@ want the maximum-likelihood solution nearest to each algebraic one.
 import jax
 import jax.numpy as jnp
 
-from .._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
-from .._refine import bundle_adjust
-from .._results import RESULTS
+from .._core.cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
+from .._core.results import RESULTS
+from .bundle import bundle_adjust
 from .result import PSfMResult, resect_all
 
 

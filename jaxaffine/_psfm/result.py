@@ -11,12 +11,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from .._factorization import AffineFactorization
-from .._linalg import inv2
-from .._resection import resect_paraperspective, resect_weak_perspective
-from .._resection_or import resect_orthographic
-from .._results import RESULTS, first_failure
+from .._core.results import RESULTS, first_failure
+from .._numerics.linalg import inv2
+from .._resection.orthographic import resect_orthographic
+from .._resection.weak_para import resect_paraperspective, resect_weak_perspective
 from .constraint import w_to_X
+from .factorization import AffineFactorization
 
 
 class PSfMResult(eqx.Module):

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import cross, eigh_sym2, safe_atan2, safe_div, safe_norm, safe_sqrt, sign_nonneg
+from .._numerics.linalg import cross, eigh_sym2, safe_atan2, safe_div, safe_norm, safe_sqrt, sign_nonneg
 
 # ----------------------------------------------------------------------------------
 # basics

@@ -36,11 +36,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._check import ImagePoints, ModelPoints, PointWeights, Scalar
-from ._jit import public
-from ._linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
-from ._poly import real_roots
-from ._resection_core import (
+from .._core.check import ImagePoints, ModelPoints, PointWeights, Scalar
+from .._core.jit import public
+from .._core.rotations import FLIP, complete_rotation, so3_exp
+from .._numerics.linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
+from .._numerics.poly import real_roots
+from .core import (
     ResectionResult,
     as_pair,
     degeneracy_floor,
@@ -50,7 +51,6 @@ from ._resection_core import (
     plane_frame,
     resection_inputs,
 )
-from ._rotations import FLIP, complete_rotation, so3_exp
 
 ROOT_ITERATIONS = 16
 POLISH_STEPS = 3

@@ -23,8 +23,19 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._check import check_model_args
-from ._implicit import (
+from .._core.check import check_model_args
+from .._core.jit import public
+from .._core.results import RESULTS
+from .core import (
+    ResectionResult,
+    _upper_to_lists,
+    as_pair,
+    degeneracy_floor,
+    finish_resection,
+    moments,
+    resection_inputs,
+)
+from .implicit import (
     PlaneMap,
     PoseMap,
     _add,
@@ -40,19 +51,8 @@ from ._implicit import (
     stack_mat,
     tr_,
 )
-from ._jit import public
-from ._resection import _solve_pp, _solve_wp
-from ._resection_core import (
-    ResectionResult,
-    _upper_to_lists,
-    as_pair,
-    degeneracy_floor,
-    finish_resection,
-    moments,
-    resection_inputs,
-)
-from ._resection_or import _solve_or_jvp
-from ._results import RESULTS
+from .orthographic import _solve_or_jvp
+from .weak_para import _solve_pp, _solve_wp
 
 
 class PoseCovariance(eqx.Module):

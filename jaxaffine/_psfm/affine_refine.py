@@ -34,7 +34,7 @@ points themselves it is the tangent in that gauge).
 import jax
 import jax.numpy as jnp
 
-from ._linalg import cho_solve, cholesky, inv2
+from .._numerics.linalg import cho_solve, cholesky, inv2
 
 _MU0 = 1e-3
 POLISH_STEPS = 2

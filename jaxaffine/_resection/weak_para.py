@@ -11,10 +11,10 @@ solutions of the two-fold ambiguity (§3.4) are returned.
 import jax
 import jax.numpy as jnp
 
-from ._check import Direction, ImagePoints, ModelPoints, PointWeights
-from ._jit import public
-from ._linalg import hypot, safe_sqrt, svd2_lists
-from ._resection_core import (
+from .._core.check import Direction, ImagePoints, ModelPoints, PointWeights
+from .._core.jit import public
+from .._numerics.linalg import hypot, safe_sqrt, svd2_lists
+from .core import (
     PlaneFrame,
     ResectionResult,
     as_pair,

@@ -40,7 +40,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._results import RESULTS
+from .results import RESULTS
 
 _THROW_DOC = """
     throw: (keyword, default ``False``) raise, through ``equinox.error_if``, when the

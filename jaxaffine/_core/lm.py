@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 
-from ._linalg import cho_solve, cholesky
-from ._results import RESULTS
+from .._numerics.linalg import cho_solve, cholesky
+from .results import RESULTS
 
 POLISH_STEPS = 3
 

@@ -14,7 +14,7 @@ This module holds what the solvers share: the result type, PrepareData (Table 1)
 weighted moments and the plane frame, the degeneracy test, the implicit-tangent wrapper
 (:func:`implicit_pose`), input checks, the translation (eq. 3), the costs and the
 fallback for degenerate problems. The weak-perspective and paraperspective solvers (§5)
-are in ``_resection.py``, the orthographic one (§4) in ``_resection_or.py``.
+are in ``weak_para.py``, the orthographic one (§4) in ``orthographic.py``.
 """
 
 import equinox as eqx
@@ -23,12 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
-from ._check import check_points, check_shape, check_weights, float_dtype, sanitize
-from ._implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
-from ._linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
-from ._results import RESULTS, first_failure
-from ._sums import multi_sum
+from .._core.cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
+from .._core.check import check_points, check_shape, check_weights, float_dtype, sanitize
+from .._core.results import RESULTS, first_failure
+from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
+from .._numerics.sums import multi_sum
+from .implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
 
 # ----------------------------------------------------------------------------------
 # result type

@@ -50,7 +50,7 @@ This module imports only the closed-form linear algebra.
 import jax
 import jax.numpy as jnp
 
-from ._linalg import barrier, eps
+from .._numerics.linalg import barrier, eps
 
 # ----------------------------------------------------------------------------------
 # scalar-list algebra with trace-time folding of Python 0 / 1 / -1

@@ -18,7 +18,7 @@ convention): finite, as is the soft minimum's everywhere.
 
 import jax.numpy as jnp
 
-from ._resection_core import ResectionResult
+from .core import ResectionResult
 
 
 def _check_last(x, name, shape):

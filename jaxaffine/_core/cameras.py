@@ -23,7 +23,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._linalg import safe_div
+from .._numerics.linalg import safe_div
+from .rotations import so3_cayley
 
 
 def para_rows(R, d):
@@ -160,3 +161,34 @@ def paraperspective_direction(y_centroid, K):
     c2 = (y_centroid[..., 1] - K[..., 1, 2] * c3) / K[..., 1, 1]
     c1 = (y_centroid[..., 0] - K[..., 0, 1] * c2 - K[..., 0, 2] * c3) / K[..., 0, 0]
     return -jnp.stack([c1, c2], axis=-1) / c3[..., None]
+
+
+# ----------------------------------------------------------------------------------
+# local parameterisation (refine_resection, bundle_adjust)
+
+CAMERA_TYPES = (OrthographicCamera, WeakPerspectiveCamera, ParaperspectiveCamera, PerspectiveCamera)
+
+
+def camera_from_increments(cam0, params):
+    """Camera of the same type as ``cam0`` from the local parameters."""
+    R = cam0.R @ so3_cayley(params["w"])
+    if isinstance(cam0, PerspectiveCamera):
+        # increments in units of the initial distance: optimistix's LM damps with λI, so
+        # the parameters must be comparably scaled (a depth in raw units would be frozen)
+        return PerspectiveCamera(R, cam0.t + jnp.sqrt(jnp.sum(cam0.t * cam0.t)) * params["dt"], cam0.K)
+    t = cam0.t + params["dt"]
+    if isinstance(cam0, OrthographicCamera):
+        return OrthographicCamera(R, t, cam0.scale)
+    scale = cam0.scale * jnp.exp(params["dlog_scale"])
+    if isinstance(cam0, WeakPerspectiveCamera):
+        return WeakPerspectiveCamera(R, t, scale)
+    return ParaperspectiveCamera(R, t, scale, cam0.d)
+
+
+def zero_increments(cam0):
+    """All parameters are increments from ``cam0`` (so that the solver's relative and
+    absolute tolerances act on the increments, not on large translations)."""
+    p = {"w": jnp.zeros((3,), cam0.R.dtype), "dt": jnp.zeros_like(cam0.t)}
+    if isinstance(cam0, (WeakPerspectiveCamera, ParaperspectiveCamera)):
+        p["dlog_scale"] = jnp.zeros_like(cam0.scale)
+    return p

@@ -15,8 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _linalg, synth
-from ._cameras import ParaperspectiveCamera
+from .. import synth
+from .._core.cameras import ParaperspectiveCamera
+from .._numerics import linalg as _linalg
 
 
 def time_jitted(fn, *args, repeats: int = 5):
@@ -101,8 +102,8 @@ def _linalg_rows(key, n, dtype):
 
 
 def _correction_rows(key, n, dtype):
-    from ._correction import correct_orthographic, correct_paraperspective, correct_weak_perspective
-    from ._rotations import rotation_angle_deg
+    from .._core.rotations import rotation_angle_deg
+    from .._correction import correct_orthographic, correct_paraperspective, correct_weak_perspective
 
     rows = []
     for model, fn in [
@@ -130,9 +131,9 @@ def _correction_rows(key, n, dtype):
 
 
 def _resection_rows(key, n, dtype):
-    from ._resection import resect_paraperspective, resect_weak_perspective
-    from ._resection_or import resect_orthographic
-    from ._rotations import rotation_angle_deg
+    from .._core.rotations import rotation_angle_deg
+    from .._resection.orthographic import resect_orthographic
+    from .._resection.weak_para import resect_paraperspective, resect_weak_perspective
 
     rows = []
     cases = [
@@ -167,8 +168,8 @@ def _resection_rows(key, n, dtype):
 def _refine_rows(key, n, dtype):
     """LM refinement (optimistix) from the closed-form orthographic solution on noisy
     data: the closed form is already optimal, so the refinement must not lower the cost."""
-    from ._refine import refine_resection
-    from ._resection_or import resect_orthographic
+    from .._resection.orthographic import resect_orthographic
+    from .._resection.refine import refine_resection
 
     n = min(n, 2000)  # LM is ~1000× slower per problem than the closed forms
     gen = jax.jit(
@@ -197,8 +198,8 @@ def _refine_rows(key, n, dtype):
 def _psfm_rows(key, n, dtype):
     """Planar SfM (paper 002) on noise-free scenes: the ground-truth structure is among
     the returned solutions (E_S, mean point distance after similarity alignment)."""
-    from . import metrics
-    from ._psfm import psfm_orthographic
+    from .. import metrics
+    from .._psfm import psfm_orthographic
 
     rows = []
     # planar SfM still calls batched LAPACK kernels, which jaxlib 0.10.x may deadlock on

@@ -1,0 +1,7 @@
+"""The command line (``python -m jaxaffine``): what a user runs on their own files.
+
+* :mod:`.demo` — ``python -m jaxaffine demo``: every solver on built-in synthetic data;
+* :mod:`.resect` — ``python -m jaxaffine resect``: planar resection of CSV / JSON files.
+
+Imports only the public API (``import jaxaffine``).
+"""

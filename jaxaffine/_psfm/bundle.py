@@ -1,0 +1,99 @@
+"""Bundle adjustment of planar structure and cameras (Collins & Bartoli, PAMI, §IV:
+"Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
+
+The cameras use the local parameterisation of :func:`jaxaffine.refine_resection`
+(rotation ``R = R₀ cay(ω)``, increments of translation and log-scale); derivatives with
+respect to the data by optimistix's implicit adjoint.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from .._core.cameras import CAMERA_TYPES, OrthographicCamera, camera_from_increments, zero_increments
+from .._core.check import check_shape, float_dtype
+from .._core.jit import public
+from .._core.lm import least_squares, tolerances
+from .._core.results import RESULTS
+
+
+class BundleResult(eqx.Module):
+    """Result of :func:`bundle_adjust`.
+
+    Fields: ``S`` (N, 2) planar structure (points on ``z = 0``); ``cameras`` the refined
+    cameras (batched module, leading axis M, same type as the initial ones); ``cost`` ()
+    ``Σ_ij V_ij ||P_i(s_j) - y_ij||²``; ``num_steps``; ``result``.
+    """
+
+    S: Float[Array, "N 2"]
+    cameras: eqx.Module
+    cost: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: RESULTS
+
+
+def _gauge_basis(S0, with_scale: bool):
+    """Orthonormal basis (G, N, 2) of the gauge directions of planar structure at S0:
+    in-plane translations, the infinitesimal in-plane rotation about the centroid and,
+    when the cameras have a free scale, the scaling about it."""
+    c = S0 - jnp.mean(S0, axis=0)
+    one = jnp.ones_like(S0[:, 0])
+    zero = jnp.zeros_like(one)
+    dirs = [jnp.stack([one, zero], -1), jnp.stack([zero, one], -1), jnp.stack([-c[:, 1], c[:, 0]], -1)]
+    if with_scale:
+        dirs.append(c)
+    basis = []
+    for g in dirs:  # Gram–Schmidt (the directions are independent for non-degenerate S0)
+        for b in basis:
+            g = g - jnp.sum(g * b) * b
+        n = jnp.sqrt(jnp.sum(g * g))
+        basis.append(g / jnp.where(n > 0, n, 1))
+    return jnp.stack(basis)
+
+
+def _ba_residuals(params, args):
+    cams0, S0, G, Y, sv = args
+    dS = params["dS"]
+    dS = dS - jnp.einsum("g,gnk->nk", jnp.einsum("gnk,nk->g", G, dS), G)  # remove the gauge
+    S = S0 + dS
+    cams = jax.vmap(camera_from_increments)(cams0, params["cams"])
+    proj = jax.vmap(lambda c: c.project(S))(cams)  # (M, N, 2)
+    return (sv[..., None] * (proj - Y)).reshape(-1), S, cams
+
+
+@public(arrays=("rtol", "atol"))
+def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
+    """Joint refinement of planar structure and per-view cameras — paper 002 OBA / PBA.
+
+    Minimises ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (paper 002 eq. 6 for orthographic
+    cameras) over the structure ``S`` (N, 2) on the plane ``z = 0`` and every camera's
+    pose (and scale for weak-perspective / paraperspective; ``K`` fixed for perspective),
+    from ``S0`` (N, 2) and the batched ``cameras`` (leading axis M, all of one type).
+    ``Y`` (M, N, 2); ``visible`` (M, N) bool (default all).
+
+    Gauge: planar reconstruction is defined up to a motion of the plane (and a scale when
+    the cameras' scale is free). It is fixed explicitly: structure updates are projected
+    onto the orthogonal complement of the gauge directions at ``S0`` — in-plane
+    translation (2), rotation about the centroid (1) and, except for orthographic cameras
+    with their known scale, scaling about the centroid (1) — so the returned structure
+    keeps the centroid, orientation (and scale) of ``S0`` to first order, and the
+    remaining parameters are determined.
+    """
+    if not isinstance(cameras, CAMERA_TYPES):
+        raise TypeError(f"`cameras` must be a batched camera module, got {type(cameras).__name__}")
+    dtype = float_dtype(S0, Y, cameras.R)
+    S0 = check_shape(S0, "S0", (None, 2), dtype)
+    N = S0.shape[0]
+    M = cameras.R.shape[0]
+    Y = check_shape(Y, "Y", (M, N, 2), dtype)
+    V = jnp.ones((M, N), dtype) if visible is None else check_shape(visible, "visible", (M, N)).astype(dtype)
+    cams0 = jax.tree.map(lambda a: jax.lax.stop_gradient(jnp.asarray(a, dtype)), cameras)
+    G = _gauge_basis(jax.lax.stop_gradient(S0), not isinstance(cameras, OrthographicCamera))
+    params0 = {"dS": jnp.zeros_like(S0), "cams": jax.vmap(zero_increments)(cams0)}
+    fn = lambda p, a: _ba_residuals(p, a)[0]  # noqa: E731
+    args = (cams0, jax.lax.stop_gradient(S0), G, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V))
+    rtol, atol = tolerances(dtype, rtol, atol)
+    y, steps, result = least_squares(fn, params0, args, rtol, atol, max_steps)
+    r, S, cams = _ba_residuals(y, args)
+    return BundleResult(S, cams, jnp.sum(r * r), steps, result)

@@ -1,0 +1,24 @@
+"""Plane-based resection for metric affine cameras (Bartoli & Collins, JMIV 2018), one
+module per procedure:
+
+* :mod:`.core` — :class:`ResectionResult`, PrepareData (Table 1) as weighted moments and
+  the plane frame, the degeneracy test, the translation (eq. 3), the costs;
+* :mod:`.implicit` — the implicit-function tangents of the closed forms (§3, the
+  optimality conditions differentiated);
+* :mod:`.weak_para` — weak-perspective and paraperspective resection (§5, Table 8);
+* :mod:`.orthographic` — orthographic resection with known scale (§4, the sextic);
+* :mod:`.dispatch` — :func:`resect`, the three models behind one signature;
+* :mod:`.refine` — Levenberg–Marquardt refinement of a pose ("REF*", §6.2);
+* :mod:`.covariance` — first-order pose covariance through the closed forms;
+* :mod:`.loss` — a training loss over the two-fold ambiguity (§3.4).
+"""
+
+from .core import ResectionResult as ResectionResult
+from .covariance import PoseCovariance as PoseCovariance
+from .covariance import pose_covariance as pose_covariance
+from .loss import ambiguity_loss as ambiguity_loss
+from .orthographic import resect_orthographic as resect_orthographic
+from .refine import RefineResult as RefineResult
+from .refine import refine_resection as refine_resection
+from .weak_para import resect_paraperspective as resect_paraperspective
+from .weak_para import resect_weak_perspective as resect_weak_perspective

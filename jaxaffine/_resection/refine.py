@@ -1,0 +1,85 @@
+"""Levenberg–Marquardt refinement of resection and bundle adjustment (optimistix).
+
+The papers judge their closed forms against iterative refinement (paper 000 "REF*",
+§6.2.2–6.2.4; paper 002 "Best+OBA" / "Best+PBA", §IV). These are the JAX equivalents,
+built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
+
+* rotations are updated on SO(3) through a local parameterisation around the initial
+  rotation, ``R = R₀ cay(ω)`` (the Cayley map, equal to ``exp([ω]×)`` to second order
+  and free of trigonometric functions; never a global Rodrigues vector);
+* translations and scales are optimised as increments ``t = t₀ + δt``,
+  ``γ = γ₀ exp(δ)`` (for the perspective camera ``t = t₀ + ||t₀|| δt``: optimistix's LM
+  damps with ``λI``, so parameters must be comparably scaled; positive scale by
+  construction; the solver's tolerances then act on
+  increments, not on large translations);
+* one problem per call, a fixed ``max_steps``, ``throw=False``: a failure becomes a
+  result code (``max_steps_reached``, ``solver_failed``), never an exception under vmap;
+* derivatives of the refined solution with respect to the data come from optimistix's
+  implicit adjoint (the optimality conditions at the solution) — not from unrolling the
+  iterations — and work in forward and reverse mode. There is no derivative with respect
+  to the initial guess (the solution does not depend on it locally).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from .._core.cameras import CAMERA_TYPES, camera_from_increments, lift_points, zero_increments
+from .._core.check import check_points, check_shape, check_weights, float_dtype
+from .._core.jit import public
+from .._core.lm import least_squares, tolerances
+from .._core.results import RESULTS
+
+# ----------------------------------------------------------------------------------
+# resection refinement
+
+
+class RefineResult(eqx.Module):
+    """Result of :func:`refine_resection`.
+
+    Fields: ``camera`` the refined camera (same type as the initial one); ``cost`` ()
+    the weighted sum of squared reprojection residuals; ``num_steps`` () int;
+    ``result``: ``successful``, ``max_steps_reached`` or ``solver_failed``.
+    """
+
+    camera: eqx.Module
+    cost: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: RESULTS
+
+
+def _resection_residuals(params, args):
+    cam0, X, Y, sw = args
+    cam = camera_from_increments(cam0, params)
+    return (sw[:, None] * (cam.project(X) - Y)).reshape(-1)
+
+
+@public(arrays=("rtol", "atol"))
+def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
+    """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
+
+    Minimises ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
+    ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and
+    paraperspective models — from the initial ``camera`` (an
+    :class:`OrthographicCamera` (known scale), :class:`WeakPerspectiveCamera`,
+    :class:`ParaperspectiveCamera` (known ``d``) or :class:`PerspectiveCamera` (known
+    ``K``, ``t ∈ R³``)). ``X`` (m, 3) or (m, 2); ``Y`` (m, 2); ``weights`` (m,) ≥ 0.
+
+    Returns a :class:`RefineResult`. Derivatives with respect to ``X``, ``Y``,
+    ``weights`` (and the camera's fixed intrinsics) by the implicit function theorem.
+    """
+    if not isinstance(camera, CAMERA_TYPES):
+        raise TypeError(f"`camera` must be one of {[c.__name__ for c in CAMERA_TYPES]}, got {type(camera).__name__}")
+    dtype = float_dtype(X, Y, weights, camera.R)
+    X = lift_points(check_points(X, "X", (2, 3), dtype))
+    m = X.shape[0]
+    Y = check_shape(Y, "Y", (m, 2), dtype)
+    w = jnp.maximum(check_weights(weights, m, dtype), 0)
+    cam0 = jax.tree.map(lambda a: jax.lax.stop_gradient(jnp.asarray(a, dtype)), camera)
+    sw = jnp.sqrt(w)
+    args = (cam0, X, Y, sw)
+    rtol, atol = tolerances(dtype, rtol, atol)
+    y, steps, result = least_squares(_resection_residuals, zero_increments(cam0), args, rtol, atol, max_steps)
+    r = _resection_residuals(y, args)
+    return RefineResult(camera_from_increments(cam0, y), jnp.sum(r * r), steps, result)
