@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from jaxaffine import _linalg as L
+from jaxaffine._numerics import linalg as L
 from jaxaffine.linalg import top_svd
 
 TOL = 1e-12  # relative to the matrix norm, float64

@@ -8,7 +8,7 @@ import pytest
 from jax.test_util import check_grads
 
 import jaxaffine as ja
-from jaxaffine import _rotations as rot
+from jaxaffine._core import rotations as rot
 
 
 def _exact_angle(R1, R2):
