@@ -19,7 +19,7 @@ from _common import enable_x64, save_json, time_pair
 
 enable_x64()
 
-from jaxaffine import _linalg as L  # noqa: E402
+from jaxaffine._numerics import linalg as L  # noqa: E402
 
 
 def _lapack_polar(a):
