@@ -16,6 +16,7 @@ from ._core.cameras import OrthographicCamera as OrthographicCamera
 from ._core.cameras import ParaperspectiveCamera as ParaperspectiveCamera
 from ._core.cameras import PerspectiveCamera as PerspectiveCamera
 from ._core.cameras import WeakPerspectiveCamera as WeakPerspectiveCamera
+from ._core.cameras import camera_for as camera_for
 from ._core.cameras import paraperspective_direction as paraperspective_direction
 from ._core.results import RESULTS as RESULTS
 from ._core.results import error_if_failed as error_if_failed
@@ -66,6 +67,7 @@ from ._resection import ResectionResult as ResectionResult
 from ._resection import ambiguity_loss as ambiguity_loss
 from ._resection import pose_covariance as pose_covariance
 from ._resection import refine_resection as refine_resection
+from ._resection import resect as resect
 from ._resection import resect_orthographic as resect_orthographic
 from ._resection import resect_paraperspective as resect_paraperspective
 from ._resection import resect_weak_perspective as resect_weak_perspective

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from ._core.cameras import para_rows
+from ._core.cameras import model_spec, para_rows
 from ._core.check import AffineCamera, Direction, check_shape, float_dtype, sanitize
 from ._core.jit import public
 from ._core.results import RESULTS, first_failure
@@ -259,7 +259,8 @@ def _procrustes_p_jvp(primals, tangents):
 
 
 def _correct(P, d, model: str) -> CorrectionResult:
-    para = model == "paraperspective"
+    spec = model_spec(model)
+    para = spec.needs_direction
     dtype = float_dtype(P, d) if para else float_dtype(P)
     P = check_shape(P, "P", (2, 3), dtype)
     # P * 0 is NaN exactly at non-finite entries: an elementwise test (no reduction)
@@ -275,7 +276,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
     else:
         R, alpha, s, v1 = _procrustes_p(P)
     s, v1 = jax.lax.stop_gradient((s, v1))
-    if model == "orthographic":
+    if spec.known_scale:
         alpha = jnp.ones((), dtype)
     tol = 3 * eps(dtype) * s[0]
     rank = jnp.where(s[1] > tol, 2, jnp.where(s[0] > 0, 1, 0)).astype(jnp.int32)

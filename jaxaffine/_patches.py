@@ -55,9 +55,7 @@ from ._core.check import check_model_args, check_shape, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
 from ._numerics.linalg import barrier
-from ._resection.core import ResectionResult
-from ._resection.orthographic import resect_orthographic
-from ._resection.weak_para import resect_paraperspective, resect_weak_perspective
+from ._resection import ResectionResult, resect
 
 
 class PatchResult(eqx.Module):
@@ -74,7 +72,9 @@ class PatchResult(eqx.Module):
         component: (P,) int32, the lowest patch index of the patch's connected component
             in the graph of usable edges (both ends solved); each component has its own
             global reversal.
-        result: (P,) the per-patch result codes (those of ``solutions``).
+        result: (P,) the per-patch result codes: those of ``solutions``, or
+            ``invalid_index`` where a solved patch lists a neighbor index outside
+            ``[-1, P)`` (that entry is ignored as "no neighbor"; the pose is valid).
 
     Gradients flow through the chosen slot (the choice itself is piecewise constant).
     """
@@ -237,15 +237,99 @@ def spanning_forest_labels(r, w, nbs):
     return x, first
 
 
-def _solve_patches(X, Y, w, model, d, scale):
+class _Patches(eqx.Module):
+    """Checked inputs of :func:`resect_patches` (``P`` patches of ``m`` points)."""
+
+    X: Array  # (P, m, 2|3)
+    Y: Array  # (P, m, 2)
+    w: Array | None  # (P, m), or None: the solvers' own ones
+    d: Array | None  # (P, 2), paraperspective only
+    scale: Array | None  # (P,), orthographic only
+    neighbors: Array | None  # (P, k) int32
+    prior: Array | None  # (P, 3)
+
+
+def _patch_inputs(X, Y, weights, model, neighbors, d, scale, prior) -> _Patches:
+    """Trace-time checks of every argument (naming it) and broadcasts."""
+    spec = check_model_args(model, d, scale, "(P, 2)")
+    dtype = float_dtype(X, Y, weights, d, prior)
+    X = jnp.asarray(X, dtype)
+    if X.ndim != 3 or X.shape[-1] not in (2, 3):
+        raise ValueError(f"`X` must have shape (P, m, 2) or (P, m, 3), got {tuple(X.shape)}")
+    P, m = X.shape[:2]
+    if P < 1:
+        raise ValueError("`X` must hold at least one patch")
+    Y = check_shape(Y, "Y", (P, m, 2), dtype)
+    w = None if weights is None else check_shape(weights, "weights", (P, m), dtype)
+    if spec.needs_direction:
+        d = check_shape(d, "d", (P, 2), dtype)
+    if spec.known_scale:
+        s = jnp.ones((P,), dtype) if scale is None else jnp.asarray(scale, dtype)
+        if s.shape not in ((), (P,)):
+            raise ValueError(f"`scale` must be a scalar or have shape ({P},), got {s.shape}")
+        scale = jnp.broadcast_to(s, (P,))
+    if neighbors is not None:
+        neighbors = jnp.asarray(neighbors)
+        if neighbors.ndim != 2 or neighbors.shape[0] != P:
+            raise ValueError(f"`neighbors` must have shape ({P}, k), got {tuple(neighbors.shape)}")
+        if not jnp.issubdtype(neighbors.dtype, jnp.integer):
+            raise ValueError(f"`neighbors` must be an integer array, got {neighbors.dtype}")
+        neighbors = neighbors.astype(jnp.int32)
+    if prior is not None:
+        prior = jnp.asarray(prior, dtype)
+        if prior.shape not in ((3,), (P, 3)):
+            raise ValueError(f"`prior` must have shape (3,) or ({P}, 3), got {prior.shape}")
+        prior = jnp.broadcast_to(prior, (P, 3))
+    return _Patches(X, Y, w, d, scale, neighbors, prior)
+
+
+def _solve_patches(pt: _Patches, model) -> ResectionResult:
+    """Every patch's resection (both slots), one vmapped :func:`jaxaffine.resect`."""
     # without weights the solvers' own (m,) ones stay unbatched: a (P, m) constant would
     # be constant-folded by XLA through the solvers' checks (seconds at P = 10⁵)
-    w_axis = None if w is None else 0
-    if model == "orthographic":
-        return jax.vmap(resect_orthographic, (0, 0, w_axis, 0))(X, Y, w, scale)
-    if model == "weak_perspective":
-        return jax.vmap(resect_weak_perspective, (0, 0, w_axis))(X, Y, w)
-    return jax.vmap(resect_paraperspective, (0, 0, 0, w_axis))(X, Y, d, w)
+    axes = tuple(None if a is None else 0 for a in (pt.w, pt.d, pt.scale))
+    solve = lambda X, Y, w, d, s: resect(X, Y, w, model=model, d=d, scale=s)  # noqa: E731
+    return jax.vmap(solve, (0, 0) + axes)(pt.X, pt.Y, pt.w, pt.d, pt.scale)
+
+
+def _choose(sol: ResectionResult, pt: _Patches, min_separation_deg):
+    """The joint choice of slots: ℤ₂ synchronization on the patch graph, then the
+    ``prior``'s reversal per component. Returns ``(choice, component)``, (P,) int32."""
+    P = pt.X.shape[0]
+    dtype = pt.X.dtype
+    N = jax.lax.stop_gradient(sol.R[:, :, :, 2])  # (P, 2, 3)
+    usable = jnp.asarray(sol.result == RESULTS.successful)
+    # ‖n⁰ - n¹‖ = 2 sin(separation / 2)
+    floor = 2 * jnp.sin(jnp.deg2rad(jnp.asarray(min_separation_deg, dtype)) / 2)
+    usable = usable & (jnp.sqrt(jnp.sum((N[:, 0] - N[:, 1]) ** 2, axis=-1)) >= floor)
+    ids = jnp.arange(P, dtype=jnp.int32)
+    if pt.neighbors is None or pt.neighbors.shape[1] == 0:
+        x = jnp.ones((P,), jnp.int32)
+        component = ids
+    else:
+        r, wgt, nbs = _edge_relations(N, pt.neighbors, usable)
+        x, component = spanning_forest_labels(r, wgt, nbs)
+    if pt.prior is not None:
+        gain = jnp.sum((N[:, 0] - N[:, 1]) * pt.prior, axis=-1)  # x = +1 minus x = -1
+        score = jax.ops.segment_sum(x.astype(dtype) * gain, component, num_segments=P)
+        x = jnp.where(score[component] < 0, -x, x)
+    return jnp.where(x < 0, 1, 0).astype(jnp.int32), component
+
+
+def _patch_result(sol: ResectionResult, pt: _Patches, choice, component) -> PatchResult:
+    """The chosen slot of every patch; the result codes, with ``invalid_index`` where a
+    patch lists a neighbor index outside ``[-1, P)`` (ignored as "no neighbor")."""
+    pick = choice[:, None]
+    R = jnp.take_along_axis(sol.R, pick[:, :, None, None], axis=1)[:, 0]
+    t = jnp.take_along_axis(sol.t, pick[:, :, None], axis=1)[:, 0]
+    scale = jnp.take_along_axis(sol.scale, pick, axis=1)[:, 0]
+    result = sol.result
+    if pt.neighbors is not None:
+        P = pt.X.shape[0]
+        bad = jnp.any((pt.neighbors < -1) | (pt.neighbors >= P), axis=1)
+        flag = lambda b, r: RESULTS.where(b & (r == RESULTS.successful), RESULTS.invalid_index, r)  # noqa: E731
+        result = jax.vmap(flag)(bad, sol.result)
+    return PatchResult(sol, choice, R, R[:, :, 2], scale, t, component, result)
 
 
 @public(arrays=("scale", "min_separation_deg"))
@@ -278,6 +362,8 @@ def resect_patches(
         model: "orthographic", "weak_perspective" or "paraperspective".
         neighbors: optional (P, k) integer indices of adjacent patches, -1 for none
             (without it every patch keeps slot 0). Edges need not be listed both ways.
+            An index outside ``[-1, P)`` counts as none and makes the patch's ``result``
+            ``invalid_index`` (``throw=True`` raises); a patch listing itself is ignored.
         d: (P, 2) paraperspective directions (required for "paraperspective"), e.g.
             :func:`jaxaffine.paraperspective_direction` of each patch's image centroid.
         scale: the known magnification, () or (P,) (orthographic only; default 1).
@@ -293,67 +379,10 @@ def resect_patches(
     Returns a :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
     gathers and segment reductions of the ``P·k`` edges.
     """
-    para = check_model_args(model, d, scale, "(P, 2)")
-    dtype = float_dtype(X, Y, weights, d, prior)
-    X = jnp.asarray(X, dtype)
-    if X.ndim != 3 or X.shape[-1] not in (2, 3):
-        raise ValueError(f"`X` must have shape (P, m, 2) or (P, m, 3), got {tuple(X.shape)}")
-    P, m = X.shape[:2]
-    if P < 1:
-        raise ValueError("`X` must hold at least one patch")
-    Y = check_shape(Y, "Y", (P, m, 2), dtype)
-    w = None if weights is None else check_shape(weights, "weights", (P, m), dtype)
-    if para:
-        d = check_shape(d, "d", (P, 2), dtype)
-    s = jnp.ones((P,), dtype) if scale is None else jnp.asarray(scale, dtype)
-    if s.shape not in ((), (P,)):
-        raise ValueError(f"`scale` must be a scalar or have shape ({P},), got {s.shape}")
-    s = jnp.broadcast_to(s, (P,))
-    if neighbors is not None:
-        neighbors = jnp.asarray(neighbors)
-        if neighbors.ndim != 2 or neighbors.shape[0] != P:
-            raise ValueError(f"`neighbors` must have shape ({P}, k), got {tuple(neighbors.shape)}")
-        if not jnp.issubdtype(neighbors.dtype, jnp.integer):
-            raise ValueError(f"`neighbors` must be an integer array, got {neighbors.dtype}")
-        neighbors = neighbors.astype(jnp.int32)
-    if prior is not None:
-        prior = jnp.asarray(prior, dtype)
-        if prior.shape not in ((3,), (P, 3)):
-            raise ValueError(f"`prior` must have shape (3,) or ({P}, 3), got {prior.shape}")
-        prior = jnp.broadcast_to(prior, (P, 3))
-
-    sol = _solve_patches(X, Y, w, model, d, s)
-    N = jax.lax.stop_gradient(sol.R[:, :, :, 2])  # (P, 2, 3)
-    usable = jnp.asarray(sol.result == RESULTS.successful)
-    # ‖n⁰ - n¹‖ = 2 sin(separation / 2)
-    floor = 2 * jnp.sin(jnp.deg2rad(jnp.asarray(min_separation_deg, dtype)) / 2)
-    usable = usable & (jnp.sqrt(jnp.sum((N[:, 0] - N[:, 1]) ** 2, axis=-1)) >= floor)
-    ids = jnp.arange(P, dtype=jnp.int32)
-    if neighbors is None or neighbors.shape[1] == 0:
-        x = jnp.ones((P,), jnp.int32)
-        component = ids
-    else:
-        r, wgt, nbs = _edge_relations(N, neighbors, usable)
-        x, component = spanning_forest_labels(r, wgt, nbs)
-    if prior is not None:
-        gain = jnp.sum((N[:, 0] - N[:, 1]) * prior, axis=-1)  # x = +1 minus x = -1
-        score = jax.ops.segment_sum(x.astype(dtype) * gain, component, num_segments=P)
-        x = jnp.where(score[component] < 0, -x, x)
-    choice = jnp.where(x < 0, 1, 0).astype(jnp.int32)
-    pick = choice[:, None]
-    R = jnp.take_along_axis(sol.R, pick[:, :, None, None], axis=1)[:, 0]
-    t = jnp.take_along_axis(sol.t, pick[:, :, None], axis=1)[:, 0]
-    scale_out = jnp.take_along_axis(sol.scale, pick, axis=1)[:, 0]
-    return PatchResult(
-        solutions=sol,
-        choice=choice,
-        R=R,
-        normal=R[:, :, 2],
-        scale=scale_out,
-        t=t,
-        component=component,
-        result=sol.result,
-    )
+    pt = _patch_inputs(X, Y, weights, model, neighbors, d, scale, prior)
+    sol = _solve_patches(pt, model)
+    choice, component = _choose(sol, pt, min_separation_deg)
+    return _patch_result(sol, pt, choice, component)
 
 
 __all__ = ["PatchResult", "resect_patches", "spanning_forest_labels"]

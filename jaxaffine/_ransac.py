@@ -33,23 +33,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.cameras import (
-    OrthographicCamera,
-    ParaperspectiveCamera,
-    PerspectiveCamera,
-    WeakPerspectiveCamera,
-    lift_points,
-    paraperspective_direction,
-)
-from ._core.check import check_points, check_shape, check_weights, float_dtype
+from ._core.cameras import MODELS, ModelSpec, PerspectiveCamera, lift_points, paraperspective_direction
+from ._core.check import check_model_args, check_points, check_shape, check_weights, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
-from ._resection.core import ResectionResult
-from ._resection.orthographic import resect_orthographic
-from ._resection.refine import refine_resection
-from ._resection.weak_para import resect_paraperspective, resect_weak_perspective
-
-_MODELS = ("orthographic", "weak_perspective", "paraperspective", "perspective")
+from ._resection import ResectionResult, refine_resection, resect
 
 
 class RansacResult(eqx.Module):
@@ -76,6 +64,32 @@ class RansacResult(eqx.Module):
     result: RESULTS
 
 
+class _Problem(eqx.Module):
+    """A checked RANSAC problem: absent points (weight 0, or non-finite) zeroed."""
+
+    spec: ModelSpec = eqx.field(static=True)
+    Xs: Array  # (m, 2|3) model points
+    X3: Array  # (m, 3)
+    Ys: Array  # (m, 2) image points (pixels)
+    Yfit: Array  # (m, 2) the coordinates the affine model fits (K⁻¹ y for perspective)
+    w: Array  # (m,) weights
+    present: Array  # (m,) bool
+    finite: Array  # () bool: no present non-finite point
+    K: Array | None
+    d: Array | None
+    scale: Array | None  # orthographic only
+    tau2: Array
+
+    @property
+    def perspective(self) -> bool:
+        return self.spec.needs_K
+
+    @property
+    def affine_model(self) -> str:
+        """The affine model that is fitted: paraperspective (normalised) for perspective."""
+        return "paraperspective" if self.perspective else self.spec.name
+
+
 def _normalise(Y, K):
     """``K⁻¹ (y, 1)`` for upper-triangular ``K``, by back-substitution (no LAPACK)."""
     c2 = (Y[:, 1] - K[1, 2]) / K[1, 1]
@@ -83,12 +97,49 @@ def _normalise(Y, K):
     return jnp.stack([c1, c2], -1) / K[2, 2]
 
 
-def _solve(model, X, Y, w, d, s):
-    if model == "orthographic":
-        return resect_orthographic(X, Y, w, s)
-    if model == "weak_perspective":
-        return resect_weak_perspective(X, Y, w)
-    return resect_paraperspective(X, Y, d, w)
+def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Problem:
+    """Trace-time checks (naming the argument) and the masked arrays."""
+    spec = check_model_args(model, d, scale, K=K, models=tuple(MODELS), direction_from_K=True)
+    if not isinstance(hypotheses, int) or hypotheses < 1:
+        raise ValueError(f"`hypotheses` must be a positive int, got {hypotheses!r}")
+    dtype = float_dtype(X, Y, weights, K, d)
+    X = check_points(X, "X", (2, 3), dtype, min_points=3)
+    m = X.shape[0]
+    Y = check_shape(Y, "Y", (m, 2), dtype)
+    w = check_weights(weights, m, dtype)
+    # absent points (weight 0) may hold anything; a present non-finite point is an error
+    rows_finite = jnp.all(jnp.isfinite(Y), -1) & jnp.all(jnp.isfinite(X), -1)
+    wpos = jnp.isfinite(w) & (w > 0)
+    finite = jnp.all(jnp.isfinite(w)) & jnp.all(rows_finite | ~wpos)
+    present = wpos & rows_finite
+    Xs = jnp.where(present[:, None], X, 0)
+    Ys = jnp.where(present[:, None], Y, 0)
+    K = None if K is None else check_shape(K, "K", (3, 3), dtype)
+    d = None if d is None else check_shape(d, "d", (2,), dtype)
+    if spec.known_scale:
+        scale = jnp.ones((), dtype) if scale is None else check_shape(jnp.asarray(scale, dtype), "scale", (), dtype)
+    Yfit = _normalise(Ys, K) if spec.needs_K else Ys
+    tau2 = jnp.asarray(threshold, dtype) ** 2
+    return _Problem(spec, Xs, lift_points(Xs), Ys, Yfit, jnp.where(present, w, 0), present, finite, K, d, scale, tau2)
+
+
+def _direction(pb: _Problem, wv):
+    """The paraperspective direction for the points weighted by ``wv`` (``None`` for the
+    other models): given, from the weighted image centroid's sightline and ``K``, or —
+    for perspective, in normalised coordinates — minus the normalised centroid."""
+    if not MODELS[pb.affine_model].needs_direction:
+        return None
+    if pb.d is not None:
+        return pb.d
+    W = jnp.maximum(jnp.sum(wv), jnp.finfo(wv.dtype).tiny)
+    if pb.perspective:
+        return -jnp.sum(wv[:, None] * pb.Yfit, 0) / W
+    return paraperspective_direction(jnp.sum(wv[:, None] * pb.Ys, 0) / W, pb.K)
+
+
+def _fit(pb: _Problem, wv) -> ResectionResult:
+    """The affine model's resection (both slots) of the points weighted by ``wv``."""
+    return resect(pb.Xs, pb.Yfit, wv, model=pb.affine_model, d=_direction(pb, wv), scale=pb.scale)
 
 
 def _lift(sol, X3, Yn, w, K):
@@ -102,9 +153,44 @@ def _lift(sol, X3, Yn, w, K):
     return PerspectiveCamera(sol.R, t, jnp.broadcast_to(K, (2, 3, 3)))
 
 
+def _cameras(pb: _Problem, sol, wv):
+    """Both slots as one batched camera whose ``project`` gives pixels."""
+    return _lift(sol, pb.X3, pb.Yfit, wv, pb.K) if pb.perspective else sol.cameras()
+
+
 def _residual2(camera, X3, Y):
     r = camera.project(X3) - Y
     return jnp.sum(r * r, -1)
+
+
+def _scores(pb: _Problem, cams):
+    """MSAC scores ``Σ_j min(r_j², τ²)`` (2,) of both slots, and the residuals (2, m)."""
+    r2 = jax.vmap(lambda c: _residual2(c, pb.X3, pb.Ys))(cams)
+    return jnp.sum(jnp.where(pb.present, jnp.minimum(r2, pb.tau2), 0), -1), r2
+
+
+def _hypothesis(pb: _Problem, key):
+    """Steps 1–3 for one sample: 3 distinct present points (Gumbel top-k), both
+    solutions, their MSAC scores (``+∞`` for a degenerate sample)."""
+    m = pb.w.shape[0]
+    g = jax.random.gumbel(key, (m,), pb.w.dtype)
+    _, idx = jax.lax.top_k(jnp.where(pb.present, g, -jnp.inf), 3)
+    ws = jnp.zeros((m,), pb.w.dtype).at[idx].set(1.0) * pb.present.astype(pb.w.dtype)
+    sol = _fit(pb, ws)
+    sc, _ = _scores(pb, _cameras(pb, sol, ws))
+    ok = jnp.asarray(sol.result == RESULTS.successful) & sol.valid
+    return jnp.where(ok, sc, jnp.inf), sol, ws
+
+
+def _best_hypothesis(pb: _Problem, key, hypotheses):
+    """Steps 1–3 over all hypotheses in one vmapped pass; the best one's inliers and score."""
+    sc_h, sol_h, ws_h = jax.vmap(lambda k: _hypothesis(pb, k))(jax.random.split(key, hypotheses))  # (H, 2)
+    flat = jnp.argmin(sc_h.reshape(-1))
+    h, slot = flat // 2, flat % 2
+    best = jax.tree.map(lambda a: a[h], sol_h)
+    cam = jax.tree.map(lambda a: a[slot], _cameras(pb, best, ws_h[h]))
+    inliers = pb.present & (_residual2(cam, pb.X3, pb.Ys) < pb.tau2)
+    return inliers, sc_h.reshape(-1)[flat]
 
 
 @public(arrays=("threshold", "scale"))
@@ -124,122 +210,45 @@ def ransac_resection(
     max_steps: int = 50,
 ) -> RansacResult:
     """Robust planar resection by RANSAC over minimal 3-point closed forms (module
-    docstring: sampling, MSAC scoring, one local-optimisation refit, perspective LM).
+    docstring: sampling, MSAC scoring, one local-optimization refit, perspective LM).
 
-    Args:
-        X: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``; m ≥ 3.
-        Y: (m, 2) image points (pixels).
-        key: a ``jax.random`` key (the result is deterministic given it).
-        model: "orthographic", "weak_perspective", "paraperspective" or "perspective".
-        threshold: the inlier threshold τ on the reprojection residual (pixels).
-        K: (3, 3) upper-triangular intrinsics: required for "perspective"; for
-            "paraperspective" without ``d``, the direction of each sample (and of the
-            refit) comes from its image centroid and ``K``.
-        d: (2,) a fixed paraperspective direction ("paraperspective" only).
-        weights: optional (m,) ≥ 0; 0 marks padding (never sampled, never an inlier).
-        scale: the known magnification ("orthographic" only; default 1).
-        hypotheses: the number of samples H (static).
-        refine: run the perspective refinement ("perspective" only; see step 4 for the
-            affine models).
-        max_steps: Levenberg–Marquardt steps of the refinement.
+    **Arguments:**
 
-    Returns a :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``, ``Y``,
-    ``key``, …). Not differentiable through the sampling; differentiate the refit or
-    refinement on the returned inliers instead.
+    - `X`: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``; m ≥ 3.
+    - `Y`: (m, 2) image points (pixels).
+    - `key`: a ``jax.random`` key (the result is deterministic given it).
+    - `model`: "orthographic", "weak_perspective", "paraperspective" or "perspective".
+    - `threshold`: the inlier threshold τ on the reprojection residual (pixels).
+    - `K`: (3, 3) upper-triangular intrinsics: required for "perspective"; for
+      "paraperspective" without ``d``, the direction of each sample (and of the refit)
+      comes from its image centroid and ``K``.
+    - `d`: (2,) a fixed paraperspective direction ("paraperspective" only).
+    - `weights`: optional (m,) ≥ 0; 0 marks padding (never sampled, never an inlier).
+    - `scale`: the known magnification ("orthographic" only; default 1).
+    - `hypotheses`: the number of samples H (static).
+    - `refine`: run the perspective refinement ("perspective" only; see step 4 for the
+      affine models).
+    - `max_steps`: Levenberg–Marquardt steps of the refinement.
+
+    **Returns:** a :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``,
+    ``Y``, ``key``, …). Not differentiable through the sampling; differentiate the refit
+    or refinement on the returned inliers instead.
     """
-    if model not in _MODELS:
-        raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
-    if model == "perspective" and K is None:
-        raise ValueError("`K` (3, 3) is required for model='perspective'")
-    if model == "paraperspective" and K is None and d is None:
-        raise ValueError("model='paraperspective' needs `d` (2,) or `K` (3, 3)")
-    if d is not None and model != "paraperspective":
-        raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
-    if scale is not None and model != "orthographic":
-        raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
-    if not isinstance(hypotheses, int) or hypotheses < 1:
-        raise ValueError(f"`hypotheses` must be a positive int, got {hypotheses!r}")
-    dtype = float_dtype(X, Y, weights, K, d)
-    X = check_points(X, "X", (2, 3), dtype, min_points=3)
-    m = X.shape[0]
-    Y = check_shape(Y, "Y", (m, 2), dtype)
-    w = check_weights(weights, m, dtype)
-    # absent points (weight 0) may hold anything; a present non-finite point is an error
-    rows_finite = jnp.all(jnp.isfinite(Y), -1) & jnp.all(jnp.isfinite(X), -1)
-    wpos = jnp.isfinite(w) & (w > 0)
-    finite = jnp.all(jnp.isfinite(w)) & jnp.all(rows_finite | ~wpos)
-    present = wpos & rows_finite
-    w = jnp.where(present, w, 0)
-    Xs = jnp.where(present[:, None], X, 0)
-    Ys = jnp.where(present[:, None], Y, 0)
-    X3 = lift_points(Xs)
-    if K is not None:
-        K = check_shape(K, "K", (3, 3), dtype)
-    if d is not None:
-        d = check_shape(d, "d", (2,), dtype)
-    s = jnp.ones((), dtype) if scale is None else check_shape(jnp.asarray(scale, dtype), "scale", (), dtype)
-    tau2 = jnp.asarray(threshold, dtype) ** 2
-    persp = model == "perspective"
-    affine_model = "paraperspective" if persp else model
-    Yfit = _normalise(Ys, K) if persp else Ys  # the coordinates the affine model fits
-
-    def direction(wv):
-        """The paraperspective direction for the points weighted by ``wv``."""
-        if persp:
-            W = jnp.maximum(jnp.sum(wv), jnp.finfo(dtype).tiny)
-            return -jnp.sum(wv[:, None] * Yfit, 0) / W
-        if affine_model == "paraperspective" and d is None:
-            W = jnp.maximum(jnp.sum(wv), jnp.finfo(dtype).tiny)
-            return paraperspective_direction(jnp.sum(wv[:, None] * Ys, 0) / W, K)
-        return d
-
-    def cameras(sol, wv):
-        """Both slots as cameras whose ``project`` gives pixels."""
-        if persp:
-            return _lift(sol, X3, Yfit, wv, K)
-        if model == "orthographic":
-            return OrthographicCamera(sol.R, sol.t, sol.scale)
-        if model == "weak_perspective":
-            return WeakPerspectiveCamera(sol.R, sol.t, sol.scale)
-        return ParaperspectiveCamera(sol.R, sol.t, sol.scale, jnp.broadcast_to(sol.d, (2, 2)))
-
-    def scores(cams):
-        r2 = jax.vmap(lambda c: _residual2(c, X3, Ys))(cams)  # (2, m)
-        return jnp.sum(jnp.where(present, jnp.minimum(r2, tau2), 0), -1), r2
-
-    # 1-3: sample, solve, score all hypotheses in one vmapped pass
-    keys = jax.random.split(key, hypotheses)
-
-    def hypothesis(k):
-        g = jax.random.gumbel(k, (m,), dtype)
-        _, idx = jax.lax.top_k(jnp.where(present, g, -jnp.inf), 3)
-        ws = jnp.zeros((m,), dtype).at[idx].set(1.0) * present.astype(dtype)
-        sol = _solve(affine_model, Xs, Yfit, ws, direction(ws) if affine_model == "paraperspective" else None, s)
-        sc, _ = scores(cameras(sol, ws))
-        ok = jnp.asarray(sol.result == RESULTS.successful) & sol.valid
-        return jnp.where(ok, sc, jnp.inf), sol, ws
-
-    sc_h, sol_h, ws_h = jax.vmap(hypothesis)(keys)  # (H, 2)
-    flat = jnp.argmin(sc_h.reshape(-1))
-    h, slot = flat // 2, flat % 2
-    best_score = sc_h.reshape(-1)[flat]
-    best = jax.tree.map(lambda a: a[h], sol_h)
-    cam_h = jax.tree.map(lambda a: a[slot], cameras(best, ws_h[h]))
-    inl0 = present & (_residual2(cam_h, X3, Ys) < tau2)
-
-    # 4: one local-optimisation step, the affine refit on the inliers (both slots)
-    w_in = w * inl0.astype(dtype)
-    sol = _solve(affine_model, Xs, Yfit, w_in, direction(w_in) if affine_model == "paraperspective" else None, s)
-    cams = cameras(sol, w_in)
-    if persp and refine:  # 5: perspective LM from both lifted slots
-        cams = jax.vmap(lambda c: refine_resection(c, X3, Ys, w_in, max_steps=max_steps).camera)(cams)
-    sc_final, r2 = scores(cams)
+    pb = _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses)
+    inl0, best_score = _best_hypothesis(pb, key, hypotheses)  # 1-3
+    # 4: one local-optimization step, the affine refit on the inliers (both slots)
+    w_in = pb.w * inl0.astype(pb.w.dtype)
+    sol = _fit(pb, w_in)
+    cams = _cameras(pb, sol, w_in)
+    if pb.perspective and refine:  # 5: perspective LM from both lifted slots
+        cams = jax.vmap(lambda c: refine_resection(c, pb.X3, pb.Ys, w_in, max_steps=max_steps).camera)(cams)
+    sc_final, r2 = _scores(pb, cams)
     pick = jnp.argmin(jnp.where(jnp.isfinite(sc_final), sc_final, jnp.inf))
     camera = jax.tree.map(lambda a: a[pick], cams)
-    inliers = present & (r2[pick] < tau2)  # 6
+    inliers = pb.present & (r2[pick] < pb.tau2)  # 6
     n_in = jnp.sum(inliers).astype(jnp.int32)
     ok = jnp.isfinite(best_score) & (n_in >= 3) & jnp.asarray(sol.result == RESULTS.successful)
     result = RESULTS.where(
-        finite, RESULTS.where(ok, RESULTS.successful, RESULTS.degenerate_points), RESULTS.nonfinite_input
+        pb.finite, RESULTS.where(ok, RESULTS.successful, RESULTS.degenerate_points), RESULTS.nonfinite_input
     )
     return RansacResult(camera, sol, inliers, n_in, best_score, result)

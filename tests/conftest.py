@@ -56,6 +56,7 @@ AREAS = {
         "test_synth.py",
         "test_metrics.py",
         "test_results.py",
+        "test_throw.py",
         "test_import.py",
         "test_annotations.py",
         "test_fuzz.py",

@@ -1,5 +1,6 @@
 """resect_patches (joint ambiguity choice on the patch graph) and synth.deformed_sheet."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -297,6 +298,29 @@ def test_resect_patches_failed_patch_is_isolated():
     assert np.all(np.isfinite(np.asarray(res.normal)))
     others = np.asarray(res.component)[np.arange(25) != 12]
     assert np.all(others == 0)
+
+
+def test_resect_patches_out_of_range_neighbors_are_flagged_and_ignored():
+    # the shapes of the test above (one compiled program)
+    sh = ja.synth.deformed_sheet(jax.random.key(2), grid=(5, 5), m=9, sigma=0.3, bend_deg=5.0)
+    nb = np.asarray(sh.neighbors).copy()
+    ref = ja.resect_patches(sh.X, sh.Y, neighbors=nb)
+    bad = nb.copy()
+    free = np.argwhere(nb < 0)  # entries without a neighbor: an out-of-range index there
+    rows = free[:3]
+    for (p, c), v in zip(rows, (25, -2, 10**6)):
+        bad[p, c] = v
+    res = ja.resect_patches(sh.X, sh.Y, neighbors=bad)
+    names = ja.result_names(res.result)
+    flagged = sorted({int(p) for p, _ in rows})
+    assert [i for i, n in enumerate(names) if n == "invalid_index"] == flagged
+    assert names.count("successful") == 25 - len(flagged)
+    # the bad entries count as "no neighbor": the same choice, components and poses
+    np.testing.assert_array_equal(np.asarray(res.choice), np.asarray(ref.choice))
+    np.testing.assert_array_equal(np.asarray(res.component), np.asarray(ref.component))
+    np.testing.assert_array_equal(np.asarray(res.R), np.asarray(ref.R))
+    with pytest.raises(eqx.EquinoxRuntimeError, match="out of range"):
+        jax.block_until_ready(ja.resect_patches(sh.X, sh.Y, neighbors=bad, throw=True))
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])

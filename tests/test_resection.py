@@ -6,6 +6,7 @@ import pathlib
 
 import jax
 import jax.numpy as jnp
+import jaxtyping
 import numpy as np
 import pytest
 from _reference import pose_loss as _pose_loss
@@ -308,3 +309,48 @@ def test_best_returns_a_camera():
     assert isinstance(cam, ja.ParaperspectiveCamera)
     np.testing.assert_allclose(cam.project(pb.X), pb.Y, atol=1e-9)
     assert isinstance(ja.resect_weak_perspective(pb.X, pb.Y).camera(1), ja.WeakPerspectiveCamera)
+
+
+def test_resect_dispatch_is_the_per_model_solvers():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(6, 2))
+    Y = X @ np.array([[0.7, 0.2], [-0.1, 0.9]]).T + 0.01 * rng.normal(size=(6, 2))
+    w = rng.uniform(0.5, 1.0, size=6)
+    d = np.array([0.1, -0.2])
+    pairs = {
+        "orthographic": (ja.resect(X, Y, w, model="orthographic", scale=0.8), ja.resect_orthographic(X, Y, w, 0.8)),
+        "weak_perspective": (ja.resect(X, Y, w, model="weak_perspective"), ja.resect_weak_perspective(X, Y, w)),
+        "paraperspective": (ja.resect(X, Y, w, model="paraperspective", d=d), ja.resect_paraperspective(X, Y, d, w)),
+    }
+    cameras = {
+        "orthographic": ja.OrthographicCamera,
+        "weak_perspective": ja.WeakPerspectiveCamera,
+        "paraperspective": ja.ParaperspectiveCamera,
+    }
+    for model, (a, b) in pairs.items():
+        assert a.model == b.model == model
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        # one camera constructor: camera(i), cameras() and camera_for agree
+        cam = ja.camera_for(model, a.R[1], a.t[1], a.scale[1], a.d)
+        assert type(cam) is type(a.camera(1)) is cameras[model]
+        both = a.cameras()
+        np.testing.assert_allclose(np.asarray(both.project(X)[1]), np.asarray(cam.project(X)), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(a.camera(1).project(X)), np.asarray(cam.project(X)), rtol=0, atol=1e-12)
+    with pytest.raises(jaxtyping.TypeCheckError, match="model"):  # the Literal annotation, under the hook
+        ja.resect(X, Y, model="perspective")
+
+
+def test_resect_dispatch_errors(without_jaxtyping):
+    X = np.random.default_rng(3).normal(size=(6, 2))
+    d = np.array([0.1, -0.2])
+    with pytest.raises(ValueError, match="`model` must be one of"):
+        ja.resect(X, X, model="perspective")
+    with pytest.raises(ValueError, match="`d` .* is required"):
+        ja.resect(X, X, model="paraperspective")
+    with pytest.raises(ValueError, match="`d` applies to model='paraperspective' only"):
+        ja.resect(X, X, model="weak_perspective", d=d)
+    with pytest.raises(ValueError, match="`scale` applies to model='orthographic' only"):
+        ja.resect(X, X, model="paraperspective", d=d, scale=1.0)
+    with pytest.raises(ValueError, match="`model` must be one of"):
+        ja.camera_for("affine", np.eye(3), np.zeros(2), 1.0)

@@ -20,6 +20,8 @@ import sys
 
 import numpy as np
 
+from .._core.cameras import MODELS as MODEL_SPECS  # what each model needs
+
 MODELS = {
     "orthographic": "orthographic",
     "weak-perspective": "weak_perspective",
@@ -199,19 +201,21 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
 
     import jaxaffine as ja
 
+    spec = MODEL_SPECS[model]
     B = X.shape[0]
     X, Y, w = (jnp.asarray(a) for a in (X, Y, w))
     Kj = None if K is None else jnp.asarray(K)
     keys = jax.random.split(jax.random.key(seed), B)
-    use_ransac = ransac is not None or model == "perspective"
+    scale = scale if spec.known_scale else None
+    use_ransac = ransac is not None or spec.needs_K
     if use_ransac:
         thr = float("inf") if ransac is None else ransac
         hyp = 256 if ransac is not None else 1
-        kw = {"K": Kj} if Kj is not None and model in ("perspective", "paraperspective") and d is None else {}
+        kw = {"scale": scale}
         if d is not None:
             kw["d"] = jnp.asarray(d)
-        if model == "orthographic":
-            kw["scale"] = scale
+        elif Kj is not None and (spec.needs_K or spec.needs_direction):
+            kw["K"] = Kj
 
         def one(X, Y, w, k):
             return ja.ransac_resection(X, Y, k, model=model, threshold=thr, weights=w, hypotheses=hyp, **kw)
@@ -219,17 +223,15 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
         out = jax.vmap(one)(X, Y, w, keys)
         sols = out.solutions
     else:
-        if model == "orthographic":
-            sols = jax.vmap(lambda X, Y, w: ja.resect_orthographic(X, Y, w, scale))(X, Y, w)
-        elif model == "weak_perspective":
-            sols = jax.vmap(ja.resect_weak_perspective)(X, Y, w)
-        else:
-            if d is not None:
-                dd = jnp.broadcast_to(jnp.asarray(d), (B, 2))
-            else:
-                cen = jnp.sum(w[..., None] * Y, 1) / jnp.sum(w, 1)[:, None]
-                dd = ja.paraperspective_direction(cen, Kj)
-            sols = jax.vmap(ja.resect_paraperspective)(X, Y, dd, w)
+        dd = None
+        if spec.needs_direction and d is not None:
+            dd = jnp.broadcast_to(jnp.asarray(d), (B, 2))
+        elif spec.needs_direction:
+            cen = jnp.sum(w[..., None] * Y, 1) / jnp.sum(w, 1)[:, None]
+            dd = ja.paraperspective_direction(cen, Kj)
+        sols = jax.vmap(
+            lambda X, Y, w, dd: ja.resect(X, Y, w, model=model, d=dd, scale=scale), (0, 0, 0, None if dd is None else 0)
+        )(X, Y, w, dd)
         out = None
     names = ja.result_names(out.result if out is not None else sols.result)
     records = []
@@ -248,12 +250,12 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
                 for s in range(2)
             ],
         }
-        if model == "paraperspective" or (model == "perspective"):
+        if spec.needs_direction or spec.needs_K:
             rec["d"] = np.asarray(sols.d[b]).tolist()
         if out is not None:
             cam = jax.tree.map(lambda a: np.asarray(a[b]), out.camera)  # noqa: B023
             rec["camera"] = {"R": cam.R.tolist(), "t": cam.t.tolist()}
-            if model == "perspective":
+            if spec.needs_K:
                 rec["camera"]["K"] = cam.K.tolist()
                 rec["note"] = "solutions: paraperspective in normalised coordinates K^-1 y"
             if ransac is not None:
@@ -267,10 +269,11 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
 def run(args) -> int:
     """Entry point of the subcommand; returns the exit status."""
     model = MODELS[args.model]
+    spec = MODEL_SPECS[model]
     try:
-        if model == "perspective" and args.K is None:
+        if spec.needs_K and args.K is None:
             raise InputError("--model perspective needs --K FILE (the 3x3 intrinsics)")
-        if model == "paraperspective" and args.K is None and args.d is None:
+        if spec.needs_direction and args.K is None and args.d is None:
             raise InputError("--model paraperspective needs --K FILE (d from the centroid) or --d D1,D2")
         K = read_K(args.K) if args.K is not None else None
         d = None

@@ -19,6 +19,8 @@ models. Cameras may carry leading batch dimensions (e.g. the output of a vmapped
 solver); ``project`` then broadcasts over them.
 """
 
+from typing import Literal, NamedTuple
+
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
@@ -164,25 +166,89 @@ def paraperspective_direction(y_centroid, K):
 
 
 # ----------------------------------------------------------------------------------
+# one model table: the camera of each model and what the model needs
+
+AffineModel = Literal["orthographic", "weak_perspective", "paraperspective"]
+"""The three metric affine models, as the ``model=`` argument names them."""
+
+
+class ModelSpec(NamedTuple):
+    """What a camera model needs: its camera class, whether its scale is known
+    (orthographic: the magnification is an input, not estimated), whether it needs a
+    projection direction ``d`` (paraperspective: given, or from the centroid's sightline
+    and ``K``) or intrinsics ``K`` (perspective)."""
+
+    name: str
+    camera: type
+    affine: bool
+    known_scale: bool
+    needs_direction: bool
+    needs_K: bool
+
+
+MODELS = {
+    "orthographic": ModelSpec("orthographic", OrthographicCamera, True, True, False, False),
+    "weak_perspective": ModelSpec("weak_perspective", WeakPerspectiveCamera, True, False, False, False),
+    "paraperspective": ModelSpec("paraperspective", ParaperspectiveCamera, True, False, True, False),
+    "perspective": ModelSpec("perspective", PerspectiveCamera, False, False, False, True),
+}
+AFFINE_MODELS = tuple(name for name, spec in MODELS.items() if spec.affine)
+
+_BUILD = {
+    OrthographicCamera: lambda R, t, scale, d, K: OrthographicCamera(R, t, scale),
+    WeakPerspectiveCamera: lambda R, t, scale, d, K: WeakPerspectiveCamera(R, t, scale),
+    ParaperspectiveCamera: lambda R, t, scale, d, K: ParaperspectiveCamera(R, t, scale, d),
+    PerspectiveCamera: lambda R, t, scale, d, K: PerspectiveCamera(R, t, K),
+}
+
+
+def model_spec(model: str, models=AFFINE_MODELS) -> ModelSpec:
+    """The :class:`ModelSpec` of ``model``; ``ValueError`` naming the argument unless it
+    is one of ``models``."""
+    if not isinstance(model, str) or model not in models:
+        raise ValueError(f"`model` must be one of {tuple(models)}, got {model!r}")
+    return MODELS[model]
+
+
+def camera_for(model: str, R, t, scale=None, d=None, K=None):
+    """The camera module of ``model`` from its parameters (leading batch axes allowed).
+
+    **Arguments:**
+
+    - `model`: "orthographic", "weak_perspective", "paraperspective" or "perspective".
+    - `R`: (…, 3, 3) rotations, model to camera.
+    - `t`: (…, 2) translations (…, 3 for "perspective").
+    - `scale`: (…,) the magnification (the affine models).
+    - `d`: (…, 2) the projection direction ("paraperspective" only).
+    - `K`: (…, 3, 3) intrinsics ("perspective" only).
+
+    **Returns:** an :class:`OrthographicCamera`, :class:`WeakPerspectiveCamera`,
+    :class:`ParaperspectiveCamera` or :class:`PerspectiveCamera`.
+    """
+    return _BUILD[model_spec(model, MODELS).camera](R, t, scale, d, K)
+
+
+# ----------------------------------------------------------------------------------
 # local parameterisation (refine_resection, bundle_adjust)
 
-CAMERA_TYPES = (OrthographicCamera, WeakPerspectiveCamera, ParaperspectiveCamera, PerspectiveCamera)
+CAMERA_TYPES = tuple(_BUILD)
 
 
 def camera_from_increments(cam0, params):
-    """Camera of the same type as ``cam0`` from the local parameters."""
+    """Camera of the same type as ``cam0`` at the local parameters ``params``
+    (:func:`zero_increments`): ``R = R₀ cay(ω)``, ``t = t₀ + δt`` (perspective:
+    ``t₀ + ||t₀|| δt``), ``γ = γ₀ exp(δ)`` where the scale is estimated."""
     R = cam0.R @ so3_cayley(params["w"])
     if isinstance(cam0, PerspectiveCamera):
         # increments in units of the initial distance: optimistix's LM damps with λI, so
         # the parameters must be comparably scaled (a depth in raw units would be frozen)
-        return PerspectiveCamera(R, cam0.t + jnp.sqrt(jnp.sum(cam0.t * cam0.t)) * params["dt"], cam0.K)
-    t = cam0.t + params["dt"]
-    if isinstance(cam0, OrthographicCamera):
-        return OrthographicCamera(R, t, cam0.scale)
-    scale = cam0.scale * jnp.exp(params["dlog_scale"])
-    if isinstance(cam0, WeakPerspectiveCamera):
-        return WeakPerspectiveCamera(R, t, scale)
-    return ParaperspectiveCamera(R, t, scale, cam0.d)
+        t = cam0.t + jnp.sqrt(jnp.sum(cam0.t * cam0.t)) * params["dt"]
+    else:
+        t = cam0.t + params["dt"]
+    cam = eqx.tree_at(lambda c: (c.R, c.t), cam0, (R, t))
+    if "dlog_scale" in params:
+        cam = eqx.tree_at(lambda c: c.scale, cam, cam0.scale * jnp.exp(params["dlog_scale"]))
+    return cam
 
 
 def zero_increments(cam0):

@@ -9,6 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Real
 
+from .cameras import AFFINE_MODELS, ModelSpec, model_spec
+
 # Argument annotations of the public solvers (jaxtyping: checked at run time where a
 # jaxtyping import hook is installed, as in the test suite; documentation otherwise).
 # Integer inputs are accepted and converted (float_dtype); the dimension names tie the
@@ -89,20 +91,23 @@ def sanitize(x):
     return jnp.where(jnp.isfinite(x), x, jnp.zeros_like(x))
 
 
-AFFINE_MODELS = ("orthographic", "weak_perspective", "paraperspective")
-
-
-def check_model_args(model, d, scale, d_shape: str) -> bool:
-    """Trace-time checks of ``model`` and the arguments that belong to one model: ``d``
-    (shape ``d_shape`` in the message) to "paraperspective", ``scale`` to "orthographic".
-    Returns whether the model is paraperspective."""
-    if model not in AFFINE_MODELS:
-        raise ValueError(f"`model` must be one of {AFFINE_MODELS}, got {model!r}")
-    para = model == "paraperspective"
-    if para and d is None:
-        raise ValueError(f"`d` {d_shape} is required for model='paraperspective'")
-    if not para and d is not None:
+def check_model_args(
+    model, d, scale, d_shape: str = "(2,)", *, K=None, models=AFFINE_MODELS, direction_from_K: bool = False
+) -> ModelSpec:
+    """The one trace-time check of ``model`` and of the arguments that belong to one
+    model: ``d`` (shape ``d_shape`` in the message) to "paraperspective" (where
+    ``direction_from_K``, ``K`` may stand in for it: the direction then comes from the
+    image centroid's sightline), ``scale`` to "orthographic", ``K`` to "perspective".
+    ``models`` the names the caller accepts. Returns the model's :class:`ModelSpec`."""
+    spec = model_spec(model, models)
+    if spec.needs_K and K is None:
+        raise ValueError(f"`K` (3, 3) is required for model={model!r}")
+    if spec.needs_direction and d is None and not (direction_from_K and K is not None):
+        if direction_from_K:
+            raise ValueError(f"model={model!r} needs `d` {d_shape} or `K` (3, 3)")
+        raise ValueError(f"`d` {d_shape} is required for model={model!r}")
+    if d is not None and not spec.needs_direction:
         raise ValueError(f"`d` applies to model='paraperspective' only, got model={model!r}")
-    if model != "orthographic" and scale is not None:
+    if scale is not None and not spec.known_scale:
         raise ValueError(f"`scale` applies to model='orthographic' only, got model={model!r}")
-    return para
+    return spec

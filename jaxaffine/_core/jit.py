@@ -33,6 +33,7 @@ never raises, so that one bad problem never poisons a batch.
 This module imports nothing of the package but the result codes.
 """
 
+import dataclasses
 import functools
 import inspect
 
@@ -59,9 +60,12 @@ def raise_on_failure(out):
 
 
 def _returns_result(fn) -> bool:
+    """Whether ``fn`` returns a result module: its return annotation is an
+    ``eqx.Module`` class with a ``result`` field (the type's fields decide, not its name)."""
     ann = inspect.signature(fn).return_annotation
-    name = ann if isinstance(ann, str) else getattr(ann, "__name__", "")
-    return name.endswith(("Result", "Factorization"))
+    if not (isinstance(ann, type) and issubclass(ann, eqx.Module)):
+        return False
+    return "result" in {f.name for f in dataclasses.fields(ann)}
 
 
 # Per-program XLA options of eager calls (jax.jit(..., compiler_options=...)): they change
@@ -105,6 +109,7 @@ def public(fn=None, *, arrays: tuple[str, ...] = ()):
             out = eager_jit(*args, **kwargs)
         return raise_on_failure(out) if throw else out
 
+    wrapper.__jaxaffine_public__ = True  # a compiled public entry point (tests enumerate them)
     if throws:
         params = list(sig.parameters.values())
         params.append(inspect.Parameter("throw", inspect.Parameter.KEYWORD_ONLY, default=False, annotation="bool"))

@@ -35,6 +35,10 @@ class RESULTS(eqx.Enumeration):
         "The visibility pattern cannot be completed to one affine reconstruction (a view "
         "or point is not connected to the rest; paper 002 Type 2, Theorem 3)."
     )
+    invalid_index = (
+        "An index argument is out of range (a neighbor index outside [-1, P)); the entry "
+        "was ignored, the rest of the answer is valid."
+    )
 
 
 def first_failure(*pairs):
@@ -61,6 +65,7 @@ NAMES = (
     "no_solution",
     "degenerate_motion",
     "incomplete_data",
+    "invalid_index",
 )
 """Every item of :class:`RESULTS`, by name (the enumeration's public API compares items,
 ``result == RESULTS.successful``; this list gives their names without its internals)."""

@@ -8,18 +8,10 @@ want the maximum-likelihood solution nearest to each algebraic one.
 import jax
 import jax.numpy as jnp
 
-from .._core.cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
+from .._core.cameras import camera_for
 from .._core.results import RESULTS
 from .bundle import bundle_adjust
 from .result import PSfMResult, resect_all
-
-
-def _cameras(model, R, t, k, d):
-    if model == "orthographic":
-        return OrthographicCamera(R, t, k)
-    if model == "weak_perspective":
-        return WeakPerspectiveCamera(R, t, k)
-    return ParaperspectiveCamera(R, t, k, d)
 
 
 def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_steps: int = 100) -> PSfMResult:
@@ -36,7 +28,7 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_st
     dd = jnp.zeros((M, 2), dtype) if d is None else d
 
     def one(S, R, t, k, Y, V, dd):
-        ba = bundle_adjust(S, _cameras(model, R[:, 0], t, k, dd), Y, V, max_steps=max_steps)
+        ba = bundle_adjust(S, camera_for(model, R[:, 0], t, k, dd), Y, V, max_steps=max_steps)
         ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
         return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
 

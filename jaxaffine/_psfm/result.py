@@ -13,8 +13,7 @@ from jaxtyping import Array, Bool, Float
 
 from .._core.results import RESULTS, first_failure
 from .._numerics.linalg import inv2
-from .._resection.orthographic import resect_orthographic
-from .._resection.weak_para import resect_paraperspective, resect_weak_perspective
+from .._resection import resect
 from .constraint import w_to_X
 from .factorization import AffineFactorization
 
@@ -94,16 +93,13 @@ class PSfMSolution(eqx.Module):
 
 
 def resect_all(S_slots, Y, V, scale_model="orthographic", Ainv=None, d=None):
-    """Resect every view for every structure slot: S_slots (K, N, 2), Y (M, N, 2)."""
+    """Resect every view for every structure slot: S_slots (K, N, 2), Y (M, N, 2),
+    ``d`` (M, 2) for paraperspective (:func:`jaxaffine.resect`, vmapped over views and slots)."""
     Vf = V.astype(Y.dtype)
+    d_axis = None if d is None else 0
 
     def one_slot(S):
-        if scale_model == "orthographic":
-            res = jax.vmap(lambda y, v: resect_orthographic(S, y, v))(Y, Vf)
-        elif scale_model == "weak_perspective":
-            res = jax.vmap(lambda y, v: resect_weak_perspective(S, y, v))(Y, Vf)
-        else:
-            res = jax.vmap(lambda y, v, dd: resect_paraperspective(S, y, dd, v))(Y, Vf, d)
+        res = jax.vmap(lambda y, v, dd: resect(S, y, v, model=scale_model, d=dd), (0, 0, d_axis))(Y, Vf, d)
         return res.R, res.t[:, 0], res.scale[:, 0], res.cost[:, 0], res.result
 
     return jax.vmap(one_slot)(S_slots)

@@ -16,6 +16,7 @@ module per procedure:
 from .core import ResectionResult as ResectionResult
 from .covariance import PoseCovariance as PoseCovariance
 from .covariance import pose_covariance as pose_covariance
+from .dispatch import resect as resect
 from .loss import ambiguity_loss as ambiguity_loss
 from .orthographic import resect_orthographic as resect_orthographic
 from .refine import RefineResult as RefineResult

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .._core.cameras import OrthographicCamera, ParaperspectiveCamera, WeakPerspectiveCamera
+from .._core.cameras import camera_for
 from .._core.check import check_points, check_shape, check_weights, float_dtype, sanitize
 from .._core.results import RESULTS, first_failure
 from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
@@ -65,13 +65,14 @@ class ResectionResult(eqx.Module):
     model: str = eqx.field(static=True)
 
     def camera(self, i: int = 0):
-        """Solution ``i`` as a camera module."""
+        """Solution ``i`` as a camera module (batched results keep their leading axes)."""
         R, t, s = self.R[..., i, :, :], self.t[..., i, :], self.scale[..., i]
-        if self.model == "orthographic":
-            return OrthographicCamera(R, t, s)
-        if self.model == "weak_perspective":
-            return WeakPerspectiveCamera(R, t, s)
-        return ParaperspectiveCamera(R, t, s, self.d)
+        return camera_for(self.model, R, t, s, self.d)
+
+    def cameras(self):
+        """Both solutions as one camera module whose last batch axis is the slot (2)."""
+        d = jnp.broadcast_to(self.d[..., None, :], self.t.shape)
+        return camera_for(self.model, self.R, self.t, self.scale, d)
 
     def best(self):
         """The best solution without the slot axis, as a camera module (slot 0: the two

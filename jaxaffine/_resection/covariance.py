@@ -112,7 +112,8 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     translation and scale parts are right, the out-of-plane part is not meaningful.
     docs/learning.md shows both against Monte Carlo.
     """
-    para = check_model_args(model, d, scale, "(2,)")
+    spec = check_model_args(model, d, scale, "(2,)")
+    para, known_scale = spec.needs_direction, spec.known_scale
     X, Y, w, d_arr, s, finite = resection_inputs(X, Y, weights, d, 1.0 if scale is None else scale, para)
     sigma = jnp.asarray(sigma, X.dtype)
     if sigma.shape != ():
@@ -128,13 +129,13 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     # the primal solution carries no derivative here: the covariance is a function of
     # the data through the solution's own first-order map (differentiate it by autodiff
     # of the formulas below)
-    cov = _covariance_lists(mo, Rl, gamma, fr, dl, k, model == "orthographic")
+    cov = _covariance_lists(mo, Rl, gamma, fr, dl, k, known_scale)
     full = sigma * sigma * cov
     sol = finish_resection(
-        X, Y, w, mo, d_arr if para else None, Rl, gamma, fr, finite, model, s=s if model == "orthographic" else None
+        X, Y, w, mo, d_arr if para else None, Rl, gamma, fr, finite, model, s=s if known_scale else None
     )
     full = jnp.where(sol.valid[:, None, None], full, 0)
-    var_scale = jnp.zeros((2,), X.dtype) if model == "orthographic" else full[:, 5, 5]
+    var_scale = jnp.zeros((2,), X.dtype) if known_scale else full[:, 5, 5]
     return PoseCovariance(full[:, :3, :3], full[:, 3:5, 3:5], var_scale, full, sol, sol.result)
 
 

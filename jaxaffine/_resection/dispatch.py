@@ -1,0 +1,58 @@
+"""One entry point for the three affine models: :func:`resect`.
+
+The per-model solvers (:func:`~jaxaffine.resect_orthographic`,
+:func:`~jaxaffine.resect_weak_perspective`, :func:`~jaxaffine.resect_paraperspective`)
+are the primary API; :func:`resect` puts them behind one signature for callers that
+choose the model at run time (a configuration, a command line), and is the one place
+where a model name selects a resection: RANSAC, patches, planar SfM and the command line
+all go through it.
+"""
+
+from .._core.cameras import AffineModel
+from .._core.check import ImagePoints, ModelPoints, PointWeights, check_model_args
+from .._core.jit import public
+from .core import ResectionResult
+from .orthographic import resect_orthographic
+from .weak_para import resect_paraperspective, resect_weak_perspective
+
+# the solvers' bodies (``__wrapped__``: without their own ``jit``; :func:`resect` has one)
+_SOLVE = {
+    "orthographic": lambda X, Y, w, d, s: resect_orthographic.__wrapped__(X, Y, w, 1.0 if s is None else s),
+    "weak_perspective": lambda X, Y, w, d, s: resect_weak_perspective.__wrapped__(X, Y, w),
+    "paraperspective": lambda X, Y, w, d, s: resect_paraperspective.__wrapped__(X, Y, d, w),
+}
+
+
+@public(arrays=("scale",))
+def resect(
+    X: ModelPoints,
+    Y: ImagePoints,
+    weights: PointWeights = None,
+    *,
+    model: AffineModel,
+    d=None,
+    scale=None,
+) -> ResectionResult:
+    """Planar resection of a metric affine camera, the model chosen by name
+    (Bartoli & Collins, JMIV 2018, §4–5).
+
+    Solves ``min Σ_j w_j ||P x_j + t - y_j||²`` over ``P = s R[:2]`` (orthographic, ``s``
+    known), ``P = γ R[:2]`` (weak-perspective) or ``P = γ [I d] R`` (paraperspective,
+    ``d`` known), ``R ∈ SO(3)``, exactly as the per-model solver does; both solutions of
+    the planar two-fold ambiguity are returned.
+
+    **Arguments:**
+
+    - `X`: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``; m ≥ 3.
+    - `Y`: (m, 2) image points.
+    - `weights`: optional (m,) ≥ 0 (0 marks padding).
+    - `model`: "orthographic", "weak_perspective" or "paraperspective" (static).
+    - `d`: (2,) the paraperspective direction ("paraperspective" only, required there).
+    - `scale`: the known magnification ("orthographic" only; default 1).
+
+    **Returns:** a :class:`ResectionResult`, identical to that of the model's own solver.
+    A wrong model name, or ``d`` / ``scale`` given to a model they do not belong to,
+    raises ``ValueError`` at trace time.
+    """
+    check_model_args(model, d, scale)
+    return _SOLVE[model](X, Y, weights, d, scale)
