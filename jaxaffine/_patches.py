@@ -61,20 +61,21 @@ from ._resection import ResectionResult, resect
 class PatchResult(eqx.Module):
     """Per-patch poses of a locally planar surface, with the ambiguity chosen jointly.
 
-    Fields (``P`` patches):
-        solutions: the batched :class:`ResectionResult` (leading axis P), both slots.
-        choice: (P,) int32, the slot chosen for each patch (0 or 1).
-        R: (P, 3, 3) the chosen rotations, template to camera.
-        normal: (P, 3) ``R[:, :, 2]``, the unit normal of the template plane in the camera
-            frame (the camera looks along ``+z``).
-        scale: (P,) the scale γ of each patch (the known magnification for orthographic).
-        t: (P, 2) the chosen translations.
-        component: (P,) int32, the lowest patch index of the patch's connected component
-            in the graph of usable edges (both ends solved); each component has its own
-            global reversal.
-        result: (P,) the per-patch result codes: those of ``solutions``, or
-            ``invalid_index`` where a solved patch lists a neighbor index outside
-            ``[-1, P)`` (that entry is ignored as "no neighbor"; the pose is valid).
+    **Fields:** (``P`` patches)
+
+    - `solutions`: the batched :class:`ResectionResult` (leading axis P), both slots.
+    - `choice`: (P,) int32, the slot chosen for each patch (0 or 1).
+    - `R`: (P, 3, 3) the chosen rotations, template to camera.
+    - `normal`: (P, 3) ``R[:, :, 2]``, the unit normal of the template plane in the camera
+        frame (the camera looks along ``+z``).
+    - `scale`: (P,) the scale γ of each patch (the known magnification for orthographic).
+    - `t`: (P, 2) the chosen translations.
+    - `component`: (P,) int32, the lowest patch index of the patch's connected component
+        in the graph of usable edges (both ends solved); each component has its own
+        global reversal.
+    - `result`: (P,) the per-patch result codes: those of ``solutions``, or
+        ``invalid_index`` where a solved patch lists a neighbor index outside
+        ``[-1, P)`` (that entry is ignored as "no neighbor"; the pose is valid).
 
     Gradients flow through the chosen slot (the choice itself is piecewise constant).
     """
@@ -172,10 +173,11 @@ def _edge_keys(w, nbs):
 def spanning_forest_labels(r, w, nbs):
     """ℤ₂ synchronisation on the maximum-reliability spanning forest (Borůvka).
 
-    Args:
-        r: (P, k) int32 ±1, the relative label each edge asks for.
-        w: (P, k) reliabilities ≥ 0, -1 for absent edges.
-        nbs: (P, k) int32 neighbour indices (clipped into range).
+    **Arguments:**
+
+    - `r`: (P, k) int32 ±1, the relative label each edge asks for.
+    - `w`: (P, k) reliabilities ≥ 0, -1 for absent edges.
+    - `nbs`: (P, k) int32 neighbour indices (clipped into range).
 
     Every edge is used from both ends (lists need not be symmetric; an edge listed at
     both ends counts once). Each round, every component hooks onto the far end of its
@@ -353,30 +355,33 @@ def resect_patches(
     synchronisation solved on the maximum-reliability spanning forest of the patch graph
     (module docstring). Patches without usable neighbours keep slot 0.
 
-    Args:
-        X: (P, m, 2) template points of each patch (on the template plane ``z = 0``), or
-            (P, m, 3) coplanar points.
-        Y: (P, m, 2) image points (pixels).
-        weights: optional (P, m) ≥ 0 (0: padding, so patches of different sizes share one
-            array).
-        model: "orthographic", "weak_perspective" or "paraperspective".
-        neighbors: optional (P, k) integer indices of adjacent patches, -1 for none
-            (without it every patch keeps slot 0). Edges need not be listed both ways.
-            An index outside ``[-1, P)`` counts as none and makes the patch's ``result``
-            ``invalid_index`` (``throw=True`` raises); a patch listing itself is ignored.
-        d: (P, 2) paraperspective directions (required for "paraperspective"), e.g.
-            :func:`jaxaffine.paraperspective_direction` of each patch's image centroid.
-        scale: the known magnification, () or (P,) (orthographic only; default 1).
-        prior: optional (3,) or (P, 3) prior normals (camera frame) that fix each
-            component's global reversal (module docstring); by default the lowest-index
-            patch of each component keeps slot 0.
-        min_separation_deg: patches whose two solutions' normals differ by less than
-            this (degrees; near fronto-parallel ones) take part in no edge: they cut the
-            graph, so that each side of a fronto-parallel crest gets its own component
-            (and its own reversal, which ``prior`` can then fix). Default 0: every solved
-            patch takes part.
+    **Arguments:**
 
-    Returns a :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
+    - `X`: (P, m, 2) template points of each patch (on the template plane ``z = 0``), or
+        (P, m, 3) coplanar points.
+    - `Y`: (P, m, 2) image points (pixels).
+    - `weights`: optional (P, m) ≥ 0 (0: padding, so patches of different sizes share one
+        array).
+    - `model`: "orthographic", "weak_perspective" or "paraperspective".
+    - `neighbors`: optional (P, k) integer indices of adjacent patches, -1 for none
+        (without it every patch keeps slot 0). Edges need not be listed both ways.
+        An index outside ``[-1, P)`` counts as none and makes the patch's ``result``
+        ``invalid_index`` (``throw=True`` raises); a patch listing itself is ignored.
+    - `d`: (P, 2) paraperspective directions (required for "paraperspective"), e.g.
+        :func:`jaxaffine.paraperspective_direction` of each patch's image centroid.
+    - `scale`: the known magnification, () or (P,) (orthographic only; default 1).
+    - `prior`: optional (3,) or (P, 3) prior normals (camera frame) that fix each
+        component's global reversal (module docstring); by default the lowest-index
+        patch of each component keeps slot 0.
+    - `min_separation_deg`: patches whose two solutions' normals differ by less than
+        this (degrees; near fronto-parallel ones) take part in no edge: they cut the
+        graph, so that each side of a fronto-parallel crest gets its own component
+        (and its own reversal, which ``prior`` can then fix). Default 0: every solved
+        patch takes part.
+
+    **Returns:**
+
+    A :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
     gathers and segment reductions of the ``P·k`` edges.
     """
     pt = _patch_inputs(X, Y, weights, model, neighbors, d, scale, prior)

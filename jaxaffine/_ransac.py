@@ -43,17 +43,18 @@ from ._resection import ResectionResult, refine_resection, resect
 class RansacResult(eqx.Module):
     """Result of :func:`ransac_resection`.
 
-    Fields:
-        camera: the selected pose as a camera module (``PerspectiveCamera(R, t, K)`` for
-            "perspective"; otherwise the affine model's camera).
-        solutions: the affine model refit on the best hypothesis's inliers, both slots (a
-            :class:`ResectionResult`; paraperspective in normalised coordinates for
-            "perspective").
-        inliers: (m,) bool, ``r_j < threshold`` under ``camera`` (present points only).
-        n_inliers: () int32.
-        score: () the best hypothesis's MSAC score ``Σ_j min(r_j², τ²)``.
-        result: ``successful``, ``degenerate_points`` (no non-degenerate sample, or fewer
-            than 3 inliers) or ``nonfinite_input``.
+    **Fields:**
+
+    - `camera`: the selected pose as a camera module (``PerspectiveCamera(R, t, K)`` for
+        "perspective"; otherwise the affine model's camera).
+    - `solutions`: the affine model refit on the best hypothesis's inliers, both slots (a
+        :class:`ResectionResult`; paraperspective in normalised coordinates for
+        "perspective").
+    - `inliers`: (m,) bool, ``r_j < threshold`` under ``camera`` (present points only).
+    - `n_inliers`: () int32.
+    - `score`: () the best hypothesis's MSAC score ``Σ_j min(r_j², τ²)``.
+    - `result`: ``successful``, ``degenerate_points`` (no non-degenerate sample, or fewer
+        than 3 inliers) or ``nonfinite_input``.
     """
 
     camera: eqx.Module
@@ -230,7 +231,9 @@ def ransac_resection(
       affine models).
     - `max_steps`: Levenberg–Marquardt steps of the refinement.
 
-    **Returns:** a :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``,
+    **Returns:**
+
+    A :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``,
     ``Y``, ``key``, …). Not differentiable through the sampling; differentiate the refit
     or refinement on the returned inliers instead.
     """

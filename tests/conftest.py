@@ -57,6 +57,7 @@ AREAS = {
         "test_metrics.py",
         "test_results.py",
         "test_throw.py",
+        "test_layout.py",
         "test_import.py",
         "test_annotations.py",
         "test_fuzz.py",

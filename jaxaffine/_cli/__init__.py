@@ -3,5 +3,5 @@
 * :mod:`.demo` — ``python -m jaxaffine demo``: every solver on built-in synthetic data;
 * :mod:`.resect` — ``python -m jaxaffine resect``: planar resection of CSV / JSON files.
 
-Imports only the public API (``import jaxaffine``).
+Imports the public API and the shared core (the model table).
 """

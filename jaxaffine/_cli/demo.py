@@ -132,8 +132,7 @@ def _correction_rows(key, n, dtype):
 
 def _resection_rows(key, n, dtype):
     from .._core.rotations import rotation_angle_deg
-    from .._resection.orthographic import resect_orthographic
-    from .._resection.weak_para import resect_paraperspective, resect_weak_perspective
+    from .._resection import resect_orthographic, resect_paraperspective, resect_weak_perspective
 
     rows = []
     cases = [
@@ -168,8 +167,7 @@ def _resection_rows(key, n, dtype):
 def _refine_rows(key, n, dtype):
     """LM refinement (optimistix) from the closed-form orthographic solution on noisy
     data: the closed form is already optimal, so the refinement must not lower the cost."""
-    from .._resection.orthographic import resect_orthographic
-    from .._resection.refine import refine_resection
+    from .._resection import refine_resection, resect_orthographic
 
     n = min(n, 2000)  # LM is ~1000× slower per problem than the closed forms
     gen = jax.jit(

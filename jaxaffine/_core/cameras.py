@@ -61,7 +61,11 @@ class OrthographicCamera(_AffineBase):
     ``scale`` (``f / depth`` for a calibrated camera, or a telecentric lens's
     magnification; 1 in pixel-unit experiments).
 
-    Fields: ``R`` (3, 3) in SO(3), model-to-camera; ``t`` (2,); ``scale`` ().
+    **Fields:**
+
+    - `R`: (3, 3) in SO(3), model to camera.
+    - `t`: (2,) the image translation.
+    - `scale`: () the known magnification.
     """
 
     R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
@@ -78,7 +82,11 @@ class WeakPerspectiveCamera(_AffineBase):
     """Weak-perspective (scaled orthographic) camera ``y = scale · R[:2] x + t``, the
     scale ``γ > 0`` being an unknown of the problem.
 
-    Fields: ``R`` (3, 3) in SO(3); ``t`` (2,); ``scale`` () = γ.
+    **Fields:**
+
+    - `R`: (3, 3) in SO(3), model to camera.
+    - `t`: (2,) the image translation.
+    - `scale`: () the scale γ > 0.
     """
 
     R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
@@ -98,7 +106,12 @@ class ParaperspectiveCamera(_AffineBase):
     ``d = -(c₁, c₂)`` with ``(c₁, c₂, 1) ∝ K⁻¹ (ȳ, 1)`` and ``scale = f / Z₀``
     (see :func:`paraperspective_direction`).
 
-    Fields: ``R`` (3, 3); ``t`` (2,); ``scale`` () = γ; ``d`` (2,).
+    **Fields:**
+
+    - `R`: (3, 3) in SO(3), model to camera.
+    - `t`: (2,) the image translation.
+    - `scale`: () the scale γ > 0.
+    - `d`: (2,) the known direction.
     """
 
     R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
@@ -113,7 +126,13 @@ class ParaperspectiveCamera(_AffineBase):
 
 
 class AffineCamera(_AffineBase):
-    """General affine camera ``y = P x + t``. Fields: ``P`` (2, 3); ``t`` (2,)."""
+    """General affine camera ``y = P x + t``.
+
+    **Fields:**
+
+    - `P`: (2, 3) the linear part.
+    - `t`: (2,) the image translation.
+    """
 
     P: Float[Array, "*#batch 2 3"] = eqx.field(converter=jnp.asarray)
     t: Float[Array, "*#batch 2"] = eqx.field(converter=jnp.asarray)
@@ -125,9 +144,15 @@ class AffineCamera(_AffineBase):
 
 
 class PerspectiveCamera(eqx.Module):
-    """Pinhole camera ``y ~ K (R x + t)``: ``R`` (3, 3) model-to-camera, ``t`` (3,),
-    ``K`` (3, 3) upper-triangular intrinsics (pixels). Points behind the camera are
-    projected as well (no clipping); a point on the camera plane maps to 0."""
+    """Pinhole camera ``y ~ K (R x + t)``. Points behind the camera are projected as well
+    (no clipping); a point on the camera plane maps to 0.
+
+    **Fields:**
+
+    - `R`: (3, 3) in SO(3), model to camera.
+    - `t`: (3,) the translation (camera frame, model units).
+    - `K`: (3, 3) upper-triangular intrinsics (pixels).
+    """
 
     R: Float[Array, "*#batch 3 3"] = eqx.field(converter=jnp.asarray)
     t: Float[Array, "*#batch 3"] = eqx.field(converter=jnp.asarray)
@@ -222,7 +247,9 @@ def camera_for(model: str, R, t, scale=None, d=None, K=None):
     - `d`: (…, 2) the projection direction ("paraperspective" only).
     - `K`: (…, 3, 3) intrinsics ("perspective" only).
 
-    **Returns:** an :class:`OrthographicCamera`, :class:`WeakPerspectiveCamera`,
+    **Returns:**
+
+    An :class:`OrthographicCamera`, :class:`WeakPerspectiveCamera`,
     :class:`ParaperspectiveCamera` or :class:`PerspectiveCamera`.
     """
     return _BUILD[model_spec(model, MODELS).camera](R, t, scale, d, K)

@@ -23,7 +23,7 @@ numbers to (weakly typed) arrays first, so that a new value — ``scale=0.8`` af
 ``scale=1.0`` — does not compile again. Shape and dtype checks run at trace time and
 raise with the argument's name.
 
-Solvers that return a result module (a ``result`` field) take an opt-in keyword
+Solvers that return a result module (its type has a ``result`` field) take an opt-in keyword
 ``throw=False``. With ``throw=True`` a failure — any code but ``successful`` and
 ``ambiguous`` (a valid answer with a documented free parameter) — raises at run time
 through ``equinox.error_if`` (an ``EqxRuntimeError`` naming the code, also inside
@@ -44,9 +44,10 @@ import jax.numpy as jnp
 from .results import RESULTS
 
 _THROW_DOC = """
-    throw: (keyword, default ``False``) raise, through ``equinox.error_if``, when the
-        result is a failure: any code but ``successful`` and ``ambiguous``
-        (:mod:`jaxaffine._jit`). Works under ``jit`` and ``vmap``."""
+    **Raising on failure:** with the keyword `throw=True` (default ``False``) the call
+    raises, through ``equinox.error_if``, where the result is a failure: any code but
+    ``successful`` and ``ambiguous``. Works under ``jit`` and ``vmap`` (it raises if any
+    problem of the batch failed)."""
 
 
 def _failed(result):

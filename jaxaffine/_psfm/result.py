@@ -22,23 +22,24 @@ class PSfMResult(eqx.Module):
     """Solutions of a planar SfM problem (paper 002), ``K`` fixed slots sorted by
     reprojection error (best first; invalid slots last).
 
-    Fields:
-        S: (K, N, 2) metric structure of each solution (on the plane ``z = 0``, in the
-            image units for orthographic cameras with ``k = 1``), centred.
-        R: (K, M, 2, 3, 3) both resection solutions of every view (plane to camera).
-        t: (K, M, 2) translations (equal for the two poses of a view).
-        scale: (K, M) per-view magnification (1 for orthographic).
-        cost: (K,) the reprojection error of eq. (6), ``Σ_ij V_ij ||k_i R_i[:2,:2] s_j + t_i - y_ij||²``
-            (``inf`` in invalid slots).
-        w: (K, 3) the upgrade ``W = [[w1, w2], [w2, w3]] = X Xᵀ`` in the gauge of ``affine``.
-        upgrade_cost: (K,) ``C(w)`` of eq. (17) (0 for exact solutions).
-        valid: (K,) bool.
-        fallback: () bool, the MOVA fall-back filled slot 0 because nothing else was found.
-        affine: the :class:`AffineFactorization` used.
-        result: ``successful``; ``no_solution`` (no admissible upgrade; see ``fallback``);
-            ``degenerate_motion`` (Theorem 1 (ii)/(iii): ``rank B ≤ 2``);
-            or the affine factorisation's code.
-        method: static name.
+    **Fields:**
+
+    - `S`: (K, N, 2) metric structure of each solution (on the plane ``z = 0``, in the
+        image units for orthographic cameras with ``k = 1``), centred.
+    - `R`: (K, M, 2, 3, 3) both resection solutions of every view (plane to camera).
+    - `t`: (K, M, 2) translations (equal for the two poses of a view).
+    - `scale`: (K, M) per-view magnification (1 for orthographic).
+    - `cost`: (K,) the reprojection error of eq. (6), ``Σ_ij V_ij ||k_i R_i[:2,:2] s_j + t_i - y_ij||²``
+        (``inf`` in invalid slots).
+    - `w`: (K, 3) the upgrade ``W = [[w1, w2], [w2, w3]] = X Xᵀ`` in the gauge of ``affine``.
+    - `upgrade_cost`: (K,) ``C(w)`` of eq. (17) (0 for exact solutions).
+    - `valid`: (K,) bool.
+    - `fallback`: () bool, the MOVA fall-back filled slot 0 because nothing else was found.
+    - `affine`: the :class:`AffineFactorization` used.
+    - `result`: ``successful``; ``no_solution`` (no admissible upgrade; see ``fallback``);
+        ``degenerate_motion`` (Theorem 1 (ii)/(iii): ``rank B ≤ 2``);
+        or the affine factorisation's code.
+    - `method`: static name.
     """
 
     S: Float[Array, "K N 2"]
@@ -70,14 +71,15 @@ class PSfMResult(eqx.Module):
 class PSfMSolution(eqx.Module):
     """One planar SfM solution, as :meth:`PSfMResult.best` returns it.
 
-    Fields:
-        S: (N, 2) metric structure on the plane ``z = 0``, centred.
-        R: (M, 2, 3, 3) both resection solutions of every view (plane to camera; the two
-            have equal cost, the two-fold ambiguity of paper 000 §3.4).
-        t: (M, 2) translations.
-        scale: (M,) per-view magnification (1 for orthographic).
-        cost: () the reprojection error of eq. (6).
-        valid: () bool.
+    **Fields:**
+
+    - `S`: (N, 2) metric structure on the plane ``z = 0``, centred.
+    - `R`: (M, 2, 3, 3) both resection solutions of every view (plane to camera; the two
+        have equal cost, the two-fold ambiguity of paper 000 §3.4).
+    - `t`: (M, 2) translations.
+    - `scale`: (M,) per-view magnification (1 for orthographic).
+    - `cost`: () the reprojection error of eq. (6).
+    - `valid`: () bool.
     """
 
     S: Float[Array, "N 2"]

@@ -63,13 +63,14 @@ class PoseCovariance(eqx.Module):
     vector), the translation ``t`` in image units and, except for orthographic (known
     scale), the scale ``γ``: k = 5 (orthographic) or 6.
 
-    Fields:
-        rotation: (2, 3, 3) ``Cov(ω)`` in radians².
-        translation: (2, 2, 2) ``Cov(t)`` in image units².
-        scale: (2,) ``Var(γ)`` (0 for orthographic).
-        full: (2, k, k) the whole covariance of ``θ``.
-        solutions: the :class:`ResectionResult` the covariance is evaluated at.
-        result: that of the resection. Where a slot is not valid its covariance is 0.
+    **Fields:**
+
+    - `rotation`: (2, 3, 3) ``Cov(ω)`` in radians².
+    - `translation`: (2, 2, 2) ``Cov(t)`` in image units².
+    - `scale`: (2,) ``Var(γ)`` (0 for orthographic).
+    - `full`: (2, k, k) the whole covariance of ``θ``.
+    - `solutions`: the :class:`ResectionResult` the covariance is evaluated at.
+    - `result`: that of the resection. Where a slot is not valid its covariance is 0.
     """
 
     rotation: Float[Array, "2 3 3"]
@@ -88,17 +89,20 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     solver (see the module docstring for the exact reduction to the moments, and
     :class:`PoseCovariance` for ``θ``): point ``j`` has noise ``N(0, σ²/w_j I₂)``.
 
-    Args:
-        X: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``.
-        Y: (m, 2) image points (pixels).
-        model: "orthographic", "weak_perspective" or "paraperspective".
-        sigma: the image noise standard deviation, in the units of ``Y``.
-        weights: optional (m,) ≥ 0, inverse variances relative to ``σ²`` (0: padding).
-        d: (2,) the paraperspective direction (required for "paraperspective"; held fixed:
-            its own dependence on the image centroid is not propagated).
-        scale: the known magnification (orthographic only; default 1).
+    **Arguments:**
 
-    Returns a :class:`PoseCovariance` evaluated at the solutions of the matching
+    - `X`: (m, 3) coplanar model points, or (m, 2) points on ``z = 0``.
+    - `Y`: (m, 2) image points (pixels).
+    - `model`: "orthographic", "weak_perspective" or "paraperspective".
+    - `sigma`: the image noise standard deviation, in the units of ``Y``.
+    - `weights`: optional (m,) ≥ 0, inverse variances relative to ``σ²`` (0: padding).
+    - `d`: (2,) the paraperspective direction (required for "paraperspective"; held fixed:
+        its own dependence on the image centroid is not propagated).
+    - `scale`: the known magnification (orthographic only; default 1).
+
+    **Returns:**
+
+    A :class:`PoseCovariance` evaluated at the solutions of the matching
     ``resect_*`` call (its ``solutions``).
 
     Fronto-parallel views: there the two branches meet and the tilt is the norm of a

@@ -50,7 +50,9 @@ def resect(
     - `d`: (2,) the paraperspective direction ("paraperspective" only, required there).
     - `scale`: the known magnification ("orthographic" only; default 1).
 
-    **Returns:** a :class:`ResectionResult`, identical to that of the model's own solver.
+    **Returns:**
+
+    A :class:`ResectionResult`, identical to that of the model's own solver.
     A wrong model name, or ``d`` / ``scale`` given to a model they do not belong to,
     raises ``ValueError`` at trace time.
     """
