@@ -12,7 +12,7 @@ call is split by JAX's ahead-of-time API: ``jax.jit(f).trace(*args)`` (``trace_s
 program (``run_s``) and a later one (``steady_s``); ``first_s`` is their sum up to the
 first run — what ``block_until_ready(f(*args))`` costs (with ``--direct`` that plain call
 is timed too, in a second fresh process). An eager row compiles with the options of the
-public wrapper's eager programs (``jaxaffine._core.jit``). Also recorded: the optimised HLO's
+public wrapper's eager programs (``jaxaffine._core.jit``). Also recorded: the optimized HLO's
 instruction and fusion counts (``hlo_instructions``, ``fusions``) and the memory mappings
 the compilation added (``mappings``: lines of ``/proc/self/maps``).
 

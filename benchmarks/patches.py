@@ -5,13 +5,13 @@ perspective strength.
     python benchmarks/patches.py [--quick]
 
 Throughput: ``jit(resect_patches)`` (batched weak-perspective resection plus the joint
-ambiguity choice on the 4-neighbour patch graph) on ``synth.deformed_sheet`` grids of
+ambiguity choice on the 4-neighbor patch graph) on ``synth.deformed_sheet`` grids of
 P = 10³, 10⁴, 10⁵ patches with m = 9, 16, 25 points (float32, the default dtype of a JAX
 pipeline), against ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE)`` called per patch in a
 Python loop (timed on up to 3,000 patches, linear in P). Target: ≥ 100× at P = 10⁴.
 
 Accuracy: median angular error of the chosen normals against the true normals at the
-patch centres, with the oracle best-of-two (which the joint choice should approach) and
+patch centers, with the oracle best-of-two (which the joint choice should approach) and
 IPPE's own choice (the lower-reprojection-error solution of each patch, alone), over
 sweeps of one factor at a time around the base case: 20 × 20 patches of side 40, m = 16,
 5° of bending across a patch, noise 0.3 px, perspective camera at 12× the sheet's extent.

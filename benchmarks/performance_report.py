@@ -140,10 +140,10 @@ def limits(d) -> str:
     peak = d["peaks"]["peak_flops"]
     return (
         "The resection floors are against one core of OpenCV IPPE; our rows use both cores of "
-        "the machine under `jit(vmap(...))`. The weak-/paraperspective rows run at a few per cent "
+        "the machine under `jit(vmap(...))`. The weak-/paraperspective rows run at a few percent "
         "of peak flops and well below the copy bandwidth (the columns above): they are bound by "
         "XLA:CPU's loop fusion (the closed-form eigen-decomposition is a long dependent chain of "
-        "square roots and divisions, materialised between fusions), not by the hardware. The "
+        "square roots and divisions, materialized between fusions), not by the hardware. The "
         f"orthographic floor of 15× IPPE means {need / 1e9:.1f} GFLOP/s of useful work at its "
         f"flop count, {100 * need / peak:.0f} % of the float64 matmul peak ({peak / 1e9:.0f} GFLOP/s) "
         "— elementwise code with data-dependent root isolation reaches 4 % here."
@@ -199,7 +199,7 @@ def compile_tables(d) -> str:
         "lowering, compilation and first run; the later call is the compiled program alone.",
         "",
         "| entry point | kind | batch | first call f32 (s) | trace + lower (s) | compile (s) | later call (ms) "
-        "| optimised HLO | mappings | first call f64 (s) |",
+        "| optimized HLO | mappings | first call f64 (s) |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for (entry, kind), by in rows.items():
@@ -260,18 +260,18 @@ python benchmarks/performance_report.py
 ```
 
 No process-wide flag is set by any of them. None of the resection, correction,
-refinement, factorisation or planar-SfM programs contains a LAPACK custom call
+refinement, factorization or planar-SfM programs contains a LAPACK custom call
 (`tests/test_no_lapack.py` checks the forward, JVP and VJP).
 
 ## Derivatives
 
 The resections and corrections are differentiated by implicit tangents in closed form
 (`jaxaffine/_resection/implicit.py`, `jaxaffine/_correction.py`): the optimality conditions of the
-pose cost are linearised on the weighted moments, so a tangent costs a few multiply-adds
+pose cost are linearized on the weighted moments, so a tangent costs a few multiply-adds
 per point on top of a fixed small solve (the 2×2/3×3 Hessian blocks, their Schur
 complement and a closed-form 3×3 pseudo-inverse). Sums over the points are one linear
 primitive (`jaxaffine/_numerics/sums.py`) whose transpose is a broadcast, so reverse mode never
-materialises per-point intermediates twice.
+materializes per-point intermediates twice.
 
 {gradients}
 
@@ -292,7 +292,7 @@ materialises per-point intermediates twice.
 Public entry points are compiled (`eqx.filter_jit`, as optimistix does): the first call
 traces and compiles, later calls with the same shapes and dtypes only dispatch. A call
 on concrete arrays is compiled for a fast first answer (XLA:CPU's loop emitters, one code
-module, LLVM optimisation level 0); inside your own `jax.jit` the solvers are inlined
+module, LLVM optimization level 0); inside your own `jax.jit` the solvers are inlined
 into your program and compiled with its (default) options. A loop over many problems
 runs fastest as one `jax.jit(jax.vmap(...))` call.
 
@@ -303,7 +303,7 @@ runs fastest as one `jax.jit(jax.vmap(...))` call.
 A program is compiled once per shape, dtype and static argument, when it is first called;
 every later call with the same shapes only runs it. The first call pays for tracing the
 Python code, lowering it, and XLA's compilation, which grows with the size of the
-optimised program (`tests/test_program_size.py` keeps each entry point's size within a
+optimized program (`tests/test_program_size.py` keeps each entry point's size within a
 committed budget).
 
 {compile}
@@ -335,7 +335,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # the defaul
 
 {cache}
 
-A program is stored under a key made of its optimised form, the compiler options and
+A program is stored under a key made of its optimized form, the compiler options and
 the jaxlib version: a new shape is a new entry, and an upgrade of jax starts afresh.
 Tracing and lowering are not cached, so the second process still pays them. Several
 processes may share one folder; with jaxlib 0.10.2 a process has been seen to abort

@@ -196,7 +196,7 @@ def throughput(quick):
 def plot(results, path):
     plt = pyplot()
     fig, axes = plt.subplots(2, 8, figsize=(28, 6.5))
-    colours = {
+    colors = {
         "exact": "C0",
         "approximate": "C1",
         "approximate_lre": "C2",
@@ -217,8 +217,8 @@ def plot(results, path):
             sr = [v[name]["success_rate"] for v in data["values"]]
             es = [v[name]["E_S_mean"] for v in data["values"]]
             if name not in ("mova", "best_oba", "approximate_lre"):
-                axes[0, j].plot(xs_plot, sr, "o-", color=colours[name], label=name)
-            axes[1, j].plot(xs_plot, es, "o-", color=colours[name], label=name)
+                axes[0, j].plot(xs_plot, sr, "o-", color=colors[name], label=name)
+            axes[1, j].plot(xs_plot, es, "o-", color=colors[name], label=name)
         axes[0, j].set_title(f"Exp. {exp}: M={spec['M']}" + (f", N={spec['N']}" if "N" in spec else ""))
         axes[0, j].set_ylabel("success rate (%)")
         axes[1, j].set_ylabel("mean E_S")

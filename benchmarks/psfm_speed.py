@@ -3,9 +3,9 @@
     python benchmarks/psfm_speed.py      # ~3 min on 2 cores; writes results/psfm_speed.json
 
 * complete data: ``jit(vmap(psfm_orthographic))`` at M = 8 views, N = 50 points, noise
-  σ = 2, batch 1,000 (target ≥ 5,000 scenes/s), and the affine factorisation alone;
+  σ = 2, batch 1,000 (target ≥ 5,000 scenes/s), and the affine factorization alone;
 * missing data (Algorithm 6, 30 % of the image points hidden): batch 200 (target ≥ 500
-  scenes/s), and the factorisation alone;
+  scenes/s), and the factorization alone;
 * the first call of each (tracing + compilation) and the median of later calls;
 * eager ``psfm_orthographic(Y)`` / ``psfm_orthographic(Y, V)`` on one scene: the first call
   and the median of 10 later calls (target ≤ 100 ms);

@@ -1,5 +1,5 @@
 """Levenberg–Marquardt refinement of the orthographic resection: optimistix vs jaxopt vs
-scipy vs the closed form, and the paper 000 Table 5 analogue.
+scipy vs the closed form, and the paper 000 Table 5 analog.
 
     python benchmarks/refine.py [--quick] [--n 2000] [--trials 1000]
 
@@ -16,7 +16,7 @@ scipy vs the closed form, and the paper 000 Table 5 analogue.
     Reported: problems per second, the median / max relative cost gap to ALGOR's global
     optimum, and the fraction of problems that reach it (1e-10 relative); the ratio
     ALGOR / optimistix-LM per problem at the same batch size.
-(b) Table 5 analogue (paper §6.2.2): for m ∈ {3, 4, 5, 10, 20}, ``--trials`` problems
+(b) Table 5 analog (paper §6.2.2): for m ∈ {3, 4, 5, 10, 20}, ``--trials`` problems
     (noise 1 px), REFOR = ``refine_resection`` started from the ALGOR solution closest to
     the ground truth (the paper starts from the best of ALG and POLY). Reported per m:
     the mean absolute reprojection-error difference (RMS px) of each method to the best
@@ -204,7 +204,7 @@ def plot(sp, t5, path):
     ax[1].semilogy(ms, [max(r["diff_ref"], 1e-17) for r in t5], "s--", label="REFOR (from ALGOR)")
     ax[1].set_xlabel("m")
     ax[1].set_ylabel("mean |reprojection error - best| (px)")
-    ax[1].set_title("Table 5 analogue")
+    ax[1].set_title("Table 5 analog")
     save_figure(fig, ax[1:], path)
 
 

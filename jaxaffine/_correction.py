@@ -9,9 +9,9 @@ role), find the Frobenius-closest
 
 with ``R ∈ SO(3)``. One formulation covers all three: with ``D = [I d]`` (``d = 0`` for
 weak-perspective) and ``||D R||_F = ||D||_F`` the cost is
-``||P||² - 2α <DᵀP, R> + α² ||D||²``, so ``R`` maximises ``<A, R>`` over SO(3) for
+``||P||² - 2α <DᵀP, R> + α² ||D||²``, so ``R`` maximizes ``<A, R>`` over SO(3) for
 ``A = DᵀP`` (``A = [P; 0]`` for orthographic) and ``α = <A, R> / ||D||²``. ``A`` has
-rank ≤ 2, so the maximiser is the special-orthogonal polar factor of ``A`` and
+rank ≤ 2, so the maximizer is the special-orthogonal polar factor of ``A`` and
 ``<A, R> = ||A||_*`` (nuclear norm). Following the paper's §5.1 / the study notes' SVD-free
 form, ``A = O_dᵀ G O_p`` with the polar factors ``O_p = S_p⁻¹ P``, ``O_d = S_d⁻¹ D``
 (``S = sqrt(· ·ᵀ)``) and ``G = S_d S_p``; then ``R = Q + cof(Q)``, ``Q = O_dᵀ polar(G) O_p``,

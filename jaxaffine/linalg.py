@@ -17,9 +17,9 @@ ascending). Accuracy and the reasons for each closed form: ``docs/design.md``.
   determinant / inverse, the 3×3 adjugate and a guarded 3×3 solve by it.
 * :func:`jacobi_svd`, :func:`singular_values` — the SVD of a small dense (m, n) matrix
   by one-sided Jacobi (fixed sweeps; singular values to absolute accuracy ``eps·s₁``).
-* :func:`cholesky`, :func:`cho_solve` — a fixed-loop Cholesky factorisation and solve.
+* :func:`cholesky`, :func:`cho_solve` — a fixed-loop Cholesky factorization and solve.
 * :func:`top_svd` — the leading singular triplets of an (m, n) matrix by subspace
-  iteration (planar SfM's affine factorisation), with a custom JVP.
+  iteration (planar SfM's affine factorization), with a custom JVP.
 * :func:`safe_sqrt`, :func:`safe_div`, :func:`safe_norm` — with finite derivatives at 0.
 """
 

@@ -66,7 +66,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
     if reflection:
         Q = polar2(A)
     else:
-        # nearest rotation: A + cof(A) is a scaled rotation; normalise it
+        # nearest rotation: A + cof(A) is a scaled rotation; normalize it
         C = A + cof2(A)
         n = jnp.sqrt(jnp.sum(C * C) / 2)
         Q = jnp.where(n > 0, safe_div(C, n), jnp.eye(2, dtype=A.dtype))
@@ -78,7 +78,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
 @public
 def structure_error(S_est, S_true, valid=None):
-    """E_S of paper 002 eq. (26): mean point distance after ABSOR alignment, minimised
+    """E_S of paper 002 eq. (26): mean point distance after ABSOR alignment, minimized
     over candidate structures.
 
     ``S_est`` is ``(N, 2)`` or ``(K, N, 2)`` (K solution slots, with ``valid`` (K,)).

@@ -26,7 +26,7 @@ Point distribution of the resection generators (paper 000 §6.2.1)
 The paper only says the points "have an average distance to their centroid of
 50√2 ≈ 70.7 px" and reports the square root of the convex hull's area of the *imaged*
 point set as ≈ 54.7 px (std 11.4 px), without saying for which m or how points are
-drawn. Our reading: m points i.i.d. uniform in a disk, then each set is centred and
+drawn. Our reading: m points i.i.d. uniform in a disk, then each set is centered and
 rescaled so that its mean distance to the centroid is exactly 50√2 px. The square root of
 the hull area this gives (``tests/test_synth.py`` checks these numbers):
 
@@ -43,7 +43,7 @@ m     model plane (px)       image, orthographic, tilt uniform in [0°, 80°]
 (``benchmarks/synth_statistics.py``, 10,000 sets per m.) The paper calls 54.7 px "the
 size of the imaged point set" (§6.2.2); it lies between our m = 3 and m = 4 image values
 (47.6, 67.1) and is closest to our m = 3 model-plane value (57.8). No reading we
-tried (Gaussian or uniform in a square or disk, normalised by mean or RMS distance, model
+tried (Gaussian or uniform in a square or disk, normalized by mean or RMS distance, model
 or image plane) reproduces its standard deviation of 11.4 px at any single m, so the
 statistic was probably pooled over the experiment's m ∈ {3, 5, 20} or measured on a
 different distribution. The tilt is drawn uniformly in degrees by default
@@ -104,7 +104,7 @@ def _batched(generator, options):
 
 @public
 def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None):
-    """``m`` points ``(m, 2)`` i.i.d. uniform in a disk, centred on their centroid and
+    """``m`` points ``(m, 2)`` i.i.d. uniform in a disk, centered on their centroid and
     rescaled so that their mean distance to it is exactly ``mean_distance``."""
     dtype = _dtype(dtype)
     k1, k2 = jax.random.split(key)
@@ -242,7 +242,7 @@ def perspective_resection_problem(
 ) -> PerspectiveResectionProblem:
     """Paper 000 §6.2.3: the §6.2.1 point sets (pixel units) seen by a perspective camera
     of focal length ``focal`` px and a square image of ``image_size`` px (principal point
-    at its centre), the model centroid at depth ``depth_factor · focal``. With
+    at its center), the model centroid at depth ``depth_factor · focal``. With
     ``off_axis`` the centroid projects to a uniform position in the central half of the
     image (the paper does not say; on the optical axis paraperspective equals
     weak-perspective), else onto the principal point."""
@@ -335,7 +335,7 @@ def affine_camera_problem(
 class SfMScene(eqx.Module):
     """A planar multi-view scene (paper 002 §IV-C).
 
-    Fields: ``S`` (N, 2) structure on the plane ``z = 0`` (centred, mean distance 100
+    Fields: ``S`` (N, 2) structure on the plane ``z = 0`` (centered, mean distance 100
     to the origin); ``R`` (M, 3, 3) view rotations (plane to camera); ``t`` (M, 2);
     ``k`` (M,) magnifications; ``Y`` (M, N, 2) noisy image points (also at missing
     entries, which carry no information); ``Y_clean`` (M, N, 2) with
@@ -364,7 +364,7 @@ def planar_sfm_scene(
 ) -> SfMScene:
     """A planar SfM scene as in paper 002 §IV-C / Table III.
 
-    ``N`` points uniform in a square centred at the origin, re-centred and scaled so the
+    ``N`` points uniform in a square centered at the origin, re-centered and scaled so the
     mean distance to the origin is 100; ``M`` rotations ``euler_zyx`` with each angle
     uniform in ``[-max_angle_deg, max_angle_deg]``; ``t_i = 0``;
     ``k_i ~ N(1, (sigma_k / 100)²)`` (``sigma_k`` in percent); orthographic projection
@@ -407,18 +407,18 @@ class DeformedSheet(eqx.Module):
         Y_clean: (P, m, 2) noise-free image points.
         points: (P, m, 3) the bent points in the camera frame (template units).
         depth: (P, m) their depths ``points[..., 2]``.
-        normal: (P, 3) the true unit surface normal at each patch centre, camera frame
+        normal: (P, 3) the true unit surface normal at each patch center, camera frame
             (the image of the template's ``+z`` axis).
-        R: (P, 3, 3) the true local rotation at each patch centre (template to camera).
-        centre: (P, 2) the patch centres on the template.
-        centre_points: (P, 3) the bent patch centres in the camera frame.
+        R: (P, 3, 3) the true local rotation at each patch center (template to camera).
+        centre: (P, 2) the patch centers on the template.
+        centre_points: (P, 3) the bent patch centers in the camera frame.
         neighbors: (P, 4) int32 4-adjacency on the patch grid (left, right, down, up;
             -1 at the border).
         d: (P, 2) the paraperspective direction of each patch's (noisy) image centroid
             for the intrinsics ``K``.
         K: (3, 3) intrinsics ``diag(f, f, 1)``, ``f = magnification · distance``.
         scale: () the magnification ``f / Z₀`` (pixels per template unit at the sheet's
-            centre depth).
+            center depth).
         sigma: () the image noise standard deviation (px).
         grid: (ny, nx) (static).
     """
@@ -451,7 +451,7 @@ def _grid_neighbors(ny: int, nx: int):
 
 
 def _bend_profile(surface, u, kappa, folds, half_length, dtype):
-    """Tangent angle θ(u) and the arc-length parametrised profile (x(u), z(u)) of the
+    """Tangent angle θ(u) and the arc-length parametrized profile (x(u), z(u)) of the
     generator curve, with θ(0) = x(0) = z(0) = 0 (isometric: |(x', z')| = 1)."""
     if surface == "flat":
         return jnp.zeros_like(u), u, jnp.zeros_like(u)
@@ -493,8 +493,8 @@ def deformed_sheet(
     """A flat template bent isometrically, seen by one camera, cut into local patches.
 
     The template is the rectangle of ``ny × nx`` square patches of side ``patch_size``
-    centred at the origin of the plane ``z = 0``; each patch holds ``m`` points uniform in
-    its square. The sheet bends about a random in-plane axis ``a⊥`` (a generalised
+    centered at the origin of the plane ``z = 0``; each patch holds ``m`` points uniform in
+    its square. The sheet bends about a random in-plane axis ``a⊥`` (a generalized
     cylinder, developable hence isometric): with ``u`` the template coordinate along
     ``a``, the point ``(u, v)`` goes to ``x(u) a + v a⊥ + z(u) e₃``, where the generator
     curve ``(x(u), z(u))`` has arc length ``u`` and tangent angle θ(u):
@@ -506,7 +506,7 @@ def deformed_sheet(
 
     ``κ = bend_deg / patch_size`` (radians per template unit): the normal turns by at most
     ``bend_deg`` across one patch. The camera rotation has tilt ``tilt_deg`` relative to
-    the flat template (random azimuth and spin), the sheet's centre lies at depth
+    the flat template (random azimuth and spin), the sheet's center lies at depth
     ``distance`` on the optical axis, and the images are, with ``s = magnification``:
 
     - "orthographic" and "weak_perspective": ``y = s (R p)[:2]`` (the same images; the
@@ -534,8 +534,8 @@ def deformed_sheet(
     h = jnp.asarray(patch_size, dtype)
     kappa = jnp.deg2rad(jnp.asarray(bend_deg, dtype)) / h
     iy, ix = jnp.meshgrid(jnp.arange(ny, dtype=dtype), jnp.arange(nx, dtype=dtype), indexing="ij")
-    centre = jnp.stack([(ix.reshape(-1) - (nx - 1) / 2) * h, (iy.reshape(-1) - (ny - 1) / 2) * h], -1)
-    X = centre[:, None, :] + (jax.random.uniform(kp, (ny * nx, m, 2), dtype) - 0.5) * h
+    center = jnp.stack([(ix.reshape(-1) - (nx - 1) / 2) * h, (iy.reshape(-1) - (ny - 1) / 2) * h], -1)
+    X = center[:, None, :] + (jax.random.uniform(kp, (ny * nx, m, 2), dtype) - 0.5) * h
 
     alpha = jax.random.uniform(ka, (), dtype, 0.0, 2 * jnp.pi)
     a = jnp.stack([jnp.cos(alpha), jnp.sin(alpha)])
@@ -563,8 +563,8 @@ def deformed_sheet(
 
     p, _, _ = bend(X)
     pts = p @ Rc.T + Z0 * e3
-    pc, tc, nc = bend(centre)
-    # template axes e₁, e₂ at the centre: a₁ T - a₂ a⊥ and a₂ T + a₁ a⊥
+    pc, tc, nc = bend(center)
+    # template axes e₁, e₂ at the center: a₁ T - a₂ a⊥ and a₂ T + a₁ a⊥
     ex = a[0] * tc - a[1] * ap3
     ey = a[1] * tc + a[0] * ap3
     R_local = jnp.stack([ex, ey, nc], axis=-1)  # (P, 3, 3) template -> world
@@ -584,7 +584,7 @@ def deformed_sheet(
         depth=pts[..., 2],
         normal=R[:, :, 2],
         R=R,
-        centre=centre,
+        centre=center,
         centre_points=pc @ Rc.T + Z0 * e3,
         neighbors=_grid_neighbors(ny, nx),
         d=d,

@@ -111,7 +111,7 @@ md("""
 ## The model and the three solvers
 
 Per-point features: the matcher score and the residual under a first, uniform-weight
-weak-perspective fit (normalised by its median; no gradient flows through the features).
+weak-perspective fit (normalized by its median; no gradient flows through the features).
 A small MLP maps them to a weight in (0, 1). The solvers are called with these weights;
 the paraperspective direction `d` is computed from the *weighted* image centroid and the
 intrinsics K, so it is differentiated too.
@@ -162,16 +162,16 @@ md("""
 
 code("""
 MODELS = ("weak_perspective", "orthographic", "paraperspective")
-optimiser = optax.adam(optax.cosine_decay_schedule(3e-3, STEPS))
+optimizer = optax.adam(optax.cosine_decay_schedule(3e-3, STEPS))
 trained, curves, throughput = {}, {}, {}
 for model in MODELS:
     net = Confidence(jax.random.key(1))
-    opt_state = optimiser.init(eqx.filter(net, eqx.is_array))
+    opt_state = optimizer.init(eqx.filter(net, eqx.is_array))
 
     @eqx.filter_jit
     def step(net, opt_state, b, model=model):
         loss, grads = eqx.filter_value_and_grad(loss_fn)(net, b, model)
-        updates, opt_state = optimiser.update(grads, opt_state, net)
+        updates, opt_state = optimizer.update(grads, opt_state, net)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)]))
         return eqx.apply_updates(net, updates), opt_state, loss, finite
 
@@ -323,7 +323,7 @@ md("""
 `Σ = σ² J Jᵀ`, for both solutions (`R = R* exp([ω]×)`, ω in radians). A square marker
 (its 4 corners plus the 4 edge midpoints, side 100 px, σ = 0.5 px) is solved under 2,000
 noise draws; the cloud of ω (out-of-plane components ω₁, ω₂) is compared with the 2σ
-ellipse. At 40° of tilt the linearisation describes the cloud; at 2° the two solutions lie
+ellipse. At 40° of tilt the linearization describes the cloud; at 2° the two solutions lie
 within the noise of each other, the direction of the tilt (its azimuth) is ill-conditioned — its derivative grows like
 1/tilt — and the first-order ellipse grows without bound, while the closer-solution cloud
 stays bounded (the noise folds onto the two branches).

@@ -18,7 +18,7 @@ A smoothly bending, isometric sheet is locally a plane. Cut the template into sm
 patches: each patch seen in one image is a **planar resection** (paper 000), which gives
 the local surface normal up to the two-fold ambiguity. `ja.resect_patches` solves all
 patches in one batched call and chooses each patch's solution **jointly**, so that
-neighbouring normals agree (a ℤ₂ synchronisation on the maximum-reliability spanning
+neighboring normals agree (a ℤ₂ synchronization on the maximum-reliability spanning
 forest of the patch graph). One global reversal — concave versus convex — is inherent to
 affine views; a `prior` fixes it.
 
@@ -75,7 +75,7 @@ A cylinder and a developable surface with folds, bent by up to 5° across one pa
 40 template units on the 12 × 12 grid (60° over the sheet; the 40 × 40 grid keeps the
 60°, so 1.5° per patch), 16 points per patch, 0.3 px noise, seen by a **perspective** camera at
 12× the sheet's extent (so the affine models carry a small bias). `deformed_sheet`
-returns the patches, their 4-adjacency and the ground truth at the patch centres.
+returns the patches, their 4-adjacency and the ground truth at the patch centers.
 """)
 
 code("""
@@ -98,7 +98,7 @@ md("""
 For each sheet: weak-perspective (`model="weak_perspective"`) and paraperspective (`d`
 from `K` and each patch's image centroid). The errors are up to the global reversal
 (whichever of the two labelings is closer to the truth, as for the oracle). "Slot 0"
-is what a per-patch solver without neighbours returns.
+is what a per-patch solver without neighbors returns.
 """)
 
 code("""
@@ -132,7 +132,7 @@ for row, name in enumerate(sheets):
     _, chosen, oracle, slot0 = results[name, "paraperspective"]
     _, chosen_wp, _, _ = results[name, "weak_perspective"]
     for ax, (title, e) in zip(axes[row], [("PP, joint choice", chosen), ("PP, oracle of two", oracle),
-                                          ("PP, slot 0 (no neighbours)", slot0), ("WP, joint choice", chosen_wp)]):
+                                          ("PP, slot 0 (no neighbors)", slot0), ("WP, joint choice", chosen_wp)]):
         im = ax.imshow(e.reshape(SIDE, SIDE), origin="lower", vmin=0, vmax=8, cmap="viridis")
         ax.set_title(f"{name}: {title}\\nmedian {np.median(e):.2f}°", fontsize=9)
         ax.set_xticks([]); ax.set_yticks([])
@@ -147,8 +147,8 @@ md("""
 Each patch's chosen rotation `R` maps the template axes to the camera frame, so the depth
 changes by `R[2, 0]` per template unit along x and `R[2, 1]` along y. Integrating these
 slopes over the patch grid by least squares (a sparse Poisson system) gives the depth at
-the patch centres up to a constant; with weak perspective the slopes are metric, so the
-depth comes out in template units. Against the true centre depths, after a least-squares
+the patch centers up to a constant; with weak perspective the slopes are metric, so the
+depth comes out in template units. Against the true center depths, after a least-squares
 scale and offset alignment (the plots show the depth minus the sheet's best-fit plane,
 which otherwise dominates):
 """)
@@ -195,7 +195,7 @@ for k, name in enumerate(sheets):
     ax.plot_surface(C[:, 0].reshape(SIDE, SIDE), C[:, 1].reshape(SIDE, SIDE), relief.reshape(SIDE, SIDE),
                     alpha=0.35, color="gray")
     ax.scatter(C[:, 0], C[:, 1], z_fit - tilt_plane, s=4, c="C3")
-    ax.set_title(f"{name}: depth minus the sheet's plane, true (grey) and integrated (red)", fontsize=9)
+    ax.set_title(f"{name}: depth minus the sheet's plane, true (gray) and integrated (red)", fontsize=9)
 save(fig, "nonrigid_surfaces.png")
 plt.show()
 """)
@@ -207,7 +207,7 @@ IPPE (`cv2.solvePnPGeneric(..., SOLVEPNP_IPPE)`) is the perspective planar-pose 
 returns two solutions ordered by reprojection error. Called per patch in a Python loop, it
 chooses each patch on its own, and on small, nearly affine patches the two solutions'
 reprojection errors are almost equal — so its choice is close to a coin flip, while the
-joint choice uses the neighbours.
+joint choice uses the neighbors.
 """)
 
 code("""

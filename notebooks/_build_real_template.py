@@ -15,7 +15,7 @@ md("""
 # Real photos of a planar template, with outliers
 
 Five photos of a printed planar template (`notebooks/data/ippe-planar-template`, BSD
-licence; intrinsics `K.mat`, zero distortion). Feature matches contain outliers, so the
+license; intrinsics `K.mat`, zero distortion). Feature matches contain outliers, so the
 pose comes from `ja.ransac_resection`:
 
 - 3-point closed-form hypotheses, all scored in one vmapped pass;

@@ -119,7 +119,7 @@ def entries():
 
 
 def count_hlo(text: str) -> int:
-    """Instructions of an optimised HLO module (every ``name = op(...)`` line, fused
+    """Instructions of an optimized HLO module (every ``name = op(...)`` line, fused
     computations included)."""
     n = 0
     for line in text.splitlines():

@@ -323,7 +323,7 @@ def test_frozen_is_identity_with_identity_gradient():
 
 
 # ----------------------------------------------------------------------------------
-# fixed-loop dense factorisations: Jacobi SVD, Cholesky, truncated SVD (planar SfM)
+# fixed-loop dense factorizations: Jacobi SVD, Cholesky, truncated SVD (planar SfM)
 
 
 @pytest.mark.parametrize("shape", [(8, 4), (50, 2), (12, 6), (16, 16), (20, 3)])

@@ -1,12 +1,12 @@
 """No LAPACK kernel on the public resection (also by patches), correction, refinement, affine
-factorisation and planar SfM paths: the forward pass, JVP and VJP under ``jit(vmap)``
+factorization and planar SfM paths: the forward pass, JVP and VJP under ``jit(vmap)``
 hold no LAPACK custom call.
 
 Batched LAPACK kernels are slow on tiny matrices, and jaxlib 0.10.x runs them on the
 CPU's shared intra-op pool, where they can deadlock the backend under sharding or the
 concurrent scheduler (docs/scaling.md). The check reads the lowered program (StableHLO):
 LAPACK calls come from the lowering of JAX's linear-algebra primitives and XLA adds none,
-so this is at least as strict as the optimised HLO, and needs no compile. It fails on
+so this is at least as strict as the optimized HLO, and needs no compile. It fails on
 the first-wave implicit derivatives (``jnp.linalg.eigh``) and on the first-wave planar SfM
 (``svd``, ``qr``, ``eigh``, ``cholesky``).
 """

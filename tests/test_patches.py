@@ -14,14 +14,14 @@ import jaxaffine as ja
 from jaxaffine._patches import spanning_forest_labels
 
 # ---------------------------------------------------------------------------------
-# the ℤ₂ synchronisation on its own, against scipy's spanning tree
+# the ℤ₂ synchronization on its own, against scipy's spanning tree
 
 
 def _reference_labels(P, edges, r, w):
     """Labels from scipy's maximum spanning forest, propagated by BFS from each
     component's lowest index (which gets +1)."""
     a, b = edges[:, 0], edges[:, 1]
-    # scipy minimises: weights -> (max + 1 - w) > 0 keeps the order reversed
+    # scipy minimizes: weights -> (max + 1 - w) > 0 keeps the order reversed
     W = coo_matrix(((w.max() + 1.0) - w, (a, b)), shape=(P, P)).tocsr()
     T = minimum_spanning_tree(W + W.T).tocoo()
     sign = {}
@@ -68,7 +68,7 @@ def _random_graph(rng, P, k, symmetric):
 def test_forest_labels_match_scipy_spanning_forest(rng, symmetric):
     P, k = 300, 3
     nb, edges = _random_graph(rng, P, k, symmetric)
-    # distinct reliabilities 1.3^rank: far apart for the key's quantisation (≤ 5 %)
+    # distinct reliabilities 1.3^rank: far apart for the key's quantization (≤ 5 %)
     rank = rng.permutation(len(edges))
     w_e = 1.3 ** (rank / 10.0)
     r_e = rng.choice([-1, 1], len(edges))
@@ -93,8 +93,8 @@ def test_forest_labels_match_scipy_spanning_forest(rng, symmetric):
 
 
 def test_forest_labels_exact_when_consistent(rng):
-    """Noise-free relative labels (r = x_p x_q of a hidden labelling), tied weights: the
-    hidden labelling comes back up to one flip per component."""
+    """Noise-free relative labels (r = x_p x_q of a hidden labeling), tied weights: the
+    hidden labeling comes back up to one flip per component."""
     ny, nx = 17, 23
     nb = np.asarray(ja.synth._grid_neighbors(ny, nx))
     P = ny * nx
@@ -251,7 +251,7 @@ def test_resect_patches_without_neighbors_keeps_slot_zero():
     res = ja.resect_patches(sh.X, sh.Y)
     assert np.all(np.asarray(res.choice) == 0)
     np.testing.assert_array_equal(np.asarray(res.component), np.arange(16))
-    # a patch whose neighbours are all absent keeps slot 0 too
+    # a patch whose neighbors are all absent keeps slot 0 too
     nb = np.asarray(sh.neighbors).copy()
     nb[5] = -1
     nb[nb == 5] = -1

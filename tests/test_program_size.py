@@ -1,5 +1,5 @@
 """Program size is a budget, like throughput: every public entry point, compiled at one
-small shape (tests/_programs.py), stays within the optimised HLO instruction count
+small shape (tests/_programs.py), stays within the optimized HLO instruction count
 committed in tests/data/hlo_budget.json (written by tests/data/make_hlo_budget.py, 5 %
 above the measured size). The count is deterministic for a given jax / jaxlib, unlike a
 compile time; XLA:CPU's compile time grows with it, and so does the number of memory
@@ -27,6 +27,6 @@ def test_program_within_its_hlo_budget(name):
     entry = BUDGET["entries"][name]
     budget = int(entry["budget"] * SLACK)
     assert 0 < n <= budget, (
-        f"{name}: {n} optimised HLO instructions, over its budget {budget} (measured "
+        f"{name}: {n} optimized HLO instructions, over its budget {budget} (measured "
         f"{entry['hlo_instructions']} with jax {BUDGET['jax']}): an unrolled loop or a copied body?"
     )

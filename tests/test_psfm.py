@@ -1,4 +1,4 @@
-"""Planar structure-from-motion (paper 002): affine factorisation with missing data,
+"""Planar structure-from-motion (paper 002): affine factorization with missing data,
 Exact / Approximate PSfM-O against brute-force minima and bundle adjustment, noise-free
 recovery, degeneracies, baselines, extensions, jit / vmap / gradients / dtypes.
 
@@ -61,7 +61,7 @@ def _no_nan(tree):
 
 
 # ----------------------------------------------------------------------------------
-# affine factorisation
+# affine factorization
 
 
 def test_affine_factorization_complete_is_the_rank2_svd():
@@ -116,7 +116,7 @@ def test_missing_data_refinement_reaches_the_stored_optima(M):
 
 
 def test_missing_data_derivatives_match_finite_differences():
-    """The implicit-function JVP (and its transpose) of the missing-data factorisation,
+    """The implicit-function JVP (and its transpose) of the missing-data factorization,
     on a gauge-invariant output (the predicted image points), against central
     differences."""
     sc = _take(_scenes(11, 1, N=12, M=4, sigma_n=1.0, missing=0.25), 0)
@@ -293,7 +293,7 @@ def test_approximate_against_bundle_adjustment_from_ground_truth(M):
     """Best slot's reprojection error vs the stored orthographic BA from ground truth
     (scipy LM). Measured (100 scenes each): median excess 0.1 % (M = 4) and 0.3 % (M = 8);
     within 5 % on 94 and 99 scenes; mean 0.7 % for M = 8 and, without its worst scene,
-    2.3 % for M = 4. Approximate minimises an algebraic cost; BA started from it reaches
+    2.3 % for M = 4. Approximate minimizes an algebraic cost; BA started from it reaches
     the same minimum as BA from the truth. On one M = 4 scene BA from the
     truth ends 0.12 % above Approximate (another local minimum). On one M = 4 scene (BA's
     gauge-fixed Jacobian has reciprocal condition 1.2e-6, above the paper's 1e-7 filter)
@@ -544,7 +544,7 @@ def test_weak_and_paraperspective_extensions_with_known_intrinsics():
         assert wp.method == "weak_perspective_approximate" and pp.method == "paraperspective_approximate"
         es_wp.append(float(metrics.structure_error(wp.S, S, wp.valid)[0]))
         es_pp.append(float(metrics.structure_error(pp.S, S, pp.valid)[0]))
-        # magnifications ≈ f / depth in normalised units: equal across views to ~ size/depth
+        # magnifications ≈ f / depth in normalized units: equal across views to ~ size/depth
         k = np.asarray(pp.scale[0])
         assert np.all(np.abs(k / k.mean() - 1) < 0.1)
     # model error only (noise-free): structure to ~ (size / depth) of its scale

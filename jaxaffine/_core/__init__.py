@@ -5,7 +5,7 @@
 * :mod:`.jit` — :func:`public`, the compiled public entry points and their ``throw=``;
 * :mod:`.rotations` — SO(3) and SO(2) maps (exponential, logarithm, Cayley, completion);
 * :mod:`.cameras` — the camera modules, :func:`camera_for` and the local
-  parameterisation used by the refinements;
+  parameterization used by the refinements;
 * :mod:`.lm` — a small Levenberg–Marquardt driver with result codes.
 
 Imports only :mod:`jaxaffine._numerics`.

@@ -1,4 +1,4 @@
-"""The Levenberg–Marquardt core shared by refinement and factorisation (optimistix),
+"""The Levenberg–Marquardt core shared by refinement and factorization (optimistix),
 with a LAPACK-free linear solver.
 
 :func:`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
@@ -9,7 +9,7 @@ the iterations).
 Every linear solve — the damped step ``[J; √λ I] δ = [r; 0]`` and the Gauss–Newton
 step on the normal equations (``lineax.Normal``), the adjoint's symmetric ``H x = b``
 directly — goes through :class:`ClosedCholesky`: the matrices are tiny (5–7 parameters for a resection),
-and a Cholesky factorisation written as a fixed loop of elementwise updates replaces
+and a Cholesky factorization written as a fixed loop of elementwise updates replaces
 LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny matrices, and
 jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under sharding or the
 concurrent scheduler, they can deadlock the backend.

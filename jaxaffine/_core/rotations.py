@@ -65,7 +65,7 @@ def so3_exp(w):
 def so3_cayley(w):
     """The rotation ``cay(w) = (I - [v]×)⁻¹ (I + [v]×) = I + 2 ([v]× + [v]×²) / (1 + |v|²)``,
     ``v = w / 2``, of ``w`` ``(..., 3)``: rational (no trigonometric function), smooth
-    everywhere, and equal to ``exp([w]×)`` up to ``O(|w|³)`` — a local parameterisation of
+    everywhere, and equal to ``exp([w]×)`` up to ``O(|w|³)`` — a local parameterization of
     SO(3) for the small increments of iterative refinement (a rotation of angle
     ``2 atan(|w| / 2)`` about ``w``)."""
     v = 0.5 * w
@@ -133,7 +133,7 @@ def rotation_angle_deg(R1, R2):
 
 def quaternion_to_matrix(q):
     """Rotation matrix of the quaternion ``q = (w, x, y, z)`` (Hamilton, scalar first;
-    normalised internally)."""
+    normalized internally)."""
     n2 = jnp.sum(q * q, axis=-1, keepdims=True)
     q = safe_div(q, safe_sqrt(n2))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
@@ -148,7 +148,7 @@ def quaternion_to_matrix(q):
 
 
 def random_rotation(key, shape=(), dtype=None):
-    """Uniformly distributed (Haar) rotations of shape ``shape + (3, 3)``: normalised
+    """Uniformly distributed (Haar) rotations of shape ``shape + (3, 3)``: normalized
     Gaussian quaternions."""
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     q = jax.random.normal(key, tuple(shape) + (4,), dtype=dtype)

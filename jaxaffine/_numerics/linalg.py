@@ -4,7 +4,7 @@ XLA's batched LAPACK kernels are slow on tiny matrices (vmapped ``eigh`` on 3×3
 well under a million problems per second on two CPU cores, see
 ``benchmarks/linalg.py``); the closed forms below are plain elementwise ``jnp``
 expressions that XLA fuses, so they run one to two orders of magnitude faster and
-vectorise over any leading batch dimensions.
+vectorize over any leading batch dimensions.
 
 Conventions: matrices are the last two axes (``(..., n, n)``); leading axes are batch
 axes. Singular values and eigenvalues are returned in **descending** order (λ₁ ≥ λ₂,
@@ -151,7 +151,7 @@ def _freeze_leaf(a):
 
 
 def frozen(x):
-    """Materialise ``x`` so that every consumer sees the same bits.
+    """Materialize ``x`` so that every consumer sees the same bits.
 
     XLA duplicates cheap elementwise producers into each fused consumer and may compile
     the copies differently (with / without FMA contraction, vector body / scalar tail),
@@ -178,7 +178,7 @@ def frozen(x):
 def barrier(x, one):
     """The identity ``x / one`` for a runtime ``one`` (an array equal to 1 that XLA
     cannot fold, e.g. ``1 + 0·W`` of some finite data ``W``), on pytrees of arrays:
-    a *materialisation point* in forward and reverse mode.
+    a *materialization point* in forward and reverse mode.
 
     XLA:CPU fuses cheap elementwise producers into their consumers; a deep per-problem
     scalar graph that feeds a per-point computation (a broadcast over the points) is then
@@ -209,7 +209,7 @@ def cross(a, b):
 
 def perpendicular(v):
     """A unit 3-vector orthogonal to the unit vector ``v`` (Hughes & Möller 1999):
-    ``(-v_y, v_x, 0)`` if ``|v_x| > |v_z|`` else ``(0, -v_z, v_y)``, normalised (the
+    ``(-v_y, v_x, 0)`` if ``|v_x| > |v_z|`` else ``(0, -v_z, v_y)``, normalized (the
     chosen pair always has squared norm ≥ 1/2)."""
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     big_x = frozen(jnp.abs(x) > jnp.abs(z))
@@ -375,9 +375,9 @@ def svd2x3_parts(p1, p2):
     ``v1``, ``v2`` lists of three arrays.
 
     Written on separate arrays (no stacking) and with few expensive operations (XLA:CPU
-    materialises every square root / division that has several consumers as a kernel of
+    materializes every square root / division that has several consumers as a kernel of
     its own): ``1/s₁`` is shared by ``s₁``, ``s₂ = ||p₁ × p₂|| / s₁`` and
-    ``v₁ = Pᵀu₁ / s₁``; ``v₂`` is ``Pᵀu₂`` orthogonalised against ``v₁`` and normalised,
+    ``v₁ = Pᵀu₁ / s₁``; ``v₂`` is ``Pᵀu₂`` orthogonalized against ``v₁`` and normalized,
     with a perpendicular of relative size ``eps²`` added first so that exactly rank-1
     inputs still give a unit vector (for any rank-2 input with ``σ₂ / σ₁ > eps`` this
     changes ``v₂`` by less than ``eps``) -- no branch to freeze.
@@ -413,7 +413,7 @@ def svd2x3(P):
     Closed form through the Gram matrix ``P Pᵀ`` (``eigh_sym2``) and Cauchy–Binet,
     ``s₁ s₂ = ||p₁ × p₂||`` (rows p), so that the small singular value keeps full
     relative accuracy: ``s₂ = ||p₁ × p₂|| / s₁``. The second right singular vector is
-    orthogonalised against the first; if ``P`` has rank ≤ 1 it is an arbitrary unit
+    orthogonalized against the first; if ``P`` has rank ≤ 1 it is an arbitrary unit
     vector orthogonal to the first. ``U`` is a rotation. The third right singular vector, when
     needed, is ``cross(Vh[0], Vh[1])``.
     """
@@ -544,7 +544,7 @@ def eigh_sym3_lists(a00, a01, a02, a11, a12, a22):
     t = jnp.where(top, 1, -1) * _cubic_top_root(jnp.abs(r))
     # 2. Its eigenvector: M = Bn - t I has rank 2 and adj(M) = κ v vᵀ with κ > 0 (the
     #    product of the other two eigenvalues of M, which have the same sign); take the
-    #    column of adj(M) with the largest diagonal entry (rank-1 factorisation).
+    #    column of adj(M) with the largest diagonal entry (rank-1 factorization).
     m00, m11, m22 = n00 - t, n11 - t, n22 - t
     c00 = m11 * m22 - n12 * n12
     c11 = m00 * m22 - n02 * n02
@@ -643,7 +643,7 @@ def _eigh_sym3_jvp(primals, tangents):
 
 
 # ----------------------------------------------------------------------------------
-# rank-1 factorisation
+# rank-1 factorization
 
 
 def rank1_factor(M):
@@ -662,7 +662,7 @@ def rank1_factor(M):
 
 
 # ----------------------------------------------------------------------------------
-# fixed-loop factorisations of small dense matrices (n up to a few dozen)
+# fixed-loop factorizations of small dense matrices (n up to a few dozen)
 
 
 def cholesky(A):

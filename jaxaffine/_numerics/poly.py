@@ -11,7 +11,7 @@ bracketed Newton iteration whose fallback step is a *geometric* bisection (the b
 is first split at 0): clusters of roots near 0 — the near-fronto-parallel regime of the
 orthographic resection, where four roots of the sextic crowd within ~tilt² of 0 — are
 resolved in relative precision, at a cost logarithmic in their scale. This never misses
-a simple root that is separated from its neighbours by more than the bracket tolerance,
+a simple root that is separated from its neighbors by more than the bracket tolerance,
 handles a vanishing leading coefficient, and also returns the critical points of ``p``
 (the real parts of nearly real complex pairs are close to them).
 

@@ -14,7 +14,7 @@ forward mode keeps the single pass) and its transpose broadcasts each cotangent 
 over the points (so reverse mode writes each point's cotangent in one elementwise
 pass). Batching moves the batch axes to the front. It lowers to one variadic
 ``stablehlo.reduce``. Public JAX extension API only (``jax.extend``,
-``jax.interpreters``); it changes no global behaviour.
+``jax.interpreters``); it changes no global behavior.
 
 This module imports nothing of the package.
 """

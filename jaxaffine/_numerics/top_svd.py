@@ -1,5 +1,5 @@
 """Truncated SVD without LAPACK: subspace iteration, then a small Jacobi SVD (used by
-the affine factorisation of planar SfM; public as :func:`jaxaffine.linalg.top_svd`)."""
+the affine factorization of planar SfM; public as :func:`jaxaffine.linalg.top_svd`)."""
 
 import jax
 import jax.numpy as jnp
@@ -70,7 +70,7 @@ def top_svd(A, k: int = 2):
     signs fixed by ``V_kᵀ c > 0`` for a fixed positive ``c``. No LAPACK.
 
     Method: ``SUBSPACE_ITERATIONS`` (40) steps of subspace iteration with
-    ``k + 2`` vectors on the smaller Gram matrix (``A Aᵀ`` or ``Aᵀ A``, trace-normalised),
+    ``k + 2`` vectors on the smaller Gram matrix (``A Aᵀ`` or ``Aᵀ A``, trace-normalized),
     then Rayleigh–Ritz on ``A`` itself by one-sided Jacobi. The kept triplets converge
     like ``(σ_{k+3} / σ_k)^{80}``: for a rank-2 matrix plus noise (planar SfM) at
     rounding after one or two steps. The residual is the check: it is at rounding level

@@ -1,7 +1,7 @@
 """Planar structure-from-motion with affine camera models (Collins & Bartoli, PAMI), one
 module per procedure:
 
-* :mod:`.factorization` — the affine factorisation with missing data (Algorithm 6) and
+* :mod:`.factorization` — the affine factorization with missing data (Algorithm 6) and
   :class:`AffineFactorization`;
 * :mod:`.affine_refine` — its missing-data refinement: Levenberg–Marquardt on the
   affine cameras with the points eliminated by a Schur complement;

@@ -41,7 +41,7 @@ def lagrange_polynomial(B):
     The stationarity conditions of ``min ||B x - 1||²`` s.t. ``x4 = x1 x3 - x2²`` are
     ``H x - Bᵀ1 + ν (F w, 1) = 0`` with ``H = BᵀB``, ``F = [[0,0,-1],[0,2,0],[-1,0,0]]``.
     Three independent combinations of them without ``x4`` (the paper takes the first
-    three rows of ``Qᵀ·`` for the QL factorisation ``H = QL``; any basis ``N`` of the
+    three rows of ``Qᵀ·`` for the QL factorization ``H = QL``; any basis ``N`` of the
     complement of ``H e4`` gives the same roots — here a Householder reflection) give
     ``M(ν) w = r(ν)`` with ``M(ν) = N H[:, :3] + ν N [F; 0]``, ``r(ν) = N Bᵀ1 - ν N e4``,
     so ``w = adj(M) r / det M``; the fourth row ``ν = (Bᵀ1)_4 - h4 · x`` multiplied by

@@ -1,5 +1,5 @@
 """Planar SfM baselines — paper 002 Appendix E (MOVA) and §IV-A (TK-Factor:
-Tomasi–Kanade factorisation, metric upgrade, Cholesky, planarisation onto the two
+Tomasi–Kanade factorization, metric upgrade, Cholesky, planarization onto the two
 principal directions, then resection)."""
 
 import jax.numpy as jnp
@@ -44,7 +44,7 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
 @public
 def psfm_tk_factor(Y) -> PSfMResult:
     """The TK-Factor baseline (paper 002 §IV-A, Appendix A): Tomasi–Kanade orthographic
-    factorisation (rank-3 SVD of the centred measurements, metric upgrade ``Z = YYᵀ`` by
+    factorization (rank-3 SVD of the centered measurements, metric upgrade ``Z = YYᵀ`` by
     linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view, ``Y = chol(Z)``), the 3D
     structure made planar by projecting it on its two principal directions, then optimal
     orthographic resection of every view. Complete data only, ``Y`` (M, N, 2). Fails

@@ -1,7 +1,7 @@
 """Bundle adjustment of planar structure and cameras (Collins & Bartoli, PAMI, §IV:
 "Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
 
-The cameras use the local parameterisation of :func:`jaxaffine.refine_resection`
+The cameras use the local parameterization of :func:`jaxaffine.refine_resection`
 (rotation ``R = R₀ cay(ω)``, increments of translation and log-scale); derivatives with
 respect to the data by optimistix's implicit adjoint.
 """
@@ -66,7 +66,7 @@ def _ba_residuals(params, args):
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
     """Joint refinement of planar structure and per-view cameras — paper 002 OBA / PBA.
 
-    Minimises ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (paper 002 eq. 6 for orthographic
+    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (paper 002 eq. 6 for orthographic
     cameras) over the structure ``S`` (N, 2) on the plane ``z = 0`` and every camera's
     pose (and scale for weak-perspective / paraperspective; ``K`` fixed for perspective),
     from ``S0`` (N, 2) and the batched ``cameras`` (leading axis M, all of one type).

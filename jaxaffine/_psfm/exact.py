@@ -19,7 +19,7 @@ EXACT_SLOTS = 2
 
 
 def _null4(B3):
-    """Unit null vector of a 3×4 matrix by the generalised cross product."""
+    """Unit null vector of a 3×4 matrix by the generalized cross product."""
     cols = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]
     z = jnp.stack([(-1.0) ** k * adjugate3(B3[:, c])[1] for k, c in enumerate(cols)])
     n = jnp.sqrt(jnp.sum(z * z))

@@ -1,5 +1,5 @@
 """Planar SfM with weak-perspective and paraperspective cameras and known intrinsics —
-paper 002 §III-E (the image normalised by ``K⁻¹``, then the orthographic upgrade and a
+paper 002 §III-E (the image normalized by ``K⁻¹``, then the orthographic upgrade and a
 weak-/paraperspective resection of every view)."""
 
 import jax
@@ -15,7 +15,7 @@ from .result import PSfMResult, resect_all
 # extensions (§III-E): weak-perspective / paraperspective with known intrinsics
 
 
-def _normalised(Y, K):
+def _normalized(Y, K):
     K = jnp.asarray(K, Y.dtype)
     if K.shape != (3, 3):
         raise ValueError(f"`K` must have shape (3, 3), got {tuple(K.shape)}")
@@ -43,16 +43,16 @@ def psfm_weak_perspective(
     Weak-perspective planar SfM has 6 unknowns per view against 6 constraints and is
     degenerate without prior knowledge (§II-D). Assumed here (Theorem 8): the perspective
     intrinsics ``K`` (3, 3) are known and every view is far from the plane at about the
-    same distance, so that in normalised coordinates ``K⁻¹ y`` all cameras share one
+    same distance, so that in normalized coordinates ``K⁻¹ y`` all cameras share one
     magnification (``A_i = [K]_{2×2}``, common ``k``). The upgrade is PSfM-O on the
-    normalised points; every view is then resected with the weak-perspective solver, so
+    normalized points; every view is then resected with the weak-perspective solver, so
     ``scale[k, i]`` is view i's magnification relative to the common one. Structure in
-    normalised-image units (the absolute scale is unrecoverable); cameras map the plane
-    to normalised coordinates. ``Y`` (M, N, 2) in pixels. ``refine=True`` polishes every
-    valid slot by weak-perspective bundle adjustment in normalised coordinates (see
+    normalized-image units (the absolute scale is unrecoverable); cameras map the plane
+    to normalized coordinates. ``Y`` (M, N, 2) in pixels. ``refine=True`` polishes every
+    valid slot by weak-perspective bundle adjustment in normalized coordinates (see
     :func:`psfm_orthographic`).
     """
-    Yn = _normalised(jnp.asarray(Y, jnp.result_type(Y, float)), K)
+    Yn = _normalized(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     if visible is not None:
         Yn = jnp.where(jnp.asarray(visible)[..., None], Yn, 0)
     res = psfm_orthographic(Yn, visible, method=method, fallback=fallback, max_steps=max_steps)
@@ -75,7 +75,7 @@ def psfm_paraperspective(
     Table IV).
 
     Assumed: known ``K`` and views far from the plane at about the same distance. Per
-    view, with ``v_i`` the normalised centroid of its visible points, the camera is
+    view, with ``v_i`` the normalized centroid of its visible points, the camera is
     ``k_i Â_i R̂_i`` with ``Â_i Â_iᵀ = I + v_i v_iᵀ`` (the projection direction through the
     centroid, :func:`paraperspective_direction` ``d_i = -v_i``); the points are mapped
     by ``Â_i⁻¹`` (symmetric square root; any other root only re-rotates the image),
@@ -83,7 +83,7 @@ def psfm_paraperspective(
     ``d_i``. Units and outputs as :func:`psfm_weak_perspective`; ``refine=True``
     polishes every valid slot by paraperspective bundle adjustment (``d_i`` fixed).
     """
-    Yn = _normalised(jnp.asarray(Y, jnp.result_type(Y, float)), K)
+    Yn = _normalized(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     M, N = Yn.shape[:2]
     V = jnp.ones((M, N), bool) if visible is None else jnp.asarray(visible)
     Vf = V.astype(Yn.dtype)

@@ -1,7 +1,7 @@
-"""Affine factorisation of planar multi-view measurements (paper 002 §III-A, Appendix F).
+"""Affine factorization of planar multi-view measurements (paper 002 §III-A, Appendix F).
 
 The image of a planar point ``s_j`` (on ``z = 0``) in an affine camera is
-``y_ij = P_i s_j + t_i`` with ``P_i`` a 2×2 matrix: the centred measurement matrix
+``y_ij = P_i s_j + t_i`` with ``P_i`` a 2×2 matrix: the centered measurement matrix
 ``Q̂`` (2M × N, rows ``2i, 2i+1`` = view ``i``) has rank 2, and its best rank-2
 approximation ``Q̂ ≈ M^A S^A`` is the optimal affine reconstruction (min of eq. 6 over
 affine cameras), defined up to an invertible 2×2 ``T``: ``M^A → M^A T``,
@@ -45,11 +45,11 @@ class AffineFactorization(eqx.Module):
 
     Fields:
         MA: (M, 2, 2) the 2×2 blocks ``M^A_i`` (the affine cameras' linear parts).
-        SA: (N, 2) the affine structure, centred on the used points (rows are points).
+        SA: (N, 2) the affine structure, centered on the used points (rows are points).
         t: (M, 2) translations: ``y_ij ≈ MA_i @ SA_j + t_i``.
         residual: () the masked affine reprojection error ``Σ V_ij ||MA_i SA_j + t_i - y_ij||²``
             (with complete data the sum of the discarded squared singular values).
-        singular_values: (2,) the two largest singular values of the centred
+        singular_values: (2,) the two largest singular values of the centered
             measurement matrix (complete data) or of the reconstructed one (missing data).
         view_used: (M,) bool, the views in the reconstruction (the largest connected
             component of the view graph; padding views are False).
@@ -62,7 +62,7 @@ class AffineFactorization(eqx.Module):
             ``max_steps``, or the truncated SVD's accuracy check failed: its Ritz
             residual exceeds ``sqrt(eps)``).
 
-    Gauge: ``MA`` is normalised so that ``mean_i ||MA_i||_F² = 1`` (any 2×2 re-gauge
+    Gauge: ``MA`` is normalized so that ``mean_i ||MA_i||_F² = 1`` (any 2×2 re-gauge
     leaves every planar-SfM upgrade invariant up to the plane's O(2)).
     """
 
@@ -285,8 +285,8 @@ def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFact
             the same optimum as the SVD). All-False rows / columns are padding.
         max_steps: Levenberg–Marquardt steps of the missing-data refinement (static).
 
-    Returns: an :class:`AffineFactorization` minimising (complete data) or locally
-    minimising (missing data; Algorithm 6 is not globally optimal) the affine
+    Returns: an :class:`AffineFactorization` minimizing (complete data) or locally
+    minimizing (missing data; Algorithm 6 is not globally optimal) the affine
     reprojection error ``Σ_ij V_ij ||M^A_i s^A_j + t_i - y_ij||²``.
 
     Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free

@@ -1,5 +1,5 @@
 """Planar SfM with orthographic cameras — paper 002 §III (PSfM-O): the affine
-factorisation, the Exact or Approximate metric upgrade, then one orthographic resection per
+factorization, the Exact or Approximate metric upgrade, then one orthographic resection per
 view and structure slot, slots sorted by reprojection error (eq. 6).
 """
 
@@ -43,7 +43,7 @@ def psfm_orthographic(
 
     Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
     the common magnification is unrecoverable and fixed to 1, so the structure is in image
-    units). Minimises (exactly, or approximately) the reprojection error of eq. (6)
+    units). Minimizes (exactly, or approximately) the reprojection error of eq. (6)
     ``Σ_ij V_ij ||R_i[:2,:2] s_j + t_i - y_ij||²`` over structure ``s_j ∈ R²`` and poses.
 
     Args:

@@ -1,6 +1,6 @@
 """The core shared by the plane-based resections (paper 000: Bartoli & Collins, JMIV 2018).
 
-Given m ≥ 3 coplanar model points ``X`` and their images ``Y``, every resection minimises
+Given m ≥ 3 coplanar model points ``X`` and their images ``Y``, every resection minimizes
 the weighted reprojection error (eq. 1)
 
     ``min Σ_j w_j ||P x_j + t - y_j||²``  over  ``P = s R[:2]`` (orthographic, s known),
@@ -52,7 +52,7 @@ class ResectionResult(eqx.Module):
 
     Slot order: the costs are equal, so slot 0 is the solution whose out-of-plane
     component ``+ũ`` follows a fixed convention (the second left singular vector of the
-    normalised 2×2 block); this keeps each slot a smooth branch away from frontal views.
+    normalized 2×2 block); this keeps each slot a smooth branch away from frontal views.
     """
 
     R: Float[Array, "2 3 3"]
@@ -92,9 +92,9 @@ class Moments(eqx.Module):
     Every field holds scalars (batch arrays), in nested lists: the solvers and their
     derivatives work on scalars, which XLA fuses (slicing stacked arrays would cost a
     pad per entry in reverse mode). ``W`` the total weight; ``x_mean`` [3] (the third a
-    Python 0 for (m, 2) input), ``y_mean`` [2]; ``C`` the upper triangle of the centred
+    Python 0 for (m, 2) input), ``y_mean`` [2]; ``C`` the upper triangle of the centered
     scatter ``Σ w (x - x̄)(x - x̄)ᵀ`` (k (k + 1) / 2 entries, row-major) and ``K`` [2][k]
-    the centred cross-moment ``Σ w (y - ȳ)(x - x̄)ᵀ`` (k = 2 or 3, the model points'
+    the centered cross-moment ``Σ w (y - ȳ)(x - x̄)ᵀ`` (k = 2 or 3, the model points'
     dimension); ``Syy`` the upper triangle of ``Σ w (y - ȳ)(y - ȳ)ᵀ``; ``n_eff`` the number of present points;
     ``finite``: every present point is finite. The resection solutions depend on the data only through ``C`` and ``K``
     (the translation also through the means).
@@ -113,7 +113,7 @@ class Moments(eqx.Module):
 class PlaneFrame(eqx.Module):
     """The closed-form part of PrepareData (paper 000 Table 1, §3.2–3.3), on scalars.
 
-    ``U`` (3×3 nested lists) the eigenvectors of the centred scatter (columns: two
+    ``U`` (3×3 nested lists) the eigenvectors of the centered scatter (columns: two
     in-plane directions with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its
     closed-form 3×3 eigen-decomposition instead of an SVD of the 3×m matrix, or of the
     2×2 scatter for points on ``z = 0``; ``lam`` [3] those eigenvalues (``λ₃ = 0`` for
@@ -141,12 +141,12 @@ def _weighted_sums(w, cols):
 
 def _moments(X, Y, w) -> Moments:
     """Weighted moments of ``X`` (m, 3) or (m, 2), ``Y`` (m, 2), weights ``w`` (m,) ≥ 0:
-    centroids, then centred second moments (two passes, for accuracy)."""
+    centroids, then centered second moments (two passes, for accuracy)."""
     k = X.shape[-1]
     present = w > 0
     xr, yr = _columns(X), _columns(Y)
     # x * 0 is NaN exactly for non-finite x: a probe column (present points only),
-    # summed in the same pass as the centroids; the coordinates are sanitised so that
+    # summed in the same pass as the centroids; the coordinates are sanitized so that
     # neither values nor derivatives see the non-finite entries
     zero = sum(x * 0 for x in xr + yr)  # 0 exactly where the point is finite, else NaN
     ok = present & (zero == 0)
@@ -160,9 +160,9 @@ def _moments(X, Y, w) -> Moments:
     xm = [v * inv_W for v in sums[1 : 1 + k]]
     ym = [v * inv_W for v in sums[1 + k :]]
     # The second pass re-reads the raw points (a different expression from the first
-    # pass's, so that XLA fuses the sanitisation into each pass instead of
-    # materialising sanitised copies of the points). The centred moments do not depend
-    # on the centring point to first order at the centroid (Σ w (x - x̄) = 0), so it
+    # pass's, so that XLA fuses the sanitization into each pass instead of
+    # materializing sanitized copies of the points). The centered moments do not depend
+    # on the centering point to first order at the centroid (Σ w (x - x̄) = 0), so it
     # carries no derivative: the same derivative, without a reduction per coordinate.
     xm_c, ym_c = jax.lax.stop_gradient((xm, ym))
     xc = [jnp.where(ok, x - m, 0) for x, m in zip(xr, xm_c)]
@@ -174,7 +174,7 @@ def _moments(X, Y, w) -> Moments:
         + [yc[a] * xc[i] for a in range(2) for i in range(k)]
         + [yc[0] * yc[0], yc[0] * yc[1], yc[1] * yc[1]],
     )
-    # materialised in both directions: the per-point cotangent pass then reads the
+    # materialized in both directions: the per-point cotangent pass then reads the
     # moments' cotangents instead of recomputing the solver's pullback for every point
     one = jnp.where(jnp.isfinite(W), 1 + 0 * jax.lax.stop_gradient(W), 1)
     nc, nk = len(pairs), 2 * k
@@ -183,7 +183,7 @@ def _moments(X, Y, w) -> Moments:
     return Moments(W, xm + [0.0] * (3 - k), ym, C, K, Syy, n_eff, finite)
 
 
-# Rematerialised in reverse mode: the per-point products are recomputed inside the
+# Rematerialized in reverse mode: the per-point products are recomputed inside the
 # per-point cotangent pass instead of being stored as (m,)-sized residuals per problem.
 moments = jax.checkpoint(_moments, policy=jax.checkpoint_policies.nothing_saveable)
 
@@ -206,7 +206,7 @@ def degeneracy_floor(mo: Moments):
     """The scatter eigenvalue below which the model points are colinear (or coincident)
     to working precision; ``+inf`` with fewer than 3 present points.
 
-    Two sources of rounding bound what a computed eigenvalue ``λ₂`` of the centred
+    Two sources of rounding bound what a computed eigenvalue ``λ₂`` of the centered
     scatter can resolve: the eigen-decomposition's own, about ``eps λ₁`` (compared in
     :func:`plane_frame` as ``λ₂ ≤ 100 eps λ₁``; comparing square roots ``σ₂ ≤ 100 eps σ₁``
     instead, as the first wave did, misses exactly colinear points whose computed ``σ₂``
@@ -221,7 +221,7 @@ def degeneracy_floor(mo: Moments):
 
 
 def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
-    """PlaneFrame from the centred moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
+    """PlaneFrame from the centered moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
     entries of ``K``, as in :class:`Moments`); ``floor``: :func:`degeneracy_floor`;
     ``finite``: the data are finite."""
     k = 3 if len(Cu) == 6 else 2
@@ -235,7 +235,7 @@ def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
         lam, vecs = eigh_sym3_lists(*Cu)
         U = [[vecs[j][i] for j in range(3)] for i in range(3)]
         detU = _det3_l(U)
-        # materialised: the frame feeds many consumers (in the derivative programs XLA
+        # materialized: the frame feeds many consumers (in the derivative programs XLA
         # would otherwise recompute the eigen-decomposition inside each of them)
         one = 1 + 0 * jax.lax.stop_gradient(Cu[0])
         lam, U, detU = barrier((lam, U, detU), one)
@@ -284,7 +284,7 @@ def _zero_tangent(x):
 
 def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     """Wrap ``solve(Cu, Ku, d, s, floor, finite) -> (R, gamma, frame)`` — a solver
-    that depends on the data only through the centred moments — with the closed-form
+    that depends on the data only through the centered moments — with the closed-form
     implicit tangents of each branch's optimality conditions
     (:mod:`jaxaffine._implicit`).
 
@@ -309,7 +309,7 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         Rl, gamma, fr = wrapped(*primals)
         k = 3 if len(Cu) == 6 else 2
         one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
-        # materialised: with derivatives, the solutions are read by the implicit map's
+        # materialized: with derivatives, the solutions are read by the implicit map's
         # coefficients as well as by the translation, the costs and the outputs (XLA
         # would recompute them inside each)
         Rl, gamma = materialize((Rl, gamma), one)

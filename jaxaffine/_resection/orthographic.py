@@ -7,7 +7,7 @@
 
 * case 2.x.x: ``B ∈ O(2)`` (closed form, appendix I, one solution);
 * case 1.2.2 (general): the Lagrange multiplier matrix is ``M = β q qᵀ``; ``β`` is a
-  real root of the sextic ``p₃`` (§4.5.6–4.5.7) and ``q`` an intersection of a centred
+  real root of the sextic ``p₃`` (§4.5.6–4.5.7) and ``q`` an intersection of a centered
   ellipse with the unit circle (appendix F);
 * case 0.2.2: ``β = 0`` (a root of ``p₃`` as well).
 
@@ -176,7 +176,7 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
     ``(betas (..., 11), valid (..., 11))`` — 6 root slots, then 5 critical points."""
     # (constant, lower-triangular T: written out elementwise, no tiny matmul kernel)
     Pc = jnp.stack([sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1)
-    # normalise (the overall scale is arbitrary; keeps the iterates in range)
+    # normalize (the overall scale is arbitrary; keeps the iterates in range)
     Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), jnp.finfo(c.dtype).tiny)
     lo = -0.5 - 1e-7
     hi = 0.5 * (1 - 1e-12)
@@ -193,7 +193,7 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
 
 def _o2_candidate(Zn, sn):
     """Case 2.x.x (appendix I): the best ``B ∈ O(2)``: ``B = [[s a, -b], [s b, a]]``,
-    ``s = sign(det Z)``, ``(a, b) ∝ (s Z₁₁ + σ₂ Z₂₂, s Z₂₁ - σ₂ Z₁₂)`` (normalised units)."""
+    ``s = sign(det Z)``, ``(a, b) ∝ (s Z₁₁ + σ₂ Z₂₂, s Z₂₁ - σ₂ Z₁₂)`` (normalized units)."""
     det = Zn[0, 0] * Zn[1, 1] - Zn[0, 1] * Zn[1, 0]
     s = sign_nonneg(det)
     a = s * Zn[0, 0] + sn * Zn[1, 1]
@@ -217,14 +217,14 @@ def _project_ss22(b00, b01, b10, b11):
 
 
 def _beta_candidates(Zn, sn, beta, valid):
-    """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centred
+    """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centered
     ellipse ``qᵀ Ē q = 1`` ∩ unit circle (robust eigen form, appendix F), ``M = β q qᵀ``,
     ``b_j = σ_j (M + σ_j² I)⁻¹ z_j`` (Sherman–Morrison), projected onto SS(2,2).
     Returns ``(entries, valid)``: the four entries ``(b00, b01, b10, b11)`` of the
     candidates, each ``(..., 2k)`` (every β with the first intersection, then every β
     with the second), and their validity — kept as separate arrays (stacking them into
     candidate matrices costs more than the arithmetic)."""
-    s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalised units)
+    s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalized units)
     tiny = jnp.finfo(beta.dtype).eps * 16
     den = [sj * sj + beta for sj in s]
     okd = [jnp.abs(dj) > tiny for dj in den]

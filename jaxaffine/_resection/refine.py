@@ -4,10 +4,10 @@ The papers judge their closed forms against iterative refinement (paper 000 "REF
 §6.2.2–6.2.4; paper 002 "Best+OBA" / "Best+PBA", §IV). These are the JAX equivalents,
 built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
 
-* rotations are updated on SO(3) through a local parameterisation around the initial
+* rotations are updated on SO(3) through a local parameterization around the initial
   rotation, ``R = R₀ cay(ω)`` (the Cayley map, equal to ``exp([ω]×)`` to second order
   and free of trigonometric functions; never a global Rodrigues vector);
-* translations and scales are optimised as increments ``t = t₀ + δt``,
+* translations and scales are optimized as increments ``t = t₀ + δt``,
   ``γ = γ₀ exp(δ)`` (for the perspective camera ``t = t₀ + ||t₀|| δt``: optimistix's LM
   damps with ``λI``, so parameters must be comparably scaled; positive scale by
   construction; the solver's tolerances then act on
@@ -59,7 +59,7 @@ def _resection_residuals(params, args):
 def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
     """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
 
-    Minimises ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
+    Minimizes ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
     ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and
     paraperspective models — from the initial ``camera`` (an
     :class:`OrthographicCamera` (known scale), :class:`WeakPerspectiveCamera`,

@@ -3,7 +3,7 @@ Collins, JMIV 2018), Tables 4, 8, 9.
 
 ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` (``d = 0``: weak-perspective) in
 closed form from the plane frame of PrepareData (:mod:`jaxaffine._resection_core`): the
-2×2 block ``B`` of the normalised problem, its SVD (Table 4), and for paraperspective the
+2×2 block ``B`` of the normalized problem, its SVD (Table 4), and for paraperspective the
 transformation ``R_d`` of Table 8 that maps the problem to a weak-perspective one. Both
 solutions of the two-fold ambiguity (§3.4) are returned.
 """

@@ -2,7 +2,7 @@
 
     python tests/data/make_correction_reference.py     # writes correction_reference.npz
 
-Independent of jaxaffine: for each P (and d), every model's cost is minimised over
+Independent of jaxaffine: for each P (and d), every model's cost is minimized over
 rotation vectors by multi-start BFGS (scipy) on the reduced problem — for fixed R the
 optimal scale is closed form, so the cost is ``||P||² + 2 - 2<P, R[:2]>`` (orthographic)
 and ``||P||² - max(0, <DᵀP, R>)² / ||D||²`` (weak-perspective: D = [I 0];
@@ -99,7 +99,7 @@ def make_d(rng, i):
     return 10 * rng.normal(size=2)
 
 
-def _maximise_inner(A, rng):
+def _maximize_inner(A, rng):
     """max over SO(3) of <A, R> by multi-start BFGS on the rotation vector."""
 
     def f(w):
@@ -124,7 +124,7 @@ _E = np.array(
 
 def _newton_polish(A, R, val, iters=40):
     """Riemannian Newton ascent of <A, R exp([w]x)> with the exact gradient and Hessian at
-    w = 0 (re-centred every step), step length clipped to 0.5 rad and monotone. Needed
+    w = 0 (re-centered every step), step length clipped to 0.5 rad and monotone. Needed
     because BFGS with finite differences stalls in the nearly flat valleys of near-rank-1
     P (σ₂/σ₁ ~ 1e-8) before the cost is converged to 1e-10."""
     for _ in range(iters):
@@ -132,7 +132,7 @@ def _newton_polish(A, R, val, iters=40):
         g = np.array([np.sum(B * E) for E in _E])
         H = np.array([[np.sum(B * (Ek @ El + El @ Ek)) / 2 for El in _E] for Ek in _E])
         w_eig, V = np.linalg.eigh(H)
-        # maximise the quadratic model; non-negative curvature directions: gradient step
+        # maximize the quadratic model; non-negative curvature directions: gradient step
         step = np.zeros(3)
         for lam, v in zip(w_eig, V.T):
             gv = g @ v
@@ -157,11 +157,11 @@ def _newton_polish(A, R, val, iters=40):
 def brute_force_costs(P, d, rng):
     nP2 = np.sum(P * P)
     A_or = np.r_[P, np.zeros((1, 3))]
-    c_or = nP2 + 2 - 2 * _maximise_inner(A_or, rng)
+    c_or = nP2 + 2 - 2 * _maximize_inner(A_or, rng)
     D0 = np.c_[np.eye(2), np.zeros(2)]
-    c_wp = nP2 - max(_maximise_inner(D0.T @ P, rng), 0.0) ** 2 / 2.0
+    c_wp = nP2 - max(_maximize_inner(D0.T @ P, rng), 0.0) ** 2 / 2.0
     D = np.c_[np.eye(2), d]
-    c_pp = nP2 - max(_maximise_inner(D.T @ P, rng), 0.0) ** 2 / np.sum(D * D)
+    c_pp = nP2 - max(_maximize_inner(D.T @ P, rng), 0.0) ** 2 / np.sum(D * D)
     return c_or, c_wp, c_pp
 
 

@@ -1,4 +1,4 @@
-"""Write tests/data/hlo_budget.json: the optimised HLO instruction count of every public
+"""Write tests/data/hlo_budget.json: the optimized HLO instruction count of every public
 entry point at the shapes of tests/_programs.py, and its budget (the count plus 5 %,
 rounded up to a multiple of 10). Run after a change that shrinks or deliberately grows
 a program:

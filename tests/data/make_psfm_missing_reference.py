@@ -1,4 +1,4 @@
-"""Reference optima of the missing-data affine factorisation (paper 002 Algorithm 6's
+"""Reference optima of the missing-data affine factorization (paper 002 Algorithm 6's
 last step) for the planar SfM tests.
 
     python tests/data/make_psfm_missing_reference.py   # writes psfm_missing_reference.npz (~10 s)

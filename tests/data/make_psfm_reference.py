@@ -3,12 +3,12 @@
     python tests/data/make_psfm_reference.py      # writes psfm_reference.npz (~5 min, 2 cores)
 
 Independent of jaxaffine (numpy + scipy only). Scenes follow paper 002 §IV-C: N points
-uniform in a square, centred, scaled to a mean distance of 100 to the origin; M
+uniform in a square, centered, scaled to a mean distance of 100 to the origin; M
 rotations from ZYX Euler angles uniform in [-80°, 80°]; t = 0; orthographic projection;
 i.i.d. Gaussian noise.
 
 * ``upgrade_*``: for 500 scenes (M ∈ {3, 4, 5, 8, 12}, σ ∈ {0, 0.5, 2, 5}, N = 20) the
-  rank-2 affine blocks ``M^A`` (numpy SVD, normalised to mean squared Frobenius norm 1)
+  rank-2 affine blocks ``M^A`` (numpy SVD, normalized to mean squared Frobenius norm 1)
   and every positive-definite local minimum of Algorithm 3's cost
   ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²``, found by scipy's ``trust-exact`` from 200
   random starts (exact gradient and Hessian), merged to 1e-6.

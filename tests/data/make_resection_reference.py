@@ -11,7 +11,7 @@ of the reprojection cost is found by (i) evaluating the cost — with translatio
 in closed form for a fixed rotation — at 3,000 random rotations, (ii) running scipy's
 Levenberg–Marquardt (``least_squares``, tolerances 1e-15) on the full parameters
 (rotation vector, t, log γ) from the 12 best samples and 8 random ones, (iii) polishing
-the best once more from a re-centred rotation parameterisation; the lowest cost is
+the best once more from a re-centered rotation parameterization; the lowest cost is
 stored. Deterministic (seeded); about 15 minutes on 2 cores from scratch (``--fresh``);
 otherwise the stored minima of unchanged problems are reused.
 """
