@@ -1,4 +1,4 @@
-"""Metric affine correction (paper 001): throughput and the paper's §6 comparison.
+"""Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015): throughput and the paper's §6 comparison.
 
     python benchmarks/correction.py [--quick]
 

@@ -367,7 +367,7 @@ Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
 
 ## Planar SfM: the Table III experiments
 
-Produced by `benchmarks/psfm.py` (paper 002 §IV-C; see [psfm.md](psfm.md) for the protocol
+Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI, §IV-C; see [psfm.md](psfm.md) for the protocol
 and the gaps to the paper).
 
 {table3}

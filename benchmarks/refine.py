@@ -1,5 +1,5 @@
 """Levenberg–Marquardt refinement of the orthographic resection: optimistix vs jaxopt vs
-scipy vs the closed form, and the paper 000 Table 5 analog.
+scipy vs the closed form, and the Bartoli & Collins (JMIV 2018) Table 5 analog.
 
     python benchmarks/refine.py [--quick] [--n 2000] [--trials 1000]
 

@@ -1,4 +1,4 @@
-"""Orthographic planar resection (paper 000 §4): throughput against OpenCV's IPPE,
+"""Orthographic planar resection (Bartoli & Collins, JMIV 2018, §4): throughput against OpenCV's IPPE,
 the paper's Figure 1 experiment, flop count.
 
     python benchmarks/resection_or.py [--quick] [--trials 5000]
@@ -132,7 +132,11 @@ def plot(rows, path):
         x = [r["sigma"] for r in rs]
         (line,) = ax.plot(x, [r["or_mean"] for r in rs], "o-", label=f"ALGOR m={m}")
         ax.plot(x, [r["wp_mean"] for r in rs], "x--", color=line.get_color(), label=f"ALGWP m={m}")
-    ax.set(xlabel="noise σ (px)", ylabel="mean rotation error (deg)", title="paper 000 Figure 1 (reproduction)")
+    ax.set(
+        xlabel="noise σ (px)",
+        ylabel="mean rotation error (deg)",
+        title="Bartoli & Collins (JMIV 2018) Figure 1 (reproduction)",
+    )
     save_figure(fig, [ax], path)
 
 

@@ -1,4 +1,4 @@
-"""Weak-perspective and paraperspective planar resection (paper 000 §5): throughput
+"""Weak-perspective and paraperspective planar resection (Bartoli & Collins, JMIV 2018, §5): throughput
 against OpenCV's IPPE, accuracy on perspective scenes (§6.2.3), peak memory.
 
     python benchmarks/resection_wp_pp.py [--quick]

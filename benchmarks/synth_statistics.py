@@ -1,4 +1,4 @@
-"""Point-set statistics of the resection generator (paper 000 §6.2.1).
+"""Point-set statistics of the resection generator (Bartoli & Collins, JMIV 2018, §6.2.1).
 
     python benchmarks/synth_statistics.py [--trials 10000]
 

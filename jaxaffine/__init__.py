@@ -4,6 +4,17 @@ Orthographic, weak-perspective and paraperspective cameras: metric affine correc
 (Bartoli, Collins & Pizarro, CVIU 2015), plane-based resection (Bartoli & Collins, JMIV
 2018) and planar structure-from-motion (Collins & Bartoli, TPAMI). Every solver solves
 one problem, is jit / vmap clean and differentiable; batch with ``jax.vmap``.
+
+References (cited by authors and venue throughout, with the papers' section, equation,
+table and algorithm numbers):
+
+- A. Bartoli, T. Collins, D. Pizarro. "Metric Corrections of the Affine Camera."
+  Computer Vision and Image Understanding, 2015.
+- A. Bartoli, T. Collins. "Plane-Based Resection for Metric Affine Cameras." Journal of
+  Mathematical Imaging and Vision, 2018.
+- T. Collins, A. Bartoli. "Planar Structure-from-Motion with Affine Camera Models:
+  Closed-Form Solutions, Ambiguities and Degeneracy Analysis." IEEE Transactions on
+  Pattern Analysis and Machine Intelligence, 2017.
 """
 
 __version__ = "0.1.0"

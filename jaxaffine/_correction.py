@@ -1,4 +1,4 @@
-"""Metric affine correction (paper 001: Bartoli, Collins & Pizarro, CVIU 2015).
+"""Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015).
 
 Given a general affine camera ``P ∈ R^{2×3}`` (the linear part; translation plays no
 role), find the Frobenius-closest
@@ -12,8 +12,8 @@ weak-perspective) and ``||D R||_F = ||D||_F`` the cost is
 ``||P||² - 2α <DᵀP, R> + α² ||D||²``, so ``R`` maximizes ``<A, R>`` over SO(3) for
 ``A = DᵀP`` (``A = [P; 0]`` for orthographic) and ``α = <A, R> / ||D||²``. ``A`` has
 rank ≤ 2, so the maximizer is the special-orthogonal polar factor of ``A`` and
-``<A, R> = ||A||_*`` (nuclear norm). Following the paper's §5.1 / the study notes' SVD-free
-form, ``A = O_dᵀ G O_p`` with the polar factors ``O_p = S_p⁻¹ P``, ``O_d = S_d⁻¹ D``
+``<A, R> = ||A||_*`` (nuclear norm). Following the paper's §5.1, rewritten without
+SVDs: ``A = O_dᵀ G O_p`` with the polar factors ``O_p = S_p⁻¹ P``, ``O_d = S_d⁻¹ D``
 (``S = sqrt(· ·ᵀ)``) and ``G = S_d S_p``; then ``R = Q + cof(Q)``, ``Q = O_dᵀ polar(G) O_p``,
 ``α = ||G||_* / ||D||²``. For ``d = 0`` this is exactly ORAC / WPAC
 (``R = [U V̄ᵀ; det(U) v₁ × v₂]``, ``α = (σ₁ + σ₂) / 2``); in general it equals the paper's
@@ -293,7 +293,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
 
 @public
 def correct_orthographic(P: AffineCamera) -> CorrectionResult:
-    """Closest orthographic camera to the affine camera ``P`` (2, 3) — paper 001 §3.
+    """Closest orthographic camera to the affine camera ``P`` (2, 3) — Bartoli, Collins & Pizarro (CVIU 2015) §3.
 
     Solves ``min_{R ∈ SO(3)} ||P - R[:2]||²_F`` (eq. 3) by ORAC (Table 3):
     ``R[:2] = U V̄ᵀ`` for ``P = U Σ Vᵀ``, third row ``r₁ × r₂``. Optimal cost
@@ -304,7 +304,7 @@ def correct_orthographic(P: AffineCamera) -> CorrectionResult:
 
 @public
 def correct_weak_perspective(P: AffineCamera) -> CorrectionResult:
-    """Closest weak-perspective camera to ``P`` (2, 3) — paper 001 §4.
+    """Closest weak-perspective camera to ``P`` (2, 3) — Bartoli, Collins & Pizarro (CVIU 2015) §4.
 
     Solves ``min_{α ≥ 0, R} ||P - α R[:2]||²_F`` (eq. 4) by WPAC (Table 4): ``R`` as for
     orthographic, ``α = (σ₁ + σ₂) / 2``. Optimal cost ``(σ₁ - σ₂)² / 2``; zero exactly for
@@ -316,7 +316,7 @@ def correct_weak_perspective(P: AffineCamera) -> CorrectionResult:
 @public
 def correct_paraperspective(P: AffineCamera, d: Direction) -> CorrectionResult:
     """Closest paraperspective camera with known direction ``d`` (2,) to ``P`` (2, 3) —
-    paper 001 §5.
+    Bartoli, Collins & Pizarro (CVIU 2015) §5.
 
     Solves ``min_{α ≥ 0, R} ||P - α [I d] R||²_F`` (eq. 5). Closed form (§5.3, fully
     algebraic, no polynomial root): ``α = ||[I d]ᵀ P||_* / (2 + ||d||²)``, ``R`` the
@@ -330,8 +330,8 @@ def correct_paraperspective(P: AffineCamera, d: Direction) -> CorrectionResult:
 
 @public(arrays=("angle",))
 def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3 3"]:
-    """Members of the set of equally optimal rotations (paper 001 Table 1, §3.2, §4.2,
-    appendix A).
+    """Members of the set of equally optimal rotations (Bartoli, Collins & Pizarro,
+    CVIU 2015, Table 1, §3.2, §4.2, appendix A).
 
     For ``rank(P) = 1`` the optimal rotations are ``R(θ) = R · Rot(v₁, θ)``, a free
     rotation (angle ``θ`` radians) about the model-frame axis ``v₁ = result.axis``, the

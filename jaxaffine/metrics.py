@@ -1,5 +1,6 @@
 """Error metrics: rotation error, 2D similarity alignment (ABSOR, reflections allowed),
-the planar-SfM errors E_S, E_R, E_T of paper 002 (eqs. 26–28), reprojection errors.
+the planar-SfM errors E_S, E_R, E_T of Collins & Bartoli (TPAMI) eqs. 26–28,
+reprojection errors.
 
 All functions work on single problems and broadcast over leading batch axes where
 noted; they are jit / vmap clean.
@@ -51,7 +52,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
     """Least-squares similarity aligning ``S_est`` ``(N, 2)`` onto ``S_true`` ``(N, 2)``:
     ``min_{s, Q, t} Σ_j w_j ||s Q s_est_j + t - s_true_j||²`` (Horn / Umeyama).
 
-    With ``reflection=True`` (the planar SfM gauge, paper 002 §I-C) ``Q`` ranges over
+    With ``reflection=True`` (the planar SfM gauge, Collins & Bartoli, TPAMI, §I-C) ``Q`` ranges over
     O(2) and is the orthogonal polar factor of the cross-covariance; otherwise SO(2).
     """
     S_est = jnp.asarray(S_est)
@@ -78,7 +79,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
 @public
 def structure_error(S_est, S_true, valid=None):
-    """E_S of paper 002 eq. (26): mean point distance after ABSOR alignment, minimized
+    """E_S of Collins & Bartoli (TPAMI) eq. (26): mean point distance after ABSOR alignment, minimized
     over candidate structures.
 
     ``S_est`` is ``(N, 2)`` or ``(K, N, 2)`` (K solution slots, with ``valid`` (K,)).
@@ -104,7 +105,7 @@ def structure_error(S_est, S_true, valid=None):
 
 @public
 def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=None):
-    """E_R and E_T of paper 002 eqs. (27)–(28) for M views.
+    """E_R and E_T of Collins & Bartoli (TPAMI) eqs. (27)–(28) for M views.
 
     ``R_est``: ``(M, 3, 3)`` or ``(M, 2, 3, 3)`` (both resection solutions per view),
     ``t_est`` ``(M, 2)``, in the frame of an estimated structure ``Ŝ`` that
@@ -141,7 +142,7 @@ def reprojection_residuals(camera, X, Y):
 @public
 def reprojection_error(camera, X, Y, weights=None):
     """Weighted sum of squared reprojection residuals
-    ``Σ_j w_j ||camera.project(x_j) - y_j||²`` (px²), the cost of paper 000 eq. (1)."""
+    ``Σ_j w_j ||camera.project(x_j) - y_j||²`` (px²), the cost of Bartoli & Collins (JMIV 2018) eq. (1)."""
     r = reprojection_residuals(camera, X, Y)
     w = jnp.ones(r.shape[:-1], r.dtype) if weights is None else jnp.asarray(weights, r.dtype)
     return jnp.sum(w * jnp.sum(r * r, axis=-1))
@@ -156,7 +157,7 @@ def rms_reprojection_error(camera, X, Y, weights=None):
 
 @public
 def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
-    """Paper 002 eq. (6): ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²`` for planar
+    """Collins & Bartoli (TPAMI) eq. (6): ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²`` for planar
     structure ``S`` (N, 2), rotations ``R`` (M, 3, 3), ``t`` (M, 2), ``Y`` (M, N, 2),
     ``visible`` (M, N), magnifications ``k`` (M,) (default 1: orthographic)."""
     R = jnp.asarray(R)
@@ -170,7 +171,7 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
 
 @public
 def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
-    """E_S, E_R, E_T of paper 002 §IV-B for a solver's slots.
+    """E_S, E_R, E_T of Collins & Bartoli (TPAMI) §IV-B for a solver's slots.
 
     ``S_est`` (K, N, 2), ``valid`` (K,), ``R_est`` (K, M, 2, 3, 3) (both poses per view),
     ``t_est`` (K, M, 2) (e.g. the fields of a ``PSfMResult``); true ``S_true`` (N, 2),
@@ -190,6 +191,6 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
 
 @public
 def success_rate(valid):
-    """Percentage of problems with at least one valid solution (paper 002 §IV-B);
+    """Percentage of problems with at least one valid solution (Collins & Bartoli, TPAMI, §IV-B);
     ``valid`` (T, K) over T trials."""
     return 100.0 * jnp.mean(jnp.any(jnp.asarray(valid, bool), axis=-1))

@@ -10,18 +10,18 @@ Generators
 ----------
 :func:`resection_problem`
     Planar resection for the orthographic, weak-perspective and paraperspective models
-    (paper 000 §6.2.1).
+    (Bartoli & Collins, JMIV 2018, §6.2.1).
 :func:`perspective_resection_problem`
-    The same point sets seen by a long-focal perspective camera (paper 000 §6.2.3).
+    The same point sets seen by a long-focal perspective camera (Bartoli & Collins, JMIV 2018, §6.2.3).
 :func:`affine_camera_problem`
-    General affine cameras near metric ones (paper 001 §6).
+    General affine cameras near metric ones (Bartoli, Collins & Pizarro, CVIU 2015, §6).
 :func:`planar_sfm_scene`
-    Planar multi-view scenes (paper 002 §IV-C, Table III).
+    Planar multi-view scenes (Collins & Bartoli, TPAMI, §IV-C, Table III).
 :func:`deformed_sheet`
     A flat template bent isometrically (cylinder, folds) and cut into local patches, for
     :func:`jaxaffine.resect_patches`.
 
-Point distribution of the resection generators (paper 000 §6.2.1)
+Point distribution of the resection generators (Bartoli & Collins, JMIV 2018, §6.2.1)
 ------------------------------------------------------------------
 The paper only says the points "have an average distance to their centroid of
 50√2 ≈ 70.7 px" and reports the square root of the convex hull's area of the *imaged*
@@ -76,7 +76,7 @@ from ._core.rotations import (
 )
 
 MEAN_CENTROID_DISTANCE = 50.0 * math.sqrt(2.0)
-"""Mean distance of the resection model points to their centroid (px), paper 000 §6.2.1."""
+"""Mean distance of the resection model points to their centroid (px), Bartoli & Collins (JMIV 2018) §6.2.1."""
 
 _MODELS = ("orthographic", "weak_perspective", "paraperspective")
 
@@ -131,7 +131,7 @@ def _place_on_plane(key, S2, general_plane: bool):
 
 
 # ----------------------------------------------------------------------------------
-# resection (paper 000)
+# resection (Bartoli & Collins, JMIV 2018)
 
 
 class ResectionProblem(eqx.Module):
@@ -167,7 +167,7 @@ def resection_problem(
     general_plane: bool = False,
     dtype=None,
 ) -> ResectionProblem:
-    """A planar resection problem as in paper 000 §6.2.1.
+    """A planar resection problem as in Bartoli & Collins (JMIV 2018) §6.2.1.
 
     ``m`` points from :func:`planar_points` (pixel units), a rotation with tilt in
     ``[min_tilt_deg, max_tilt_deg]`` (``tilt_distribution`` "uniform" or "haar"),
@@ -208,7 +208,7 @@ def resection_problem(
 
 
 class PerspectiveResectionProblem(eqx.Module):
-    """A planar resection problem seen by a perspective camera (paper 000 §6.2.3).
+    """A planar resection problem seen by a perspective camera (Bartoli & Collins, JMIV 2018, §6.2.3).
 
     Fields as :class:`ResectionProblem` (``camera`` a :class:`PerspectiveCamera`), plus
     ``d`` (2,), the paraperspective direction of the image centroid
@@ -240,7 +240,7 @@ def perspective_resection_problem(
     off_axis: bool = True,
     dtype=None,
 ) -> PerspectiveResectionProblem:
-    """Paper 000 §6.2.3: the §6.2.1 point sets (pixel units) seen by a perspective camera
+    """Bartoli & Collins (JMIV 2018) §6.2.3: the §6.2.1 point sets (pixel units) seen by a perspective camera
     of focal length ``focal`` px and a square image of ``image_size`` px (principal point
     at its center), the model centroid at depth ``depth_factor · focal``. With
     ``off_axis`` the centroid projects to a uniform position in the central half of the
@@ -272,11 +272,11 @@ def perspective_resection_problem(
 
 
 # ----------------------------------------------------------------------------------
-# affine correction (paper 001)
+# affine correction (Bartoli, Collins & Pizarro, CVIU 2015)
 
 
 class CorrectionProblem(eqx.Module):
-    """A general affine camera near a metric one (paper 001 §6).
+    """A general affine camera near a metric one (Bartoli, Collins & Pizarro, CVIU 2015, §6).
 
     Fields: ``P`` (2, 3) the noisy affine camera; ``P_clean`` (2, 3) the exact metric
     camera ``scale · [I d] R``; ``R`` (3, 3); ``scale`` (); ``d`` (2,) (zero except for
@@ -300,7 +300,7 @@ def affine_camera_problem(
     d_sigma=1.0,
     dtype=None,
 ) -> CorrectionProblem:
-    """A random metric camera perturbed into a general affine one (paper 001 §6).
+    """A random metric camera perturbed into a general affine one (Bartoli, Collins & Pizarro, CVIU 2015, §6).
 
     ``R`` uniform on SO(3); ``scale`` log-uniform over ``10**log10_scale_range`` (1 for
     "orthographic"); ``d ~ N(0, d_sigma² I)`` for "paraperspective" (else 0); then
@@ -329,11 +329,11 @@ def affine_camera_problem(
 
 
 # ----------------------------------------------------------------------------------
-# planar structure-from-motion (paper 002)
+# planar structure-from-motion (Collins & Bartoli, TPAMI)
 
 
 class SfMScene(eqx.Module):
-    """A planar multi-view scene (paper 002 §IV-C).
+    """A planar multi-view scene (Collins & Bartoli, TPAMI, §IV-C).
 
     Fields: ``S`` (N, 2) structure on the plane ``z = 0`` (centered, mean distance 100
     to the origin); ``R`` (M, 3, 3) view rotations (plane to camera); ``t`` (M, 2);
@@ -362,7 +362,7 @@ def planar_sfm_scene(
     max_angle_deg=80.0,
     dtype=None,
 ) -> SfMScene:
-    """A planar SfM scene as in paper 002 §IV-C / Table III.
+    """A planar SfM scene as in Collins & Bartoli (TPAMI) §IV-C / Table III.
 
     ``N`` points uniform in a square centered at the origin, re-centered and scaled so the
     mean distance to the origin is 100; ``M`` rotations ``euler_zyx`` with each angle

@@ -20,7 +20,7 @@ A per-point **confidence network** (equinox, trained with optax) learns to down-
 outlier correspondences. Its weights go straight into jaxaffine's closed-form resections
 (weak-perspective, orthographic, and paraperspective with `d` from the intrinsics), and
 the loss is taken **on the pose**, with `ja.ambiguity_loss`: the error of the closer of
-the two solutions (the planar two-fold ambiguity, paper 000 §3.4). Every batch contains
+the two solutions (the planar two-fold ambiguity, Bartoli & Collins, JMIV 2018, §3.4). Every batch contains
 exactly fronto-parallel problems, where the two solutions coincide.
 
 The second part uses the same machinery for research: Jacobians of the pose, and

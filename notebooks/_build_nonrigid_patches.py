@@ -15,7 +15,7 @@ md("""
 # Non-rigid surfaces from local planar patches
 
 A smoothly bending, isometric sheet is locally a plane. Cut the template into small
-patches: each patch seen in one image is a **planar resection** (paper 000), which gives
+patches: each patch seen in one image is a **planar resection** (Bartoli & Collins, JMIV 2018), which gives
 the local surface normal up to the two-fold ambiguity. `ja.resect_patches` solves all
 patches in one batched call and chooses each patch's solution **jointly**, so that
 neighboring normals agree (a ℤ₂ synchronization on the maximum-reliability spanning

@@ -50,7 +50,7 @@ cells = [
     ),
     (
         "md",
-        "## Metric affine correction (paper 1)\n\nThe closest weak-perspective camera to a general "
+        "## Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015)\n\nThe closest weak-perspective camera to a general "
         "2×3 affine camera, batched.",
     ),
     (
@@ -61,7 +61,7 @@ cells = [
     ),
     (
         "md",
-        "## Plane-based resection (paper 2)\n\nBoth solutions of the two-fold ambiguity are returned, "
+        "## Plane-based resection (Bartoli & Collins, JMIV 2018)\n\nBoth solutions of the two-fold ambiguity are returned, "
         "sorted by cost. Gradients of the pose with respect to the image points come from implicit "
         "differentiation.",
     ),
@@ -79,7 +79,7 @@ cells = [
     (
         "md",
         "## Levenberg–Marquardt refinement (optimistix)\n\nRefining the closed-form optimum gains nothing "
-        "(paper 2, Table 5).",
+        "(Bartoli & Collins, JMIV 2018, Table 5).",
     ),
     (
         "code",
@@ -89,7 +89,7 @@ cells = [
     ),
     (
         "md",
-        "## Planar structure-from-motion (paper 3)\n\nApproximate PSfM-O on noisy 4-view scenes: "
+        "## Planar structure-from-motion (Collins & Bartoli, TPAMI)\n\nApproximate PSfM-O on noisy 4-view scenes: "
         "up to 4 structure slots sorted by reprojection error (slot 0 is the LRE choice), both poses of "
         "every view, and the E_S / E_R errors of §IV-B.",
     ),

@@ -136,7 +136,7 @@ md("""
 
 These photos are strongly perspective, so an affine camera explains only part of the
 template to 3 px. Weak perspective and paraperspective fit the same planar affinity (every
-2×2 map of the plane is reachable by both, paper 000 eq. 5), so they share their inliers;
+2×2 map of the plane is reachable by both, Bartoli & Collins, JMIV 2018, eq. 5), so they share their inliers;
 only the poses differ. Orthographic fixes the magnification (here `scale=1`, which is
 wrong for template pixels seen in photo pixels), so it finds almost nothing: it needs the
 known scale.

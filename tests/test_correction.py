@@ -1,4 +1,4 @@
-"""Metric affine correction (paper 001): optimality against stored brute-force minima,
+"""Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015): optimality against stored brute-force minima,
 the paper's closed-form costs, exact recovery, Table 1 ambiguities, gradients, dtypes."""
 
 import pathlib

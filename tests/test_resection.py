@@ -1,4 +1,4 @@
-"""Weak-perspective and paraperspective planar resection (paper 000 §5): optimality
+"""Weak-perspective and paraperspective planar resection (Bartoli & Collins, JMIV 2018, §5): optimality
 against stored brute-force minima, stationarity, recovery, degeneracies, padding,
 gradients, dtypes."""
 

@@ -1,4 +1,4 @@
-"""Orthographic planar resection (paper 000 §4): global optimality against stored
+"""Orthographic planar resection (Bartoli & Collins, JMIV 2018, §4): global optimality against stored
 brute-force minima (including near-frontal views and frontal squares), the stable
 sextic, noise-free recovery, degeneracies, gradients, dtypes."""
 

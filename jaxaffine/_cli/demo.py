@@ -2,8 +2,8 @@
 built-in synthetic problems, with accuracy against ground truth and throughput.
 
 Each section of ``SECTIONS`` is a function ``(key, n, dtype) -> list[Row]``: the
-synthetic generators, the closed-form linear algebra, the corrections (paper 001), the
-resections (paper 000), the LM refinement and planar SfM (paper 002).
+synthetic generators, the closed-form linear algebra, the corrections (Bartoli, Collins & Pizarro, CVIU 2015), the
+resections (Bartoli & Collins, JMIV 2018), the LM refinement and planar SfM (Collins & Bartoli, TPAMI).
 """
 
 import dataclasses
@@ -196,7 +196,7 @@ def _refine_rows(key, n, dtype):
 
 
 def _psfm_rows(key, n, dtype):
-    """Planar SfM (paper 002) on noise-free scenes: the ground-truth structure is among
+    """Planar SfM (Collins & Bartoli, TPAMI) on noise-free scenes: the ground-truth structure is among
     the returned solutions (E_S, mean point distance after similarity alignment)."""
     from .. import metrics
     from .._psfm import psfm_orthographic

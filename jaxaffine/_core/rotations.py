@@ -179,7 +179,7 @@ def complete_rotation_2x2(C):
     ``x = ±sqrt(λ₁) v₁`` from the top eigenpair (which also tolerates a slightly
     perturbed ``C``); the third row is ``r₁ × r₂``, with ``R₃₃ = det C``. Returns
     ``(..., 2, 3, 3)``: ``[R₊, R₋]`` with ``R₋ = R₊ ⊙ FLIP = diag(1, 1, -1) R₊ diag(1, 1, -1)``
-    (paper 000 Table 3 / paper 002 Appendix D; the two-fold planar ambiguity).
+    (Bartoli & Collins, JMIV 2018, Table 3 / Collins & Bartoli, TPAMI, Appendix D; the two-fold planar ambiguity).
     """
     eye = jnp.eye(2, dtype=C.dtype)
     F = eye - C @ jnp.swapaxes(C, -1, -2)
@@ -217,8 +217,8 @@ def rot_z(a):
 
 
 def euler_zyx(yaw, pitch, roll):
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (radians): the Euler convention used for paper
-    002 §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order)."""
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (radians): the Euler convention used for
+    Collins & Bartoli (TPAMI) §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order)."""
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
@@ -237,7 +237,7 @@ def tilt_angle(R):
 
 
 def random_rotation_with_tilt(key, max_tilt_deg=80.0, shape=(), dtype=None, distribution="uniform", min_tilt_deg=0.0):
-    """Random rotations with tilt in ``[min_tilt_deg, max_tilt_deg]`` (paper 000 §6.2.1).
+    """Random rotations with tilt in ``[min_tilt_deg, max_tilt_deg]`` (Bartoli & Collins, JMIV 2018, §6.2.1).
 
     ``distribution="uniform"`` draws the tilt uniformly in degrees; ``"haar"`` draws it
     as a uniform rotation conditioned on the tilt range would (density ∝ sin(tilt)).

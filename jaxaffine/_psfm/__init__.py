@@ -1,4 +1,4 @@
-"""Planar structure-from-motion with affine camera models (Collins & Bartoli, PAMI), one
+"""Planar structure-from-motion with affine camera models (Collins & Bartoli, TPAMI), one
 module per procedure:
 
 * :mod:`.factorization` — the affine factorization with missing data (Algorithm 6) and

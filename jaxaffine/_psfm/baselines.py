@@ -1,4 +1,4 @@
-"""Planar SfM baselines — paper 002 Appendix E (MOVA) and §IV-A (TK-Factor:
+"""Planar SfM baselines — Collins & Bartoli (TPAMI) Appendix E (MOVA) and §IV-A (TK-Factor:
 Tomasi–Kanade factorization, metric upgrade, Cholesky, planarization onto the two
 principal directions, then resection)."""
 
@@ -14,7 +14,7 @@ from .result import PSfMResult, assemble, resect_all, upgrade_result
 
 @public
 def mova_upgrade(MA, used=None):
-    """MOVA (paper 002 Appendix E): the view with the largest ``det²(M^A_i)`` is taken as
+    """MOVA (Collins & Bartoli, TPAMI, Appendix E): the view with the largest ``det²(M^A_i)`` is taken as
     exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``. Returns ``(w (3,), valid ())``."""
     used = jnp.ones(MA.shape[:1], bool) if used is None else used
     d2 = jnp.where(used, det2(MA) ** 2, -1)
@@ -26,7 +26,7 @@ def mova_upgrade(MA, used=None):
 
 @public
 def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
-    """The MOVA baseline (paper 002 Appendix E): the most fronto-parallel-looking view
+    """The MOVA baseline (Collins & Bartoli, TPAMI, Appendix E): the most fronto-parallel-looking view
     (largest ``det²(M^A_i)``) is taken as exactly metric; one structure, always valid
     unless every ``det M^A_i = 0``. Resection as in :func:`psfm_orthographic`."""
     fac = affine_factorization(Y, visible, max_steps=max_steps)
@@ -43,7 +43,7 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
 
 @public
 def psfm_tk_factor(Y) -> PSfMResult:
-    """The TK-Factor baseline (paper 002 §IV-A, Appendix A): Tomasi–Kanade orthographic
+    """The TK-Factor baseline (Collins & Bartoli, TPAMI, §IV-A, Appendix A): Tomasi–Kanade orthographic
     factorization (rank-3 SVD of the centered measurements, metric upgrade ``Z = YYᵀ`` by
     linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view, ``Y = chol(Z)``), the 3D
     structure made planar by projecting it on its two principal directions, then optimal

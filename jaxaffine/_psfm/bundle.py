@@ -64,9 +64,9 @@ def _ba_residuals(params, args):
 
 @public(arrays=("rtol", "atol"))
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
-    """Joint refinement of planar structure and per-view cameras — paper 002 OBA / PBA.
+    """Joint refinement of planar structure and per-view cameras — Collins & Bartoli (TPAMI) OBA / PBA.
 
-    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (paper 002 eq. 6 for orthographic
+    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI, eq. 6 for orthographic
     cameras) over the structure ``S`` (N, 2) on the plane ``z = 0`` and every camera's
     pose (and scale for weak-perspective / paraperspective; ``K`` fixed for perspective),
     from ``S0`` (N, 2) and the batched ``cameras`` (leading axis M, all of one type).

@@ -1,4 +1,4 @@
-"""The metric-upgrade constraint of planar SfM — paper 002 §III-B, eqs. 11, 15–16, 34.
+"""The metric-upgrade constraint of planar SfM — Collins & Bartoli (TPAMI) §III-B, eqs. 11, 15–16, 34.
 
 Given the affine reconstruction ``Q̂ ≈ M^A S^A``, the upgrade is a 2×2 ``X`` with
 ``M^A_i X ∈ SS(2,2)`` (top-left blocks of 2×3 Stiefel matrices) for every view. With
@@ -22,7 +22,7 @@ from .._numerics.linalg import det2, eps, safe_sqrt
 @public
 def constraint_rows(MA):
     """``B`` (M, 4): rows ``b_i = [E_11, 2 E_12, E_22, -det E_i]``, ``E_i = M^A_iᵀ M^A_i``
-    (paper 002 eqs. 15–16, 34), for ``MA`` (M, 2, 2)."""
+    (Collins & Bartoli, TPAMI, eqs. 15–16, 34), for ``MA`` (M, 2, 2)."""
     E = jnp.einsum("mki,mkj->mij", MA, MA)
     d = det2(MA)
     return jnp.stack([E[:, 0, 0], 2 * E[:, 0, 1], E[:, 1, 1], -d * d], axis=-1)

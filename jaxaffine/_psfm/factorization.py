@@ -1,4 +1,5 @@
-"""Affine factorization of planar multi-view measurements (paper 002 §III-A, Appendix F).
+"""Affine factorization of planar multi-view measurements (Collins & Bartoli, TPAMI, §III-A,
+Appendix F).
 
 The image of a planar point ``s_j`` (on ``z = 0``) in an affine camera is
 ``y_ij = P_i s_j + t_i`` with ``P_i`` a 2×2 matrix: the centered measurement matrix
@@ -274,7 +275,7 @@ def _missing(Y, V, finite, dtype, max_steps):
 
 @public
 def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFactorization:
-    """Affine reconstruction of N planar points in M views — paper 002 §III-A
+    """Affine reconstruction of N planar points in M views — Collins & Bartoli (TPAMI) §III-A
     (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).
 
     Args:

@@ -1,4 +1,4 @@
-"""The core shared by the plane-based resections (paper 000: Bartoli & Collins, JMIV 2018).
+"""The core shared by the plane-based resections (Bartoli & Collins, JMIV 2018).
 
 Given m ≥ 3 coplanar model points ``X`` and their images ``Y``, every resection minimizes
 the weighted reprojection error (eq. 1)
@@ -35,7 +35,7 @@ from .implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
 
 
 class ResectionResult(eqx.Module):
-    """The two solutions of a planar resection problem (paper 000 §3.4).
+    """The two solutions of a planar resection problem (Bartoli & Collins, JMIV 2018, §3.4).
 
     Fields:
         R: (2, 3, 3) rotations, model to camera.
@@ -111,7 +111,7 @@ class Moments(eqx.Module):
 
 
 class PlaneFrame(eqx.Module):
-    """The closed-form part of PrepareData (paper 000 Table 1, §3.2–3.3), on scalars.
+    """The closed-form part of PrepareData (Bartoli & Collins, JMIV 2018, Table 1, §3.2–3.3), on scalars.
 
     ``U`` (3×3 nested lists) the eigenvectors of the centered scatter (columns: two
     in-plane directions with eigenvalues ``σ₁² ≥ σ₂²``, then the normal) — from its

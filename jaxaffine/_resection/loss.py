@@ -1,4 +1,4 @@
-"""A pose loss that copes with the two-fold ambiguity of planar resection (paper 000 §3.4).
+"""A pose loss that copes with the two-fold ambiguity of planar resection (Bartoli & Collins, JMIV 2018, §3.4).
 
 Every planar resection returns two solutions of equal cost (the plane reflected about the
 projection plane); which one is the true pose is not determined by one affine view. A
@@ -46,7 +46,7 @@ def ambiguity_loss(solutions, R_true, t_true=None, *, temperature=0.0, translati
             slot takes the other slot's error (both invalid: slot 0's, which is finite).
 
     Returns the loss (...,) per problem (leading axes broadcast); average it for a batch.
-    Equations: module docstring (paper 000 §3.4 for the ambiguity).
+    Equations: module docstring (Bartoli & Collins, JMIV 2018, §3.4 for the ambiguity).
     """
     if isinstance(solutions, ResectionResult):
         R, t = solutions.R, solutions.t

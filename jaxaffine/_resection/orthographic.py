@@ -1,4 +1,4 @@
-"""Plane-based resection of the orthographic camera (paper 000 §4, Tables 2–3).
+"""Plane-based resection of the orthographic camera (Bartoli & Collins, JMIV 2018, §4, Tables 2–3).
 
 ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` with a known magnification
 ``s``. After PrepareData (dividing the image by ``s``) the problem is
@@ -13,9 +13,9 @@
 
 Every candidate is evaluated (fixed shapes, masked argmin) and the best is kept.
 
-Numerics (study notes §5.6): the sextic's coefficients are formed from the invariants
-``u = ||b₁||² - 1``, ``v = ||b₂||² - 1``, ``k = b₁·b₂`` of ``B₀ = Z W⁻¹`` and
-``D = σ₂²/σ₁²`` (the "stable form"): near fronto-parallel views four roots crowd within
+Numerics: the sextic (§4.5.7, Table 2) is re-derived from eqs. 28–30, its coefficients
+formed from the invariants ``u = ||b₁||² - 1``, ``v = ||b₂||² - 1``, ``k = b₁·b₂`` of
+``B₀ = Z W⁻¹`` and ``D = σ₂²/σ₁²`` (the "stable form"): near fronto-parallel views four roots crowd within
 ~tilt² of 0 and the paper's expanded monomials lose every digit there (the printed
 procedure then misses the global minimum on ~17 % of problems with tilt below 2°). The
 roots are found by real-root isolation (``_poly.real_roots``; no companion-matrix
@@ -56,7 +56,7 @@ ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
 
 # ----------------------------------------------------------------------------------
-# the sextic (study notes §5.6.3, re-derived from paper eqs. 28–30)
+# the sextic p₃ of §4.5.7 / Table 2, re-derived from eqs. 28–30 in the invariants of B₀
 
 
 def sextic_coefficients(u, v, K, D):
@@ -399,8 +399,8 @@ def resect_orthographic(
     weights: PointWeights = None,
     scale: Scalar = 1.0,
 ) -> ResectionResult:
-    """Globally optimal planar resection of the orthographic camera — paper 000 §4,
-    Table 3 (ALGOR) with the stable sextic of the study notes.
+    """Globally optimal planar resection of the orthographic camera — Bartoli & Collins (JMIV 2018) §4,
+    Table 3 (ALGOR), with the Table 2 sextic in a stable form (module docstring).
 
     Solves ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` for a *known*
     magnification ``s = scale`` (f / depth for a calibrated camera, or a telecentric

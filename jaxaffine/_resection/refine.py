@@ -1,7 +1,7 @@
 """Levenberg–Marquardt refinement of resection and bundle adjustment (optimistix).
 
-The papers judge their closed forms against iterative refinement (paper 000 "REF*",
-§6.2.2–6.2.4; paper 002 "Best+OBA" / "Best+PBA", §IV). These are the JAX equivalents,
+The papers judge their closed forms against iterative refinement (Bartoli & Collins, JMIV 2018, "REF*",
+§6.2.2–6.2.4; Collins & Bartoli, TPAMI, "Best+OBA" / "Best+PBA", §IV). These are the JAX equivalents,
 built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
 
 * rotations are updated on SO(3) through a local parameterization around the initial
@@ -57,7 +57,7 @@ def _resection_residuals(params, args):
 
 @public(arrays=("rtol", "atol"))
 def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
-    """Levenberg–Marquardt refinement of a planar (or any) resection — paper 000 REF*.
+    """Levenberg–Marquardt refinement of a planar (or any) resection — Bartoli & Collins (JMIV 2018) REF*.
 
     Minimizes ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
     ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and

@@ -1,5 +1,5 @@
-"""Weak-perspective and paraperspective plane-based resection — paper 000 §5 (Bartoli &
-Collins, JMIV 2018), Tables 4, 8, 9.
+"""Weak-perspective and paraperspective plane-based resection — Bartoli & Collins (JMIV 2018)
+§5, Tables 4, 8, 9.
 
 ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` (``d = 0``: weak-perspective) in
 closed form from the plane frame of PrepareData (:mod:`jaxaffine._resection_core`): the
@@ -120,7 +120,7 @@ _solve_pp = implicit_pose(lambda C, K, d, s, floor, fin: _solve_wp_pp(C, K, d, s
 
 @public
 def resect_weak_perspective(X: ModelPoints, Y: ImagePoints, weights: PointWeights = None) -> ResectionResult:
-    """Optimal planar resection of the weak-perspective camera — paper 000 §5, Table 9.
+    """Optimal planar resection of the weak-perspective camera — Bartoli & Collins (JMIV 2018) §5, Table 9.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ R[:2] x_j + t - y_j||²`` in closed form:
     PrepareData, ``B = Z W⁻¹``, ``γ = μ₊(B)``, ``u = rank₁(I - BBᵀ/γ²)``,
@@ -151,7 +151,7 @@ def resect_paraperspective(
     d: Direction,
     weights: PointWeights = None,
 ) -> ResectionResult:
-    """Optimal planar resection of the paraperspective camera — paper 000 §5, Table 4.
+    """Optimal planar resection of the paraperspective camera — Bartoli & Collins (JMIV 2018) §5, Table 4.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` with the known
     direction ``d`` (2,) (see :func:`jaxaffine.paraperspective_direction`): as the

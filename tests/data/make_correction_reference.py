@@ -1,4 +1,4 @@
-"""Brute-force global minima for the metric affine correction tests (paper 001).
+"""Brute-force global minima for the metric affine correction tests (Bartoli, Collins & Pizarro, CVIU 2015).
 
     python tests/data/make_correction_reference.py     # writes correction_reference.npz
 

@@ -1,8 +1,8 @@
-"""Brute-force global minima for the planar resection tests (paper 000).
+"""Brute-force global minima for the planar resection tests (Bartoli & Collins, JMIV 2018).
 
     python tests/data/make_resection_reference.py [--fresh]   # writes resection_reference.npz
 
-Independent of jaxaffine (numpy + scipy only). Problems follow paper 000 §6.2.1: m
+Independent of jaxaffine (numpy + scipy only). Problems follow Bartoli & Collins (JMIV 2018) §6.2.1: m
 points uniform in a disk, rescaled to a mean centroid distance of 50√2 px, a random
 rotation with a given tilt, Gaussian image noise; weak-perspective / paraperspective
 scales U[0.3, 2], d ~ N(0, 0.3²). Groups: tilt U[0°, 80°]; near-frontal tilt U[0°, 2°];
