@@ -57,20 +57,21 @@ from ._numerics.linalg import (
 class CorrectionResult(eqx.Module):
     """Closest metric camera to a general affine camera.
 
-    Fields:
-        R: (3, 3) rotation (model to camera) — for rank-1 ``P`` one member of the optimal
-            SO(2) family (see :func:`correction_family`), for ``P = 0`` arbitrary.
-        scale: () the scale α (exactly 1 for orthographic).
-        cost: () ``||P - scale · [I d] R[:, :]||²_F`` over the 2×3 part (``d = 0`` for
-            orthographic and weak-perspective), evaluated at the returned solution.
-        rank: () int32, the numerical rank of ``P`` (numpy's ``matrix_rank`` tolerance
-            ``3 eps σ₁``; 0 only for ``P = 0``).
-        axis: (3,) model-frame axis ``v₁`` of the SO(2) family when ``rank == 1``
-            (the top right singular vector of ``P``), zeros when ``rank == 2``.
-        d: (2,) the paraperspective direction (zeros for the other models).
-        singular_values: (2,) of ``P``, descending.
-        result: ``RESULTS.successful`` (rank 2), ``ambiguous`` (rank 1),
-            ``rank_deficient`` (``P = 0``), ``nonfinite_input``.
+    **Fields:**
+
+    - `R`: rotation ``(3, 3)`` (model to camera) — for rank-1 ``P`` one member of the
+        optimal SO(2) family (see :func:`correction_family`), for ``P = 0`` arbitrary.
+    - `scale`: the scale α ``()`` (exactly 1 for orthographic).
+    - `cost`: ``||P - scale · [I d] R[:, :]||²_F`` ``()`` over the 2×3 part (``d = 0``
+        for orthographic and weak-perspective), evaluated at the returned solution.
+    - `rank`: ``()`` int32, the numerical rank of ``P`` (numpy's ``matrix_rank``
+        tolerance ``3 eps σ₁``; 0 only for ``P = 0``).
+    - `axis`: model-frame axis ``v₁`` ``(3,)`` of the SO(2) family when ``rank == 1``
+        (the top right singular vector of ``P``), zeros when ``rank == 2``.
+    - `d`: the paraperspective direction ``(2,)`` (zeros for the other models).
+    - `singular_values`: those of ``P`` ``(2,)``, descending.
+    - `result`: ``RESULTS.successful`` (rank 2), ``ambiguous`` (rank 1),
+        ``rank_deficient`` (``P = 0``), ``nonfinite_input``.
     """
 
     R: Float[Array, "3 3"]
@@ -293,35 +294,63 @@ def _correct(P, d, model: str) -> CorrectionResult:
 
 @public
 def correct_orthographic(P: AffineCamera) -> CorrectionResult:
-    """Closest orthographic camera to the affine camera ``P`` (2, 3) — Bartoli, Collins & Pizarro (CVIU 2015) §3.
+    """Closest orthographic camera to an affine camera — Bartoli, Collins & Pizarro
+    (CVIU 2015) §3.
 
     Solves ``min_{R ∈ SO(3)} ||P - R[:2]||²_F`` (eq. 3) by ORAC (Table 3):
     ``R[:2] = U V̄ᵀ`` for ``P = U Σ Vᵀ``, third row ``r₁ × r₂``. Optimal cost
-    ``(σ₁ - 1)² + (σ₂ - 1)²``. Returns a :class:`CorrectionResult` with ``scale = 1``.
+    ``(σ₁ - 1)² + (σ₂ - 1)²``.
+
+    **Arguments:**
+
+    - `P`: the affine camera ``(2, 3)`` (its linear part).
+
+    **Returns:**
+
+    A :class:`CorrectionResult` with ``scale = 1``.
     """
     return _correct(jnp.asarray(P), None, "orthographic")
 
 
 @public
 def correct_weak_perspective(P: AffineCamera) -> CorrectionResult:
-    """Closest weak-perspective camera to ``P`` (2, 3) — Bartoli, Collins & Pizarro (CVIU 2015) §4.
+    """Closest weak-perspective camera to an affine camera — Bartoli, Collins & Pizarro
+    (CVIU 2015) §4.
 
     Solves ``min_{α ≥ 0, R} ||P - α R[:2]||²_F`` (eq. 4) by WPAC (Table 4): ``R`` as for
     orthographic, ``α = (σ₁ + σ₂) / 2``. Optimal cost ``(σ₁ - σ₂)² / 2``; zero exactly for
     weak-perspective inputs (``σ₁ = σ₂``).
+
+    **Arguments:**
+
+    - `P`: the affine camera ``(2, 3)`` (its linear part).
+
+    **Returns:**
+
+    A :class:`CorrectionResult`.
     """
     return _correct(jnp.asarray(P), None, "weak_perspective")
 
 
 @public
 def correct_paraperspective(P: AffineCamera, d: Direction) -> CorrectionResult:
-    """Closest paraperspective camera with known direction ``d`` (2,) to ``P`` (2, 3) —
+    """Closest paraperspective camera with known direction to an affine camera —
     Bartoli, Collins & Pizarro (CVIU 2015) §5.
 
     Solves ``min_{α ≥ 0, R} ||P - α [I d] R||²_F`` (eq. 5). Closed form (§5.3, fully
     algebraic, no polynomial root): ``α = ||[I d]ᵀ P||_* / (2 + ||d||²)``, ``R`` the
     special-orthogonal polar factor of ``[I d]ᵀ P`` (module docstring). Optimal cost
-    ``||P||² - α² (2 + ||d||²)``. ``d = 0`` reproduces :func:`correct_weak_perspective`.
+    ``||P||² - α² (2 + ||d||²)``.
+
+    **Arguments:**
+
+    - `P`: the affine camera ``(2, 3)`` (its linear part).
+    - `d`: the known paraperspective direction ``(2,)``; ``d = 0`` reproduces
+        :func:`correct_weak_perspective`.
+
+    **Returns:**
+
+    A :class:`CorrectionResult`.
     """
     P = jnp.asarray(P)
     d = jnp.asarray(d)
@@ -338,8 +367,16 @@ def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3
     top right singular vector of ``P``: the image of ``v₁`` and hence the cost are
     unchanged. For ``rank(P) = 2`` the optimum is unique and ``result.R`` is returned for
     every ``θ``. For ``P = 0`` every rotation is optimal; this returns the rotations about
-    ``v₁`` (pass any other rotation you like). ``angle`` may be batched: ``(...,)`` gives
-    ``(..., 3, 3)``.
+    ``v₁`` (pass any other rotation you like).
+
+    **Arguments:**
+
+    - `result`: a :class:`CorrectionResult`.
+    - `angle`: the angle ``θ`` (radians), ``()`` or batched ``(...,)``.
+
+    **Returns:**
+
+    The rotations ``R(θ)``, ``(3, 3)`` or ``(..., 3, 3)``.
     """
     angle = jnp.asarray(angle, result.R.dtype)
     w = angle[..., None] * result.axis

@@ -18,10 +18,19 @@ from ._numerics.linalg import cof2, det2, polar2, safe_div
 
 @public
 def rotation_error_deg(R_est, R_true):
-    """Geodesic angle between rotations in degrees, ``(..., 3, 3)`` → ``(...)``.
+    """Geodesic angle between rotations in degrees.
 
     Accurate to a few ulps relative to the exact geodesic angle of the inputs from 1e-7°
     to 180° (see :func:`jaxaffine.rotation_angle`); no ``arccos`` of a clamped trace.
+
+    **Arguments:**
+
+    - `R_est`: estimated rotations ``(..., 3, 3)``.
+    - `R_true`: true rotations ``(..., 3, 3)`` (broadcast against ``R_est``).
+
+    **Returns:**
+
+    The angles (degrees, in ``[0, 180]``), shape ``(...)``.
     """
     return rotation_angle_deg(R_est, R_true)
 
@@ -29,14 +38,28 @@ def rotation_error_deg(R_est, R_true):
 class Similarity2D(eqx.Module):
     """A 2D similarity ``x ↦ scale · Q x + t`` with ``Q ∈ O(2)`` (reflections allowed).
 
-    Fields: ``scale`` (), ``Q`` (2, 2), ``t`` (2,)."""
+    **Fields:**
+
+    - `scale`: the scale ``()``.
+    - `Q`: the orthogonal part ``(2, 2)``.
+    - `t`: the translation ``(2,)``.
+    """
 
     scale: Float[Array, ""]
     Q: Float[Array, "2 2"]
     t: Float[Array, "2"]
 
     def apply(self, S):
-        """Map points ``S`` ``(N, 2)``."""
+        """Map points through the similarity.
+
+        **Arguments:**
+
+        - `S`: points ``(N, 2)``.
+
+        **Returns:**
+
+        ``scale · Q s + t`` for each point, ``(N, 2)``.
+        """
         return self.scale * S @ self.Q.T + self.t
 
     @property
@@ -49,11 +72,21 @@ class Similarity2D(eqx.Module):
 
 @public
 def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity2D:
-    """Least-squares similarity aligning ``S_est`` ``(N, 2)`` onto ``S_true`` ``(N, 2)``:
+    """Least-squares similarity aligning ``S_est`` onto ``S_true``:
     ``min_{s, Q, t} Σ_j w_j ||s Q s_est_j + t - s_true_j||²`` (Horn / Umeyama).
 
-    With ``reflection=True`` (the planar SfM gauge, Collins & Bartoli, TPAMI, §I-C) ``Q`` ranges over
-    O(2) and is the orthogonal polar factor of the cross-covariance; otherwise SO(2).
+    **Arguments:**
+
+    - `S_est`: the points to align ``(N, 2)``.
+    - `S_true`: the target points ``(N, 2)``.
+    - `weights`: per-point weights ``(N,)`` ≥ 0 (default: all 1).
+    - `reflection`: with ``True`` (the planar SfM gauge, Collins & Bartoli, TPAMI, §I-C)
+        ``Q`` ranges over O(2) and is the orthogonal polar factor of the
+        cross-covariance; with ``False``, over SO(2).
+
+    **Returns:**
+
+    A :class:`Similarity2D`.
     """
     S_est = jnp.asarray(S_est)
     S_true = jnp.asarray(S_true, S_est.dtype)
@@ -79,12 +112,22 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
 @public
 def structure_error(S_est, S_true, valid=None):
-    """E_S of Collins & Bartoli (TPAMI) eq. (26): mean point distance after ABSOR alignment, minimized
-    over candidate structures.
+    """E_S of Collins & Bartoli (TPAMI) eq. (26): mean point distance after ABSOR
+    alignment (:func:`absor_2d`), minimized over candidate structures.
 
-    ``S_est`` is ``(N, 2)`` or ``(K, N, 2)`` (K solution slots, with ``valid`` (K,)).
-    Returns ``(E_S, index, per_solution)``: the smallest error over valid slots (``inf``
-    if none is valid), its slot, and the errors of all slots.
+    **Arguments:**
+
+    - `S_est`: estimated structure ``(N, 2)``, or ``(K, N, 2)`` for K solution slots.
+    - `S_true`: the true structure ``(N, 2)``.
+    - `valid`: ``(K,)`` bool, the slots to consider (default: all).
+
+    **Returns:**
+
+    A triple ``(E_S, index, per_solution)``:
+
+    - `E_S`: the smallest error over valid slots (``inf`` if none is valid).
+    - `index`: its slot.
+    - `per_solution`: the errors of all slots ``(K,)``.
     """
     S_est, S_true = jnp.asarray(S_est), jnp.asarray(S_true)
     dtype = jnp.dtype(np.promote_types(S_est.dtype, S_true.dtype))  # explicit: mixed float32 / float64 inputs
@@ -107,14 +150,30 @@ def structure_error(S_est, S_true, valid=None):
 def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=None):
     """E_R and E_T of Collins & Bartoli (TPAMI) eqs. (27)–(28) for M views.
 
-    ``R_est``: ``(M, 3, 3)`` or ``(M, 2, 3, 3)`` (both resection solutions per view),
-    ``t_est`` ``(M, 2)``, in the frame of an estimated structure ``Ŝ`` that
-    ``alignment`` (:func:`absor_2d` of ``Ŝ`` onto the true structure) maps to the true
-    frame. Estimated cameras ``y = k R̂[:2] (ŝ, 0) + t̂`` are first expressed in the true
-    frame — ``R̂ Lᵀ`` with ``L = alignment.lift`` and ``t̂ - (k / s) (R̂ Lᵀ)[:2] (t_align, 0)``
-    (the gauge step the paper leaves implicit). E_R is the mean over views of the smaller
-    rotation error of the two solutions (degrees); E_T the mean translation error of that
-    solution. Returns ``(E_R, E_T, per_view_rotation_error)``.
+    Estimated cameras ``y = k R̂[:2] (ŝ, 0) + t̂`` are first expressed in the true frame
+    — ``R̂ Lᵀ`` with ``L = alignment.lift`` and
+    ``t̂ - (k / s) (R̂ Lᵀ)[:2] (t_align, 0)`` (the gauge step the paper leaves implicit).
+    E_R is the mean over views of the smaller rotation error of the two solutions
+    (degrees); E_T the mean translation error of that solution.
+
+    **Arguments:**
+
+    - `R_est`: estimated rotations ``(M, 3, 3)``, or ``(M, 2, 3, 3)`` (both resection
+        solutions per view), in the frame of an estimated structure ``Ŝ``.
+    - `t_est`: estimated translations ``(M, 2)``, in the same frame.
+    - `R_true`: true rotations ``(M, 3, 3)``.
+    - `t_true`: true translations ``(M, 2)``.
+    - `alignment`: the :class:`Similarity2D` that maps ``Ŝ`` to the true frame
+        (:func:`absor_2d` of ``Ŝ`` onto the true structure).
+    - `k_est`: estimated per-view magnifications ``(M,)`` (default 1: orthographic).
+
+    **Returns:**
+
+    A triple ``(E_R, E_T, per_view_rotation_error)``:
+
+    - `E_R`: the mean rotation error (degrees).
+    - `E_T`: the mean translation error.
+    - `per_view_rotation_error`: ``(M,)`` (degrees).
     """
     R_est = jnp.asarray(R_est)
     if R_est.ndim == 3:
@@ -135,14 +194,39 @@ def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=Non
 
 @public
 def reprojection_residuals(camera, X, Y):
-    """Residuals ``camera.project(X) - Y`` ``(m, 2)``."""
+    """Reprojection residuals ``camera.project(X) - Y``.
+
+    **Arguments:**
+
+    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`, or a result's
+        ``best()``).
+    - `X`: model points ``(m, 3)`` or ``(m, 2)``.
+    - `Y`: image points ``(m, 2)``.
+
+    **Returns:**
+
+    The residuals ``(m, 2)``.
+    """
     return camera.project(X) - Y
 
 
 @public
 def reprojection_error(camera, X, Y, weights=None):
     """Weighted sum of squared reprojection residuals
-    ``Σ_j w_j ||camera.project(x_j) - y_j||²`` (px²), the cost of Bartoli & Collins (JMIV 2018) eq. (1)."""
+    ``Σ_j w_j ||camera.project(x_j) - y_j||²``, the cost of Bartoli & Collins (JMIV 2018)
+    eq. (1).
+
+    **Arguments:**
+
+    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`).
+    - `X`: model points ``(m, 3)`` or ``(m, 2)``.
+    - `Y`: image points ``(m, 2)``.
+    - `weights`: per-point weights ``(m,)`` ≥ 0 (default: all 1).
+
+    **Returns:**
+
+    The cost, a scalar (px²).
+    """
     r = reprojection_residuals(camera, X, Y)
     w = jnp.ones(r.shape[:-1], r.dtype) if weights is None else jnp.asarray(weights, r.dtype)
     return jnp.sum(w * jnp.sum(r * r, axis=-1))
@@ -150,16 +234,42 @@ def reprojection_error(camera, X, Y, weights=None):
 
 @public
 def rms_reprojection_error(camera, X, Y, weights=None):
-    """Root-mean-square reprojection error (px) over the weighted points."""
+    """Root-mean-square reprojection error over the weighted points,
+    ``sqrt(reprojection_error / Σ_j w_j)``.
+
+    **Arguments:**
+
+    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`).
+    - `X`: model points ``(m, 3)`` or ``(m, 2)``.
+    - `Y`: image points ``(m, 2)``.
+    - `weights`: per-point weights ``(m,)`` ≥ 0 (default: all 1).
+
+    **Returns:**
+
+    The RMS error, a scalar (px).
+    """
     w = jnp.ones(jnp.shape(Y)[:-1], jnp.result_type(Y)) if weights is None else jnp.asarray(weights)
     return jnp.sqrt(safe_div(reprojection_error(camera, X, Y, w), jnp.sum(w)))
 
 
 @public
 def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
-    """Collins & Bartoli (TPAMI) eq. (6): ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²`` for planar
-    structure ``S`` (N, 2), rotations ``R`` (M, 3, 3), ``t`` (M, 2), ``Y`` (M, N, 2),
-    ``visible`` (M, N), magnifications ``k`` (M,) (default 1: orthographic)."""
+    """The planar SfM reprojection error of Collins & Bartoli (TPAMI) eq. (6),
+    ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²``.
+
+    **Arguments:**
+
+    - `R`: rotations ``(M, 3, 3)``.
+    - `t`: translations ``(M, 2)``.
+    - `S`: planar structure ``(N, 2)``.
+    - `Y`: image points ``(M, N, 2)``.
+    - `visible`: ``(M, N)``, ``V_ij`` (default: all visible).
+    - `k`: magnifications ``(M,)`` (default 1: orthographic).
+
+    **Returns:**
+
+    The error, a scalar.
+    """
     R = jnp.asarray(R)
     M, N = Y.shape[0], Y.shape[1]
     k = jnp.ones((M,), R.dtype) if k is None else jnp.asarray(k, R.dtype)
@@ -173,13 +283,30 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
 def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
     """E_S, E_R, E_T of Collins & Bartoli (TPAMI) §IV-B for a solver's slots.
 
-    ``S_est`` (K, N, 2), ``valid`` (K,), ``R_est`` (K, M, 2, 3, 3) (both poses per view),
-    ``t_est`` (K, M, 2) (e.g. the fields of a ``PSfMResult``); true ``S_true`` (N, 2),
-    ``R_true`` (M, 3, 3), ``t_true`` (M, 2). The structure slot closest to the truth after
-    ABSOR alignment (eq. 26) is selected; E_R (eq. 27) and E_T (eq. 28) are then
-    computed for its poses in the aligned frame (:func:`pose_errors`). Returns
-    ``(E_S, E_R, E_T, slot)``; all ``inf`` when no slot is valid (the paper then uses
-    MOVA's errors — pass its result instead).
+    The structure slot closest to the truth after ABSOR alignment (eq. 26) is selected;
+    E_R (eq. 27) and E_T (eq. 28) are then computed for its poses in the aligned frame
+    (:func:`pose_errors`).
+
+    **Arguments:**
+
+    - `S_est`: the slots' structures ``(K, N, 2)`` (e.g. the fields of a ``PSfMResult``).
+    - `valid`: ``(K,)`` bool.
+    - `R_est`: rotations ``(K, M, 2, 3, 3)`` (both poses per view).
+    - `t_est`: translations ``(K, M, 2)``.
+    - `S_true`: the true structure ``(N, 2)``.
+    - `R_true`: the true rotations ``(M, 3, 3)``.
+    - `t_true`: the true translations ``(M, 2)``.
+    - `k_est`: the slots' magnifications ``(K, M)`` (default 1: orthographic).
+
+    **Returns:**
+
+    A tuple ``(E_S, E_R, E_T, slot)``; the errors are all ``inf`` when no slot is valid
+    (the paper then uses MOVA's errors — pass its result instead):
+
+    - `E_S`: the structure error (eq. 26).
+    - `E_R`: the rotation error (eq. 27, degrees).
+    - `E_T`: the translation error (eq. 28).
+    - `slot`: the selected slot.
     """
     es, idx, _ = structure_error(S_est, S_true, valid)
     al = absor_2d(S_est[idx], S_true)
@@ -191,6 +318,15 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
 
 @public
 def success_rate(valid):
-    """Percentage of problems with at least one valid solution (Collins & Bartoli, TPAMI, §IV-B);
-    ``valid`` (T, K) over T trials."""
+    """Percentage of problems with at least one valid solution (Collins & Bartoli, TPAMI,
+    §IV-B).
+
+    **Arguments:**
+
+    - `valid`: ``(T, K)`` bool, the valid slots of T trials.
+
+    **Returns:**
+
+    The success rate, a scalar in ``[0, 100]``.
+    """
     return 100.0 * jnp.mean(jnp.any(jnp.asarray(valid, bool), axis=-1))

@@ -22,7 +22,7 @@ Generators
     :func:`jaxaffine.resect_patches`.
 
 Point distribution of the resection generators (Bartoli & Collins, JMIV 2018, §6.2.1)
-------------------------------------------------------------------
+-------------------------------------------------------------------------------------
 The paper only says the points "have an average distance to their centroid of
 50√2 ≈ 70.7 px" and reports the square root of the convex hull's area of the *imaged*
 point set as ≈ 54.7 px (std 11.4 px), without saying for which m or how points are
@@ -87,8 +87,19 @@ def _dtype(dtype):
 
 def batch(generator, key, n: int, **options):
     """``n`` problems from ``generator`` with keys ``jax.random.split(key, n)``, vmapped
-    and jit-compiled; every leaf gains a leading axis of size ``n``. ``options`` are the
-    generator's static keyword arguments."""
+    and jit-compiled.
+
+    **Arguments:**
+
+    - `generator`: a generator of this module, e.g. :func:`resection_problem`.
+    - `key`: a ``jax.random`` key.
+    - `n`: the batch size.
+    - `**options`: the generator's static keyword arguments.
+
+    **Returns:**
+
+    The generator's result with a leading axis of size ``n`` on every leaf.
+    """
     keys = jax.random.split(key, n)
     return _batched(generator, tuple(sorted(options.items())))(keys)
 
@@ -104,8 +115,21 @@ def _batched(generator, options):
 
 @public
 def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None):
-    """``m`` points ``(m, 2)`` i.i.d. uniform in a disk, centered on their centroid and
-    rescaled so that their mean distance to it is exactly ``mean_distance``."""
+    """Points i.i.d. uniform in a disk, centered on their centroid and rescaled so that
+    their mean distance to it is exactly ``mean_distance``.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `m`: the number of points.
+    - `mean_distance`: the mean distance to the centroid (default 50√2 px, Bartoli &
+        Collins (JMIV 2018) §6.2.1).
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    The points ``(m, 2)``.
+    """
     dtype = _dtype(dtype)
     k1, k2 = jax.random.split(key)
     r = jnp.sqrt(jax.random.uniform(k1, (m,), dtype))
@@ -137,11 +161,16 @@ def _place_on_plane(key, S2, general_plane: bool):
 class ResectionProblem(eqx.Module):
     """A planar resection problem with its ground truth.
 
-    Fields: ``X`` (m, 3) coplanar model points (on ``z = 0`` unless generated with
-    ``general_plane=True``); ``Y`` (m, 2) noisy image points; ``Y_clean`` (m, 2)
-    noise-free images; ``camera`` the ground-truth camera (``Y_clean =
-    camera.project(X)``); ``tilt`` () the angle between the model plane's normal and the
-    optical axis (radians); ``sigma`` () the image noise standard deviation (px).
+    **Fields:**
+
+    - `X`: coplanar model points ``(m, 3)`` (on ``z = 0`` unless generated with
+        ``general_plane=True``).
+    - `Y`: noisy image points ``(m, 2)``.
+    - `Y_clean`: noise-free images ``(m, 2)``.
+    - `camera`: the ground-truth camera (``Y_clean = camera.project(X)``).
+    - `tilt`: the angle between the model plane's normal and the optical axis (radians)
+        ``()``.
+    - `sigma`: the image noise standard deviation (px) ``()``.
     """
 
     X: Float[Array, "m 3"]
@@ -170,11 +199,29 @@ def resection_problem(
     """A planar resection problem as in Bartoli & Collins (JMIV 2018) §6.2.1.
 
     ``m`` points from :func:`planar_points` (pixel units), a rotation with tilt in
-    ``[min_tilt_deg, max_tilt_deg]`` (``tilt_distribution`` "uniform" or "haar"),
-    translation ``N(0, translation_sigma²)`` (0 in the paper), i.i.d. Gaussian image
-    noise of std ``sigma`` px. ``model``: "orthographic" (``scale`` defaults to 1, the
-    known magnification), "weak_perspective" or "paraperspective" (``scale`` defaults to
-    U[0.3, 2]; paraperspective ``d ~ N(0, d_sigma² I)``).
+    ``[min_tilt_deg, max_tilt_deg]``, translation ``N(0, translation_sigma²)`` (0 in the
+    paper), i.i.d. Gaussian image noise of std ``sigma`` px.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `m`: the number of points (static).
+    - `model`: "orthographic", "weak_perspective" or "paraperspective".
+    - `sigma`: the image noise standard deviation (px).
+    - `max_tilt_deg`, `min_tilt_deg`: the tilt range (degrees).
+    - `tilt_distribution`: "uniform" (uniform in degrees) or "haar" (density ∝ sin(tilt));
+        see :func:`jaxaffine.random_rotation_with_tilt`.
+    - `scale`: the magnification; defaults to 1 for "orthographic" (the known
+        magnification) and to U[0.3, 2] for the other models.
+    - `d_sigma`: paraperspective direction ``d ~ N(0, d_sigma² I)``.
+    - `translation_sigma`: translation ``t ~ N(0, translation_sigma² I)``.
+    - `general_plane`: put the model points on a random plane (a random rigid motion of
+        ``z = 0``) instead of ``z = 0``.
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    A :class:`ResectionProblem`.
     """
     if model not in _MODELS:
         raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
@@ -208,12 +255,17 @@ def resection_problem(
 
 
 class PerspectiveResectionProblem(eqx.Module):
-    """A planar resection problem seen by a perspective camera (Bartoli & Collins, JMIV 2018, §6.2.3).
+    """A planar resection problem seen by a perspective camera (Bartoli & Collins, JMIV
+    2018, §6.2.3).
 
-    Fields as :class:`ResectionProblem` (``camera`` a :class:`PerspectiveCamera`), plus
-    ``d`` (2,), the paraperspective direction of the image centroid
-    (:func:`paraperspective_direction`), and ``scale`` () = f / Z₀, the affine
-    magnification at the depth Z₀ of the model centroid.
+    **Fields:**
+
+    - `X`, `Y`, `Y_clean`, `tilt`, `sigma`: as :class:`ResectionProblem`.
+    - `camera`: the ground-truth :class:`PerspectiveCamera`.
+    - `d`: the paraperspective direction of the image centroid ``(2,)``
+        (:func:`paraperspective_direction`).
+    - `scale`: ``f / Z₀`` ``()``, the affine magnification at the depth Z₀ of the model
+        centroid.
     """
 
     X: Float[Array, "m 3"]
@@ -240,12 +292,31 @@ def perspective_resection_problem(
     off_axis: bool = True,
     dtype=None,
 ) -> PerspectiveResectionProblem:
-    """Bartoli & Collins (JMIV 2018) §6.2.3: the §6.2.1 point sets (pixel units) seen by a perspective camera
-    of focal length ``focal`` px and a square image of ``image_size`` px (principal point
-    at its center), the model centroid at depth ``depth_factor · focal``. With
-    ``off_axis`` the centroid projects to a uniform position in the central half of the
-    image (the paper does not say; on the optical axis paraperspective equals
-    weak-perspective), else onto the principal point."""
+    """Bartoli & Collins (JMIV 2018) §6.2.3: the §6.2.1 point sets (pixel units) seen by a
+    perspective camera of focal length ``focal`` px and a square image of ``image_size``
+    px (principal point at its center), the model centroid at depth
+    ``depth_factor · focal``.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `m`: the number of points (static).
+    - `sigma`: the image noise standard deviation (px).
+    - `focal`: the focal length (px).
+    - `image_size`: the side of the square image (px).
+    - `depth_factor`: the depth of the model centroid in focal lengths.
+    - `max_tilt_deg`, `min_tilt_deg`: the tilt range (degrees).
+    - `tilt_distribution`: "uniform" or "haar" (see
+        :func:`jaxaffine.random_rotation_with_tilt`).
+    - `off_axis`: if ``True`` the centroid projects to a uniform position in the central
+        half of the image (the paper does not say; on the optical axis paraperspective
+        equals weak-perspective), else onto the principal point.
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    A :class:`PerspectiveResectionProblem`.
+    """
     dtype = _dtype(dtype)
     kp, kr, kc, kn = jax.random.split(key, 4)
     S2 = planar_points(kp, m, dtype=dtype)
@@ -276,11 +347,17 @@ def perspective_resection_problem(
 
 
 class CorrectionProblem(eqx.Module):
-    """A general affine camera near a metric one (Bartoli, Collins & Pizarro, CVIU 2015, §6).
+    """A general affine camera near a metric one (Bartoli, Collins & Pizarro, CVIU 2015,
+    §6).
 
-    Fields: ``P`` (2, 3) the noisy affine camera; ``P_clean`` (2, 3) the exact metric
-    camera ``scale · [I d] R``; ``R`` (3, 3); ``scale`` (); ``d`` (2,) (zero except for
-    paraperspective); ``noise`` () the relative noise strength.
+    **Fields:**
+
+    - `P`: the noisy affine camera ``(2, 3)``.
+    - `P_clean`: the exact metric camera ``scale · [I d] R`` ``(2, 3)``.
+    - `R`: its rotation ``(3, 3)``.
+    - `scale`: its scale ``()``.
+    - `d`: its direction ``(2,)`` (zero except for paraperspective).
+    - `noise`: the relative noise strength ``()``.
     """
 
     P: Float[Array, "2 3"]
@@ -300,12 +377,25 @@ def affine_camera_problem(
     d_sigma=1.0,
     dtype=None,
 ) -> CorrectionProblem:
-    """A random metric camera perturbed into a general affine one (Bartoli, Collins & Pizarro, CVIU 2015, §6).
+    """A random metric camera perturbed into a general affine one (Bartoli, Collins &
+    Pizarro, CVIU 2015, §6).
 
-    ``R`` uniform on SO(3); ``scale`` log-uniform over ``10**log10_scale_range`` (1 for
-    "orthographic"); ``d ~ N(0, d_sigma² I)`` for "paraperspective" (else 0); then
-    ``P = P_clean + noise · ||P_clean||_F · N / ||N||_F`` with ``N`` Gaussian: ``noise``
-    is the paper's "strength", a fraction (0 … 1) of the camera matrix' norm.
+    ``R`` uniform on SO(3), then ``P = P_clean + noise · ||P_clean||_F · N / ||N||_F``
+    with ``N`` Gaussian.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `model`: "orthographic", "weak_perspective" or "paraperspective".
+    - `noise`: the paper's "strength", a fraction (0 … 1) of the camera matrix' norm.
+    - `log10_scale_range`: ``scale`` is log-uniform over ``10**log10_scale_range`` (1 for
+        "orthographic").
+    - `d_sigma`: ``d ~ N(0, d_sigma² I)`` for "paraperspective" (else 0).
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    A :class:`CorrectionProblem`.
     """
     if model not in _MODELS:
         raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
@@ -335,11 +425,17 @@ def affine_camera_problem(
 class SfMScene(eqx.Module):
     """A planar multi-view scene (Collins & Bartoli, TPAMI, §IV-C).
 
-    Fields: ``S`` (N, 2) structure on the plane ``z = 0`` (centered, mean distance 100
-    to the origin); ``R`` (M, 3, 3) view rotations (plane to camera); ``t`` (M, 2);
-    ``k`` (M,) magnifications; ``Y`` (M, N, 2) noisy image points (also at missing
-    entries, which carry no information); ``Y_clean`` (M, N, 2) with
-    ``Y_clean[i, j] = k_i R_i[:2, :2] S_j + t_i``; ``visible`` (M, N) bool.
+    **Fields:**
+
+    - `S`: structure on the plane ``z = 0`` ``(N, 2)`` (centered, mean distance 100 to
+        the origin).
+    - `R`: view rotations ``(M, 3, 3)`` (plane to camera).
+    - `t`: translations ``(M, 2)``.
+    - `k`: magnifications ``(M,)``.
+    - `Y`: noisy image points ``(M, N, 2)`` (also at missing entries, which carry no
+        information).
+    - `Y_clean`: ``(M, N, 2)`` with ``Y_clean[i, j] = k_i R_i[:2, :2] S_j + t_i``.
+    - `visible`: ``(M, N)`` bool.
     """
 
     S: Float[Array, "N 2"]
@@ -366,13 +462,27 @@ def planar_sfm_scene(
 
     ``N`` points uniform in a square centered at the origin, re-centered and scaled so the
     mean distance to the origin is 100; ``M`` rotations ``euler_zyx`` with each angle
-    uniform in ``[-max_angle_deg, max_angle_deg]``; ``t_i = 0``;
-    ``k_i ~ N(1, (sigma_k / 100)²)`` (``sigma_k`` in percent); orthographic projection
-    with ``k_i`` plus i.i.d. ``N(0, sigma_n²)`` noise. ``missing`` (γ, a fraction in
-    [0, 1)) removes ``round(γ N)`` correspondences uniformly at random in each view. The
-    paper resamples until the affine structure stays recoverable (Algorithm F); this
-    generator does not (it is jit-clean and cannot loop on the host): reject or resample
-    scenes with the planar-SfM module's recoverability test.
+    uniform in ``[-max_angle_deg, max_angle_deg]``; ``t_i = 0``; orthographic projection
+    with magnifications ``k_i`` plus i.i.d. ``N(0, sigma_n²)`` noise. The paper resamples
+    until the affine structure stays recoverable (Algorithm F); this generator does not
+    (it is jit-clean and cannot loop on the host): reject or resample scenes with the
+    planar-SfM module's recoverability test.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `N`: the number of points (static).
+    - `M`: the number of views (static).
+    - `sigma_n`: the image noise standard deviation.
+    - `sigma_k`: ``k_i ~ N(1, (sigma_k / 100)²)`` (``sigma_k`` in percent).
+    - `missing`: γ, a fraction in [0, 1) (static): removes ``round(γ N)``
+        correspondences uniformly at random in each view.
+    - `max_angle_deg`: the range of the Euler angles (degrees).
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    An :class:`SfMScene`.
     """
     dtype = _dtype(dtype)
     ks, ka, kk, kn, km = jax.random.split(key, 5)
@@ -399,28 +509,31 @@ _SHEET_CAMERAS = ("orthographic", "weak_perspective", "perspective")
 
 
 class DeformedSheet(eqx.Module):
-    """A flat template bent isometrically and cut into local patches, with ground truth.
+    """A flat template bent isometrically and cut into local patches, with ground truth:
+    ``P = ny · nx`` patches of ``m`` points, patch ``p = iy · nx + ix``.
 
-    Fields (``P = ny · nx`` patches of ``m`` points, patch ``p = iy · nx + ix``):
-        X: (P, m, 2) template points of each patch (template units).
-        Y: (P, m, 2) noisy image points (pixels, principal point at 0).
-        Y_clean: (P, m, 2) noise-free image points.
-        points: (P, m, 3) the bent points in the camera frame (template units).
-        depth: (P, m) their depths ``points[..., 2]``.
-        normal: (P, 3) the true unit surface normal at each patch center, camera frame
-            (the image of the template's ``+z`` axis).
-        R: (P, 3, 3) the true local rotation at each patch center (template to camera).
-        centre: (P, 2) the patch centers on the template.
-        centre_points: (P, 3) the bent patch centers in the camera frame.
-        neighbors: (P, 4) int32 4-adjacency on the patch grid (left, right, down, up;
-            -1 at the border).
-        d: (P, 2) the paraperspective direction of each patch's (noisy) image centroid
-            for the intrinsics ``K``.
-        K: (3, 3) intrinsics ``diag(f, f, 1)``, ``f = magnification · distance``.
-        scale: () the magnification ``f / Z₀`` (pixels per template unit at the sheet's
-            center depth).
-        sigma: () the image noise standard deviation (px).
-        grid: (ny, nx) (static).
+    **Fields:**
+
+    - `X`: template points of each patch ``(P, m, 2)`` (template units).
+    - `Y`: noisy image points ``(P, m, 2)`` (pixels, principal point at 0).
+    - `Y_clean`: noise-free image points ``(P, m, 2)``.
+    - `points`: the bent points in the camera frame ``(P, m, 3)`` (template units).
+    - `depth`: their depths ``points[..., 2]`` ``(P, m)``.
+    - `normal`: the true unit surface normal at each patch center ``(P, 3)``, camera
+        frame (the image of the template's ``+z`` axis).
+    - `R`: the true local rotation at each patch center ``(P, 3, 3)`` (template to
+        camera).
+    - `centre`: the patch centers on the template ``(P, 2)``.
+    - `centre_points`: the bent patch centers in the camera frame ``(P, 3)``.
+    - `neighbors`: int32 4-adjacency on the patch grid ``(P, 4)`` (left, right, down, up;
+        -1 at the border).
+    - `d`: the paraperspective direction of each patch's (noisy) image centroid for the
+        intrinsics ``K`` ``(P, 2)``.
+    - `K`: intrinsics ``diag(f, f, 1)`` ``(3, 3)``, ``f = magnification · distance``.
+    - `scale`: the magnification ``f / Z₀`` ``()`` (pixels per template unit at the
+        sheet's center depth).
+    - `sigma`: the image noise standard deviation (px) ``()``.
+    - `grid`: ``(ny, nx)`` (static).
     """
 
     X: Float[Array, "P m 2"]
@@ -517,6 +630,26 @@ def deformed_sheet(
     plus i.i.d. ``N(0, sigma²)`` pixel noise. Deterministic given the key, jit and vmap
     clean (``grid``, ``m``, ``surface``, ``camera`` and ``folds`` are static); compiled
     (``equinox.filter_jit``), so an eager call costs one compilation per configuration.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `grid`: ``(ny, nx)``, the number of patches along each axis (static).
+    - `m`: points per patch (static).
+    - `surface`: "cylinder", "folds" or "flat" (static).
+    - `camera`: "orthographic", "weak_perspective" or "perspective" (static).
+    - `patch_size`: the side of a patch (template units).
+    - `bend_deg`: the largest turn of the normal across one patch (degrees).
+    - `folds`: half-waves across the sheet for ``surface="folds"`` (static).
+    - `tilt_deg`: the camera's tilt relative to the flat template (degrees).
+    - `magnification`: ``s``, pixels per template unit at the sheet's center depth.
+    - `distance`: the depth ``Z₀`` of the sheet's center (template units).
+    - `sigma`: the pixel noise standard deviation.
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    A :class:`DeformedSheet`.
     """
     if surface not in _SURFACES:
         raise ValueError(f"`surface` must be one of {_SURFACES}, got {surface!r}")

@@ -71,8 +71,19 @@ def _masks(result):
 
 
 def result_names(result) -> list[str]:
-    """The names of a (possibly batched, concrete) result, flattened in C order:
-    ``result_names(jax.vmap(solver)(...).result) == ["successful", "degenerate_points", …]``."""
+    """The names of a (possibly batched, concrete) result, flattened in C order.
+
+    ``result_names(jax.vmap(solver)(...).result) == ["successful", "degenerate_points", …]``.
+
+    **Arguments:**
+
+    - `result`: a :class:`RESULTS` item, e.g. the ``result`` field of a solver's output;
+        batched results are flattened in C order. Concrete values only (not inside ``jit``).
+
+    **Returns:**
+
+    A list of item names (``str``), one per problem.
+    """
     masks = {k: jnp.ravel(v) for k, v in _masks(result).items()}
     n = next(iter(masks.values())).size
     out = []
@@ -85,7 +96,17 @@ def result_names(result) -> list[str]:
 
 
 def result_name(result) -> str:
-    """The name of a single (unbatched, concrete) result item, e.g. ``"successful"``."""
+    """The name of a single (unbatched, concrete) result item.
+
+    **Arguments:**
+
+    - `result`: one :class:`RESULTS` item (concrete; not inside ``jit``).
+
+    **Returns:**
+
+    Its name, e.g. ``"successful"``. Raises ``ValueError`` if ``result`` holds more than
+    one item (use :func:`result_names`).
+    """
     names = result_names(result)
     if len(names) != 1:
         raise ValueError(f"result_name takes one result; this one holds {len(names)} (use result_names)")
@@ -95,9 +116,18 @@ def result_name(result) -> str:
 def error_if_failed(result, allowed=()):
     """Eagerly raise a ``RuntimeError`` if ``result`` (possibly batched) holds a failure.
 
-    ``allowed`` lists result items that are not failures (e.g. ``RESULTS.ambiguous``).
     This is opt-in and meant for eager (non-jit) use at the end of a pipeline; the
     solvers' ``throw=True`` option does the same inside ``jit`` (``eqx.error_if``).
+
+    **Arguments:**
+
+    - `result`: a :class:`RESULTS` item, possibly batched (concrete).
+    - `allowed`: result items that are not failures (e.g. ``(RESULTS.ambiguous,)``).
+
+    **Returns:**
+
+    ``None``; raises ``RuntimeError`` naming every failure code present (with its
+    message) otherwise.
     """
     masks = _masks(result)
     ok = masks["successful"]

@@ -46,11 +46,19 @@ def _small(x, thr):
 
 
 def so3_exp(w):
-    """Rotation matrix ``exp([w]×)`` of the rotation vector ``w`` ``(..., 3)`` (Rodrigues).
+    """Rotation matrix ``exp([w]×)`` of a rotation vector (Rodrigues).
 
     ``R = I + A [w]× + B [w]×²`` with ``A = sin θ / θ``, ``B = (1 - cos θ) / θ²``,
     ``θ = ||w||``; Taylor series below ``θ² < 1e-4`` so that value and derivatives are
     accurate and finite at ``w = 0``.
+
+    **Arguments:**
+
+    - `w`: rotation vectors ``(..., 3)`` (axis times angle, radians).
+
+    **Returns:**
+
+    The rotation matrices ``(..., 3, 3)``.
     """
     t2 = jnp.sum(w * w, axis=-1)
     small, t2s = _small(t2, 1e-4)
@@ -85,11 +93,19 @@ def _angle_sin_cos(M):
 
 
 def so3_log(R):
-    """Rotation vector ``w`` ``(..., 3)`` with ``so3_exp(w) = R``, ``||w|| ∈ [0, π]``.
+    """Rotation vector ``w`` with ``so3_exp(w) = R``, ``||w|| ∈ [0, π]``.
 
     The angle comes from ``atan2(sin θ, cos θ)`` (accurate at every angle); the axis from
     the skew part for ``θ ≤ 90°`` and from the symmetric part ``(R + Rᵀ)/2 - cos θ I =
     (1 - cos θ) n nᵀ`` beyond (accurate up to and at ``θ = π``).
+
+    **Arguments:**
+
+    - `R`: rotation matrices ``(..., 3, 3)``.
+
+    **Returns:**
+
+    The rotation vectors ``w`` ``(..., 3)`` (axis times angle, radians).
     """
     eye = jnp.eye(3, dtype=R.dtype)
     s, c = _angle_sin_cos(R - eye)
@@ -113,13 +129,21 @@ def so3_log(R):
 
 
 def rotation_angle(R1, R2):
-    """Geodesic angle (radians, in ``[0, π]``) between rotations ``R1`` and ``R2``.
+    """Geodesic angle between two rotations.
 
     Evaluated as ``atan2(sin θ, cos θ)`` from ``M = R1ᵀ (R2 - R1)``: the difference
     ``R2 - R1`` of nearby matrices is exact in floating point, so small angles keep full
     *relative* accuracy (an ``arccos`` of the clamped trace loses half the digits, and
     ``R1ᵀ R2`` loses the relative accuracy below ~1e-8 rad); ``atan2`` stays accurate
     near ``π``.
+
+    **Arguments:**
+
+    - `R1`, `R2`: rotation matrices ``(..., 3, 3)`` (broadcast against each other).
+
+    **Returns:**
+
+    The angle ``θ`` (radians, in ``[0, π]``), shape ``(...)``.
     """
     M = jnp.swapaxes(R1, -1, -2) @ (R2 - R1)
     s, c = _angle_sin_cos(M)
@@ -127,7 +151,16 @@ def rotation_angle(R1, R2):
 
 
 def rotation_angle_deg(R1, R2):
-    """:func:`rotation_angle` in degrees."""
+    """:func:`rotation_angle` in degrees.
+
+    **Arguments:**
+
+    - `R1`, `R2`: rotation matrices ``(..., 3, 3)`` (broadcast against each other).
+
+    **Returns:**
+
+    The geodesic angle (degrees, in ``[0, 180]``), shape ``(...)``.
+    """
     return jnp.rad2deg(rotation_angle(R1, R2))
 
 
@@ -148,8 +181,18 @@ def quaternion_to_matrix(q):
 
 
 def random_rotation(key, shape=(), dtype=None):
-    """Uniformly distributed (Haar) rotations of shape ``shape + (3, 3)``: normalized
-    Gaussian quaternions."""
+    """Uniformly distributed (Haar) rotations: normalized Gaussian quaternions.
+
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `shape`: the batch shape.
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+
+    **Returns:**
+
+    Rotation matrices of shape ``shape + (3, 3)``.
+    """
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     q = jax.random.normal(key, tuple(shape) + (4,), dtype=dtype)
     return quaternion_to_matrix(q)
@@ -160,8 +203,16 @@ def random_rotation(key, shape=(), dtype=None):
 
 
 def complete_rotation(Rbar):
-    """Complete the first two rows ``Rbar`` ``(..., 2, 3)`` of a rotation with
-    ``r₃ = r₁ × r₂``. ``Rbar`` is assumed to have orthonormal rows (not re-projected)."""
+    """Complete the first two rows of a rotation with ``r₃ = r₁ × r₂``.
+
+    **Arguments:**
+
+    - `Rbar`: the first two rows ``(..., 2, 3)``, assumed orthonormal (not re-projected).
+
+    **Returns:**
+
+    The rotation matrices ``(..., 3, 3)``.
+    """
     r3 = cross(Rbar[..., 0, :], Rbar[..., 1, :])
     return jnp.concatenate([Rbar, r3[..., None, :]], axis=-2)
 
@@ -172,14 +223,23 @@ FLIP = np.array([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 
 
 def complete_rotation_2x2(C):
-    """The two rotations whose leading 2×2 block is ``C`` ``(..., 2, 2)``.
+    """The two rotations whose leading 2×2 block is ``C``.
 
-    ``C`` must lie in SS(2,2) (largest singular value 1: the top-left block of a
-    rotation). The third column's first two entries ``x`` solve ``x xᵀ = I - C Cᵀ``:
+    The third column's first two entries ``x`` solve ``x xᵀ = I - C Cᵀ``:
     ``x = ±sqrt(λ₁) v₁`` from the top eigenpair (which also tolerates a slightly
-    perturbed ``C``); the third row is ``r₁ × r₂``, with ``R₃₃ = det C``. Returns
-    ``(..., 2, 3, 3)``: ``[R₊, R₋]`` with ``R₋ = R₊ ⊙ FLIP = diag(1, 1, -1) R₊ diag(1, 1, -1)``
-    (Bartoli & Collins, JMIV 2018, Table 3 / Collins & Bartoli, TPAMI, Appendix D; the two-fold planar ambiguity).
+    perturbed ``C``); the third row is ``r₁ × r₂``, with ``R₃₃ = det C``: the two-fold
+    planar ambiguity (Bartoli & Collins, JMIV 2018, Table 3; Collins & Bartoli, TPAMI,
+    Appendix D).
+
+    **Arguments:**
+
+    - `C`: ``(..., 2, 2)`` in SS(2,2) (largest singular value 1: the top-left block of a
+        rotation).
+
+    **Returns:**
+
+    ``(..., 2, 3, 3)``: ``[R₊, R₋]`` with
+    ``R₋ = R₊ ⊙ FLIP = diag(1, 1, -1) R₊ diag(1, 1, -1)``.
     """
     eye = jnp.eye(2, dtype=C.dtype)
     F = eye - C @ jnp.swapaxes(C, -1, -2)
@@ -217,31 +277,76 @@ def rot_z(a):
 
 
 def euler_zyx(yaw, pitch, roll):
-    """``R = Rz(yaw) Ry(pitch) Rx(roll)`` (radians): the Euler convention used for
-    Collins & Bartoli (TPAMI) §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order)."""
+    """``R = Rz(yaw) Ry(pitch) Rx(roll)``: the Euler convention used for Collins & Bartoli
+    (TPAMI) §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order).
+
+    **Arguments:**
+
+    - `yaw`, `pitch`, `roll`: angles (radians), broadcast against each other.
+
+    **Returns:**
+
+    The rotation matrices ``(..., 3, 3)``.
+    """
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
 def rotation_with_tilt(tilt, azimuth, spin):
-    """``R = Rz(azimuth) Rx(tilt) Rz(spin)`` (radians), whose *tilt* — the angle between
-    the model plane's normal ``R e₃`` (camera frame) and the optical axis ``e₃`` — is
-    ``tilt``: ``R₃₃ = cos(tilt)``. ``spin`` rotates the model in its plane, ``azimuth``
-    the direction of the tilt axis."""
+    """``R = Rz(azimuth) Rx(tilt) Rz(spin)``, whose *tilt* — the angle between the model
+    plane's normal ``R e₃`` (camera frame) and the optical axis ``e₃`` — is ``tilt``:
+    ``R₃₃ = cos(tilt)``.
+
+    **Arguments:**
+
+    - `tilt`: the tilt (radians).
+    - `azimuth`: the direction of the tilt axis (radians).
+    - `spin`: the rotation of the model in its plane (radians).
+
+    The three broadcast against each other.
+
+    **Returns:**
+
+    The rotation matrices ``(..., 3, 3)``.
+    """
     return rot_z(azimuth) @ rot_x(tilt) @ rot_z(spin)
 
 
 def tilt_angle(R):
-    """Tilt (radians, in ``[0, π]``) of the model plane ``z = 0`` seen by ``R``:
-    ``atan2(hypot(R₁₃, R₂₃), R₃₃)`` (accurate near 0)."""
+    """Tilt of the model plane ``z = 0`` seen by ``R``: ``atan2(hypot(R₁₃, R₂₃), R₃₃)``
+    (accurate near 0).
+
+    **Arguments:**
+
+    - `R`: rotation matrices ``(..., 3, 3)`` (model to camera).
+
+    **Returns:**
+
+    The tilt (radians, in ``[0, π]``), shape ``(...)``.
+    """
     return safe_atan2(safe_norm(R[..., :2, 2]), R[..., 2, 2])
 
 
 def random_rotation_with_tilt(key, max_tilt_deg=80.0, shape=(), dtype=None, distribution="uniform", min_tilt_deg=0.0):
-    """Random rotations with tilt in ``[min_tilt_deg, max_tilt_deg]`` (Bartoli & Collins, JMIV 2018, §6.2.1).
+    """Random rotations with tilt in ``[min_tilt_deg, max_tilt_deg]`` (Bartoli & Collins,
+    JMIV 2018, §6.2.1). Azimuth and in-plane spin are uniform.
 
-    ``distribution="uniform"`` draws the tilt uniformly in degrees; ``"haar"`` draws it
-    as a uniform rotation conditioned on the tilt range would (density ∝ sin(tilt)).
-    Azimuth and in-plane spin are uniform. Returns ``(R, tilt)`` with tilt in radians.
+    **Arguments:**
+
+    - `key`: a ``jax.random`` key.
+    - `max_tilt_deg`: the largest tilt (degrees).
+    - `shape`: the batch shape.
+    - `dtype`: floating dtype (default: float64 where enabled, else float32).
+    - `distribution`: ``"uniform"`` draws the tilt uniformly in degrees; ``"haar"`` draws
+        it as a uniform rotation conditioned on the tilt range would (density ∝
+        sin(tilt)).
+    - `min_tilt_deg`: the smallest tilt (degrees).
+
+    **Returns:**
+
+    A pair ``(R, tilt)``:
+
+    - `R`: rotation matrices ``shape + (3, 3)``.
+    - `tilt`: their tilts (radians), ``shape``.
     """
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     k1, k2, k3 = jax.random.split(key, 3)

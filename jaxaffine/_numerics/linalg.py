@@ -38,7 +38,16 @@ def tiny(dtype) -> float:
 @jax.custom_jvp
 def safe_sqrt(x):
     """``sqrt(max(x, 0))`` whose derivative is finite: ``1 / (2 sqrt(x))`` for ``x > 0``
-    and 0 for ``x <= 0`` (a one-sided convention at the kink)."""
+    and 0 for ``x <= 0`` (a one-sided convention at the kink).
+
+    **Arguments:**
+
+    - `x`: an array (any shape).
+
+    **Returns:**
+
+    ``sqrt(max(x, 0))``, elementwise.
+    """
     return jnp.sqrt(jnp.maximum(x, 0))
 
 
@@ -51,7 +60,16 @@ def _safe_sqrt_jvp(primals, tangents):
 
 
 def safe_div(a, b):
-    """``a / b``, and 0 where ``b == 0`` (value and gradient finite)."""
+    """``a / b``, and 0 where ``b == 0`` (value and gradient finite).
+
+    **Arguments:**
+
+    - `a`, `b`: arrays, broadcast against each other.
+
+    **Returns:**
+
+    The elementwise quotient, 0 where ``b == 0``.
+    """
     nz = b != 0
     return jnp.where(nz, a / jnp.where(nz, b, 1), jnp.zeros_like(a / jnp.ones_like(b)))
 
@@ -119,7 +137,18 @@ def _hypot_jvp(primals, tangents):
 
 
 def safe_norm(x, axis: int = -1, keepdims: bool = False):
-    """Euclidean norm along ``axis`` with a zero (not NaN) gradient at ``x = 0``."""
+    """Euclidean norm along ``axis`` with a zero (not NaN) gradient at ``x = 0``.
+
+    **Arguments:**
+
+    - `x`: an array.
+    - `axis`: the axis reduced.
+    - `keepdims`: keep the reduced axis with size 1.
+
+    **Returns:**
+
+    The norms, of ``x``'s shape without ``axis`` (or with it of size 1).
+    """
     x = jnp.moveaxis(jnp.asarray(x), axis, -1)
     n = _norm_last(x)
     return jnp.expand_dims(n, axis) if keepdims else n
@@ -223,7 +252,16 @@ def perpendicular(v):
 
 
 def det2(A):
-    """Determinant of ``(..., 2, 2)``."""
+    """Determinant of 2×2 matrices.
+
+    **Arguments:**
+
+    - `A`: ``(..., 2, 2)``.
+
+    **Returns:**
+
+    ``det(A)``, shape ``(...)``.
+    """
     return A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
 
 
@@ -239,7 +277,16 @@ def cof2(A):
 
 
 def inv2(A):
-    """Inverse of ``(..., 2, 2)`` by the adjugate; 0 where ``det(A) = 0``."""
+    """Inverse of 2×2 matrices by the adjugate.
+
+    **Arguments:**
+
+    - `A`: ``(..., 2, 2)``.
+
+    **Returns:**
+
+    ``A⁻¹`` ``(..., 2, 2)``; 0 where ``det(A) = 0``.
+    """
     return safe_div(jnp.swapaxes(cof2(A), -1, -2), det2(A)[..., None, None])
 
 
@@ -280,27 +327,46 @@ def eigh_sym2_parts(a, b, c):
 
 
 def eigh_sym2(M):
-    """Eigen-decomposition of a symmetric ``(..., 2, 2)`` matrix.
+    """Eigen-decomposition of a symmetric 2×2 matrix, ``M = V diag(w) Vᵀ``.
 
-    Returns ``(w, V)`` with ``w`` of shape ``(..., 2)`` **descending** and ``V``
-    ``(..., 2, 2)`` orthogonal, columns the eigenvectors: ``M = V diag(w) Vᵀ``.
     Closed form ``λ = (a + c)/2 ± hypot((a - c)/2, b)``; the eigenvector is formed
-    without cancellation. Only the symmetric part of ``M`` is used. Absolute accuracy
-    ``O(eps ||M||)``, as LAPACK.
+    without cancellation. Absolute accuracy ``O(eps ||M||)``, as LAPACK.
+
+    **Arguments:**
+
+    - `M`: ``(..., 2, 2)``; only its symmetric part is used.
+
+    **Returns:**
+
+    A pair ``(w, V)``:
+
+    - `w`: the eigenvalues ``(..., 2)``, **descending**.
+    - `V`: ``(..., 2, 2)`` orthogonal, columns the eigenvectors.
     """
     l1, l2, x, y = eigh_sym2_parts(M[..., 0, 0], 0.5 * (M[..., 0, 1] + M[..., 1, 0]), M[..., 1, 1])
     return jnp.stack([l1, l2], axis=-1), _mat2(x, -y, y, x)
 
 
 def svd2(A):
-    """Singular value decomposition of ``(..., 2, 2)``: ``A = U diag(s) Vh``.
+    """Singular value decomposition of 2×2 matrices: ``A = U diag(s) Vh``.
 
-    Returns ``(U, s, Vh)`` as numpy's ``svd`` does, ``s`` descending and ``>= 0``,
-    ``U``, ``Vh`` in O(2). Closed form: with ``E, F, G, H = (a+d)/2, (a-d)/2, (c+b)/2,
-    (c-b)/2`` and the angles ``α₁ = atan2(G, F)``, ``α₂ = atan2(H, E)``,
+    Closed form: with ``E, F, G, H = (a+d)/2, (a-d)/2, (c+b)/2, (c-b)/2`` and the angles
+    ``α₁ = atan2(G, F)``, ``α₂ = atan2(H, E)``,
     ``A = Rot(φ) diag(hypot(E, H) + hypot(F, G), hypot(E, H) - hypot(F, G)) Rot(θ)`` with
     ``θ = (α₂ - α₁)/2``, ``φ = (α₂ + α₁)/2``. The half angles are formed algebraically
     (no trigonometric functions).
+
+    **Arguments:**
+
+    - `A`: ``(..., 2, 2)``.
+
+    **Returns:**
+
+    A triple ``(U, s, Vh)`` as numpy's ``svd`` returns it:
+
+    - `U`: ``(..., 2, 2)`` in O(2).
+    - `s`: the singular values ``(..., 2)``, descending and ``>= 0``.
+    - `Vh`: ``(..., 2, 2)`` in O(2).
     """
     a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
     (u00, u01, u10, u11), (s1, s2), (v00, v01, v10, v11) = svd2_lists(a, b, c, d)
@@ -335,12 +401,20 @@ def svd2_lists(a, b, c, d):
 
 
 def polar2(A):
-    """Orthogonal polar factor of ``(..., 2, 2)``: the ``Q ∈ O(2)`` closest to ``A``.
+    """Orthogonal polar factor of 2×2 matrices: the ``Q ∈ O(2)`` closest to ``A``.
 
     ``Q = (A + s cof(A)) / sqrt(||A||²_F + 2 |det A|)`` with ``s = sign(det A)`` (+1 at
     ``det A = 0``), i.e. ``Q = U Vᵀ`` for ``A = U Σ Vᵀ``. Smooth wherever ``det A != 0``,
-    including equal singular values. Rank-1 ``A`` gives the rotation member; ``A = 0``
-    gives the identity.
+    including equal singular values.
+
+    **Arguments:**
+
+    - `A`: ``(..., 2, 2)``.
+
+    **Returns:**
+
+    ``Q`` ``(..., 2, 2)``. Rank-1 ``A`` gives the rotation member; ``A = 0`` gives the
+    identity.
     """
     s = sign_nonneg(frozen(det2(A)))[..., None, None]
     num = A + s * cof2(A)
@@ -351,12 +425,21 @@ def polar2(A):
 
 
 def sqrtm_psd2(M, det=None):
-    """Principal square root of a symmetric positive semi-definite ``(..., 2, 2)``.
+    """Principal square root of a symmetric positive semi-definite 2×2 matrix.
 
-    ``sqrt(M) = (M + sqrt(det M) I) / sqrt(tr M + 2 sqrt(det M))``. Pass ``det``
-    when it is known more accurately than ``M00 M11 - M01²`` (e.g. ``||p1 × p2||²``
-    for a Gram matrix ``P Pᵀ``). Smooth wherever ``M`` is positive definite, including
-    ``M ∝ I``.
+    ``sqrt(M) = (M + sqrt(det M) I) / sqrt(tr M + 2 sqrt(det M))``. Smooth wherever ``M``
+    is positive definite, including ``M ∝ I``.
+
+    **Arguments:**
+
+    - `M`: ``(..., 2, 2)``, symmetric positive semi-definite.
+    - `det`: ``det(M)`` ``(...)``, when it is known more accurately than
+        ``M00 M11 - M01²`` (e.g. ``||p1 × p2||²`` for a Gram matrix ``P Pᵀ``); default:
+        computed from ``M``.
+
+    **Returns:**
+
+    ``sqrt(M)`` ``(..., 2, 2)``.
     """
     dt = det2(M) if det is None else det
     sd = safe_sqrt(dt)
@@ -408,14 +491,26 @@ def svd2x3_parts(p1, p2):
 
 
 def svd2x3(P):
-    """Thin SVD of ``(..., 2, 3)``: ``P = U diag(s) Vh`` with ``Vh`` ``(..., 2, 3)``.
+    """Thin SVD of 2×3 matrices: ``P = U diag(s) Vh``.
 
     Closed form through the Gram matrix ``P Pᵀ`` (``eigh_sym2``) and Cauchy–Binet,
     ``s₁ s₂ = ||p₁ × p₂||`` (rows p), so that the small singular value keeps full
     relative accuracy: ``s₂ = ||p₁ × p₂|| / s₁``. The second right singular vector is
     orthogonalized against the first; if ``P`` has rank ≤ 1 it is an arbitrary unit
-    vector orthogonal to the first. ``U`` is a rotation. The third right singular vector, when
-    needed, is ``cross(Vh[0], Vh[1])``.
+    vector orthogonal to the first.
+
+    **Arguments:**
+
+    - `P`: ``(..., 2, 3)``.
+
+    **Returns:**
+
+    A triple ``(U, s, Vh)``:
+
+    - `U`: ``(..., 2, 2)``, a rotation.
+    - `s`: the singular values ``(..., 2)``, descending and ``>= 0``.
+    - `Vh`: the right singular vectors as rows ``(..., 2, 3)``; the third, when needed,
+        is ``cross(Vh[0], Vh[1])``.
     """
     p1 = [P[..., 0, k] for k in range(3)]
     p2 = [P[..., 1, k] for k in range(3)]
@@ -439,9 +534,20 @@ def _dot3(x, y):
 
 
 def adjugate3(A):
-    """``(adj(A), det(A))`` of a 3×3 matrix ``A`` (no batch axes; ``vmap`` it): the
-    adjugate's columns are ``A₁ × A₂``, ``A₂ × A₀``, ``A₀ × A₁`` (rows ``Aᵢ``), so that
-    ``A adj(A) = det(A) I``."""
+    """Adjugate and determinant of a 3×3 matrix: the adjugate's columns are ``A₁ × A₂``,
+    ``A₂ × A₀``, ``A₀ × A₁`` (rows ``Aᵢ``), so that ``A adj(A) = det(A) I``.
+
+    **Arguments:**
+
+    - `A`: ``(3, 3)``, no batch axes (``vmap`` it).
+
+    **Returns:**
+
+    A pair ``(adj, det)``:
+
+    - `adj`: ``adj(A)`` ``(3, 3)``.
+    - `det`: ``det(A)``, a scalar.
+    """
     c0 = jnp.cross(A[1], A[2])
     c1 = jnp.cross(A[2], A[0])
     c2 = jnp.cross(A[0], A[1])
@@ -449,8 +555,21 @@ def adjugate3(A):
 
 
 def adjugate_solve3(A, b):
-    """``(A⁻¹ b, det(A))`` for a 3×3 ``A`` and ``b`` (3,) or (3, k), by the adjugate:
-    0 where ``det(A) = 0`` (value and gradient finite, :func:`safe_div`)."""
+    """Solve ``A x = b`` for a 3×3 ``A`` by the adjugate (:func:`adjugate3`).
+
+    **Arguments:**
+
+    - `A`: ``(3, 3)``, no batch axes (``vmap`` it).
+    - `b`: ``(3,)`` or ``(3, k)``.
+
+    **Returns:**
+
+    A pair ``(x, det)``:
+
+    - `x`: ``A⁻¹ b``, of ``b``'s shape; 0 where ``det(A) = 0`` (value and gradient
+        finite, :func:`safe_div`).
+    - `det`: ``det(A)``, a scalar.
+    """
     adj, det = adjugate3(A)
     return safe_div(adj @ b, det), det
 
@@ -605,10 +724,7 @@ def eigh_sym3_lists(a00, a01, a02, a11, a12, a22):
 
 @jax.custom_jvp
 def eigh_sym3(A):
-    """Eigen-decomposition of a symmetric ``(..., 3, 3)`` matrix, without LAPACK.
-
-    Returns ``(w, V)``: eigenvalues ``(..., 3)`` **descending**, eigenvectors as the
-    columns of ``V`` ``(..., 3, 3)`` (orthonormal to ``O(eps)``), ``A = V diag(w) Vᵀ``.
+    """Eigen-decomposition of a symmetric 3×3 matrix, ``A = V diag(w) Vᵀ``, without LAPACK.
 
     Method: the closed-form (trigonometric) eigenvalues locate the eigenvalue that is
     best separated from the other two; its eigenvector is the largest cross product of
@@ -623,6 +739,17 @@ def eigh_sym3(A):
     ``Fᵢⱼ = 1 / (λⱼ - λᵢ)``, set to 0 for (numerically) equal eigenvalues: exact in
     general position and finite everywhere; quantities invariant to rotations inside a
     repeated eigenspace (e.g. the projector onto it) get the correct derivative.
+
+    **Arguments:**
+
+    - `A`: ``(..., 3, 3)``, symmetric.
+
+    **Returns:**
+
+    A pair ``(w, V)``:
+
+    - `w`: the eigenvalues ``(..., 3)``, **descending**.
+    - `V`: ``(..., 3, 3)``, the eigenvectors as columns (orthonormal to ``O(eps)``).
     """
     return eigh_sym3_primal(A)
 
@@ -649,9 +776,16 @@ def _eigh_sym3_jvp(primals, tangents):
 def rank1_factor(M):
     """A factor ``u`` of a symmetric PSD (numerically) rank-1 matrix, ``M ≈ u uᵀ``.
 
-    ``M`` has shape ``(..., n, n)``. With ``j = argmax diag(M)``,
-    ``u = M[:, j] / sqrt(M[j, j])`` (so ``u_j >= 0``; the sign of ``u`` is the two-fold
-    ambiguity of the papers). ``M = 0`` gives ``u = 0``.
+    With ``j = argmax diag(M)``, ``u = M[:, j] / sqrt(M[j, j])`` (so ``u_j >= 0``; the
+    sign of ``u`` is the two-fold ambiguity of the papers).
+
+    **Arguments:**
+
+    - `M`: ``(..., n, n)``, symmetric positive semi-definite, (numerically) rank 1.
+
+    **Returns:**
+
+    ``u`` ``(..., n)``; ``M = 0`` gives ``u = 0``.
     """
     diag = jnp.diagonal(M, axis1=-2, axis2=-1)
     j = jnp.argmax(diag, axis=-1)
@@ -666,10 +800,20 @@ def rank1_factor(M):
 
 
 def cholesky(A):
-    """Lower Cholesky factor of a symmetric positive semi-definite ``(n, n)`` matrix, as a
-    fixed loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is
-    added to the diagonal so that semi-definite (rank-deficient) matrices give a finite
-    factor; pivots are floored at the smallest normal number."""
+    """Lower Cholesky factor of a symmetric positive semi-definite matrix, as a fixed
+    loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is added
+    to the diagonal so that semi-definite (rank-deficient) matrices give a finite factor;
+    pivots are floored at the smallest normal number.
+
+    **Arguments:**
+
+    - `A`: ``(n, n)``, symmetric positive semi-definite (only its symmetric part is
+        used); no batch axes (``vmap`` it).
+
+    **Returns:**
+
+    ``L`` ``(n, n)``, lower triangular, ``L Lᵀ ≈ A``.
+    """
     n = A.shape[-1]
     dtype = A.dtype
     tiny = jnp.finfo(dtype).tiny
@@ -689,7 +833,17 @@ def cholesky(A):
 
 
 def cho_solve(L, b):
-    """Solve ``L Lᵀ x = b`` by forward and back substitution (fixed loops)."""
+    """Solve ``L Lᵀ x = b`` by forward and back substitution (fixed loops).
+
+    **Arguments:**
+
+    - `L`: ``(n, n)``, lower triangular (from :func:`cholesky`).
+    - `b`: ``(n,)``.
+
+    **Returns:**
+
+    ``x`` ``(n,)``.
+    """
     n = L.shape[-1]
     idx = jnp.arange(n)
 
@@ -711,17 +865,29 @@ JACOBI_SWEEPS = 10
 
 
 def jacobi_svd(A, sweeps: int = JACOBI_SWEEPS):
-    """The SVD of a small dense ``(m, n)`` matrix by one-sided (Hestenes) Jacobi: a fixed
-    number of cyclic sweeps of plane rotations ``A ← A J_pq`` that make every pair of
-    columns orthogonal (no LAPACK, no squaring of the condition number).
+    """The SVD of a small dense matrix by one-sided (Hestenes) Jacobi: a fixed number of
+    cyclic sweeps of plane rotations ``A ← A J_pq`` that make every pair of columns
+    orthogonal (no LAPACK, no squaring of the condition number).
 
-    Returns ``(U (m, n), s (n,), V (n, n))`` with ``A = U diag(s) Vᵀ``, ``s`` descending
-    and ``>= 0``; columns of ``U`` for ``s = 0`` are 0. Use it with ``n ≤ m`` (pass
-    ``A.T`` otherwise); ``n`` is static and small (each sweep is ``n (n-1) / 2``
-    rotations in a fixed loop). Convergence is quadratic: 10 sweeps reach rounding for
-    ``n`` up to a few dozen. Each singular value is accurate to ``~eps · s₁``
-    (absolute), the small ones included, unlike the eigenvalues of ``AᵀA``.
-    Derivatives are those of the fixed iteration (finite; use it for values).
+    Convergence is quadratic: 10 sweeps reach rounding for ``n`` up to a few dozen. Each
+    singular value is accurate to ``~eps · s₁`` (absolute), the small ones included,
+    unlike the eigenvalues of ``AᵀA``. Derivatives are those of the fixed iteration
+    (finite; use it for values).
+
+    **Arguments:**
+
+    - `A`: ``(m, n)`` with ``n ≤ m`` (pass ``A.T`` otherwise); ``n`` is static and small
+        (each sweep is ``n (n-1) / 2`` rotations in a fixed loop). No batch axes
+        (``vmap`` it).
+    - `sweeps`: the number of sweeps (static).
+
+    **Returns:**
+
+    A triple ``(U, s, V)`` with ``A = U diag(s) Vᵀ``:
+
+    - `U`: ``(m, n)``; columns for ``s = 0`` are 0.
+    - `s`: the singular values ``(n,)``, descending and ``>= 0``.
+    - `V`: ``(n, n)``, orthogonal.
     """
     m, n = A.shape[-2:]
     dtype = A.dtype
@@ -757,7 +923,17 @@ def jacobi_svd(A, sweeps: int = JACOBI_SWEEPS):
 
 
 def singular_values(A, sweeps: int = JACOBI_SWEEPS):
-    """The ``min(m, n)`` singular values of a small ``(m, n)`` matrix, descending, by
-    :func:`jacobi_svd` on ``A`` or ``Aᵀ`` (whichever has fewer columns)."""
+    """Singular values of a small matrix by :func:`jacobi_svd` on ``A`` or ``Aᵀ``
+    (whichever has fewer columns).
+
+    **Arguments:**
+
+    - `A`: ``(m, n)``, no batch axes (``vmap`` it).
+    - `sweeps`: the number of Jacobi sweeps (static).
+
+    **Returns:**
+
+    The ``min(m, n)`` singular values, descending.
+    """
     m, n = A.shape[-2:]
     return jacobi_svd(A if n <= m else A.T, sweeps)[1]

@@ -65,9 +65,7 @@ def _top_svd(A, k):
 
 
 def top_svd(A, k: int = 2):
-    """The ``k`` leading singular triplets ``(U_k (m, k), s_k (k,), V_k (n, k))`` of
-    ``A`` (m, n) and the accuracy check ``ritz_residual = max_i ||A v_i - σ_i u_i|| / σ₁``,
-    signs fixed by ``V_kᵀ c > 0`` for a fixed positive ``c``. No LAPACK.
+    """The ``k`` leading singular triplets of a matrix and an accuracy check. No LAPACK.
 
     Method: ``SUBSPACE_ITERATIONS`` (40) steps of subspace iteration with
     ``k + 2`` vectors on the smaller Gram matrix (``A Aᵀ`` or ``Aᵀ A``, trace-normalized),
@@ -86,6 +84,21 @@ def top_svd(A, k: int = 2):
     Cholesky on the smaller side; positive definite when ``σ_k > σ_{k+1}``). Only gaps
     between a kept and another singular value appear, so repeated *discarded* singular
     values (all zero for noise-free data) are harmless; a zero gap gives 0.
+
+    **Arguments:**
+
+    - `A`: ``(m, n)``, no batch axes (``vmap`` it).
+    - `k`: the number of triplets kept (static).
+
+    **Returns:**
+
+    A tuple ``(U_k, s_k, V_k, ritz_residual)``, signs fixed by ``V_kᵀ c > 0`` for a fixed
+    positive ``c``:
+
+    - `U_k`: the left singular vectors ``(m, k)``.
+    - `s_k`: the singular values ``(k,)``, descending.
+    - `V_k`: the right singular vectors ``(n, k)``.
+    - `ritz_residual`: ``max_i ||A v_i - σ_i u_i|| / σ₁``, the accuracy check.
     """
     return _top_svd(A, k)
 

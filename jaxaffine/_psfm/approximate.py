@@ -173,13 +173,26 @@ def _stationary_jvp(primals, tangents):
 @public
 def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     """Approximate PSfM-O upgrade (Algorithm 3): the positive-definite local minima of
-    ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17) for ``MA`` (M, 2, 2), M ≥ 3.
+    ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17), M ≥ 3.
 
     Candidates (see :func:`lagrange_polynomial` and ``_candidates``) are polished by
     Newton's method on ``∇C = 0``; a candidate is a local minimum iff ``∇²C ≻ 0``;
-    duplicates are merged. ``used`` (M,) bool masks padding views. Returns
-    ``(w (slots, 3), valid (slots,), cost (slots,))`` sorted by ``C``; derivatives by
-    the implicit function theorem on ``∇C = 0``.
+    duplicates are merged. Derivatives by the implicit function theorem on ``∇C = 0``.
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` ``(M, 2, 2)`` (e.g.
+        :attr:`AffineFactorization.MA`).
+    - `used`: ``(M,)`` bool, masks padding views (default: all used).
+    - `slots`: the number of minima returned (static).
+
+    **Returns:**
+
+    A triple ``(w, valid, cost)`` sorted by ``C``:
+
+    - `w`: the upgrades ``(slots, 3)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `valid`: ``(slots,)`` bool.
+    - `cost`: ``C(w)`` ``(slots,)`` (``inf`` for invalid slots).
     """
     dtype = MA.dtype
     used = jnp.ones(MA.shape[:1], bool) if used is None else used

@@ -14,8 +14,21 @@ from .result import PSfMResult, assemble, resect_all, upgrade_result
 
 @public
 def mova_upgrade(MA, used=None):
-    """MOVA (Collins & Bartoli, TPAMI, Appendix E): the view with the largest ``det²(M^A_i)`` is taken as
-    exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``. Returns ``(w (3,), valid ())``."""
+    """MOVA (Collins & Bartoli, TPAMI, Appendix E): the view with the largest
+    ``det²(M^A_i)`` is taken as exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``.
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` ``(M, 2, 2)``.
+    - `used`: ``(M,)`` bool, masks padding views (default: all used).
+
+    **Returns:**
+
+    A pair ``(w, valid)``:
+
+    - `w`: the upgrade ``(3,)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `valid`: ``()`` bool, False when every used ``det M^A_i = 0``.
+    """
     used = jnp.ones(MA.shape[:1], bool) if used is None else used
     d2 = jnp.where(used, det2(MA) ** 2, -1)
     i = jnp.argmax(d2)
@@ -26,9 +39,21 @@ def mova_upgrade(MA, used=None):
 
 @public
 def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
-    """The MOVA baseline (Collins & Bartoli, TPAMI, Appendix E): the most fronto-parallel-looking view
-    (largest ``det²(M^A_i)``) is taken as exactly metric; one structure, always valid
-    unless every ``det M^A_i = 0``. Resection as in :func:`psfm_orthographic`."""
+    """The MOVA baseline (Collins & Bartoli, TPAMI, Appendix E): the most
+    fronto-parallel-looking view (largest ``det²(M^A_i)``) is taken as exactly metric.
+    Resection as in :func:`psfm_orthographic`.
+
+    **Arguments:**
+
+    - `Y`: image points ``(M, N, 2)`` (view i, point j).
+    - `visible`: ``(M, N)`` bool or None (complete data), as
+        :func:`psfm_orthographic`.
+    - `max_steps`: LM steps of the missing-data affine refinement (static). Keyword only.
+
+    **Returns:**
+
+    A one-slot :class:`PSfMResult`, always valid unless every ``det M^A_i = 0``.
+    """
     fac = affine_factorization(Y, visible, max_steps=max_steps)
     Y = jnp.where(fac.visible[..., None], jnp.asarray(Y, fac.SA.dtype), 0)
     w, v = mova_upgrade(fac.MA, fac.view_used)
@@ -43,13 +68,20 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
 
 @public
 def psfm_tk_factor(Y) -> PSfMResult:
-    """The TK-Factor baseline (Collins & Bartoli, TPAMI, §IV-A, Appendix A): Tomasi–Kanade orthographic
-    factorization (rank-3 SVD of the centered measurements, metric upgrade ``Z = YYᵀ`` by
-    linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view, ``Y = chol(Z)``), the 3D
-    structure made planar by projecting it on its two principal directions, then optimal
-    orthographic resection of every view. Complete data only, ``Y`` (M, N, 2). Fails
-    (``no_solution``) when ``Z`` is not positive definite — always for N = 3, where the
-    measurement matrix has rank 2.
+    """The TK-Factor baseline (Collins & Bartoli, TPAMI, §IV-A, Appendix A): Tomasi–Kanade
+    orthographic factorization (rank-3 SVD of the centered measurements, metric upgrade
+    ``Z = YYᵀ`` by linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view,
+    ``Y = chol(Z)``), the 3D structure made planar by projecting it on its two principal
+    directions, then optimal orthographic resection of every view.
+
+    **Arguments:**
+
+    - `Y`: image points ``(M, N, 2)``, complete data only.
+
+    **Returns:**
+
+    A one-slot :class:`PSfMResult`. It fails (``no_solution``) when ``Z`` is not positive
+    definite — always for N = 3, where the measurement matrix has rank 2.
     """
     fac = affine_factorization(Y)
     dtype = fac.SA.dtype

@@ -1,4 +1,4 @@
-"""Bundle adjustment of planar structure and cameras (Collins & Bartoli, PAMI, §IV:
+"""Bundle adjustment of planar structure and cameras (Collins & Bartoli, TPAMI, §IV:
 "Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
 
 The cameras use the local parameterization of :func:`jaxaffine.refine_resection`
@@ -21,9 +21,14 @@ from .._core.results import RESULTS
 class BundleResult(eqx.Module):
     """Result of :func:`bundle_adjust`.
 
-    Fields: ``S`` (N, 2) planar structure (points on ``z = 0``); ``cameras`` the refined
-    cameras (batched module, leading axis M, same type as the initial ones); ``cost`` ()
-    ``Σ_ij V_ij ||P_i(s_j) - y_ij||²``; ``num_steps``; ``result``.
+    **Fields:**
+
+    - `S`: planar structure ``(N, 2)`` (points on ``z = 0``).
+    - `cameras`: the refined cameras (batched module, leading axis M, same type as the
+        initial ones).
+    - `cost`: ``Σ_ij V_ij ||P_i(s_j) - y_ij||²`` ``()``.
+    - `num_steps`: the number of LM steps taken ``()`` (int).
+    - `result`: ``successful``, ``max_steps_reached`` or ``solver_failed``.
     """
 
     S: Float[Array, "N 2"]
@@ -64,13 +69,13 @@ def _ba_residuals(params, args):
 
 @public(arrays=("rtol", "atol"))
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
-    """Joint refinement of planar structure and per-view cameras — Collins & Bartoli (TPAMI) OBA / PBA.
+    """Joint refinement of planar structure and per-view cameras — Collins & Bartoli
+    (TPAMI) OBA / PBA.
 
-    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI, eq. 6 for orthographic
-    cameras) over the structure ``S`` (N, 2) on the plane ``z = 0`` and every camera's
-    pose (and scale for weak-perspective / paraperspective; ``K`` fixed for perspective),
-    from ``S0`` (N, 2) and the batched ``cameras`` (leading axis M, all of one type).
-    ``Y`` (M, N, 2); ``visible`` (M, N) bool (default all).
+    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI, eq. 6 for
+    orthographic cameras) over the structure ``S`` on the plane ``z = 0`` and every
+    camera's pose (and scale for weak-perspective / paraperspective; ``K`` fixed for
+    perspective).
 
     Gauge: planar reconstruction is defined up to a motion of the plane (and a scale when
     the cameras' scale is free). It is fixed explicitly: structure updates are projected
@@ -79,6 +84,21 @@ def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=No
     with their known scale, scaling about the centroid (1) — so the returned structure
     keeps the centroid, orientation (and scale) of ``S0`` to first order, and the
     remaining parameters are determined.
+
+    **Arguments:**
+
+    - `S0`: the initial structure ``(N, 2)``.
+    - `cameras`: the initial cameras, one batched camera module (leading axis M, all of
+        one type).
+    - `Y`: image points ``(M, N, 2)``.
+    - `visible`: ``(M, N)`` bool (default: all visible).
+    - `max_steps`: the LM step limit (static). Keyword only.
+    - `rtol`, `atol`: the LM tolerances (default 1e-12 in float64, 1e-5 in float32).
+        Keyword only.
+
+    **Returns:**
+
+    A :class:`BundleResult`.
     """
     if not isinstance(cameras, CAMERA_TYPES):
         raise TypeError(f"`cameras` must be a batched camera module, got {type(cameras).__name__}")

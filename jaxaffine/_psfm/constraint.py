@@ -21,8 +21,18 @@ from .._numerics.linalg import det2, eps, safe_sqrt
 
 @public
 def constraint_rows(MA):
-    """``B`` (M, 4): rows ``b_i = [E_11, 2 E_12, E_22, -det E_i]``, ``E_i = M^A_iᵀ M^A_i``
-    (Collins & Bartoli, TPAMI, eqs. 15–16, 34), for ``MA`` (M, 2, 2)."""
+    """The constraint matrix ``B`` of the metric upgrade: rows
+    ``b_i = [E_11, 2 E_12, E_22, -det E_i]``, ``E_i = M^A_iᵀ M^A_i`` (Collins & Bartoli,
+    TPAMI, eqs. 15–16, 34).
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` ``(M, 2, 2)``.
+
+    **Returns:**
+
+    ``B`` ``(M, 4)``.
+    """
     E = jnp.einsum("mki,mkj->mij", MA, MA)
     d = det2(MA)
     return jnp.stack([E[:, 0, 0], 2 * E[:, 0, 1], E[:, 1, 1], -d * d], axis=-1)
@@ -34,7 +44,17 @@ def _lift_w(w):
 
 @public
 def upgrade_cost(w, B):
-    """``C(w) = ||B (w, w1 w3 - w2²) - 1||²`` (eq. 17), ``w`` (3,), ``B`` (M, 4)."""
+    """The upgrade cost ``C(w) = ||B (w, w1 w3 - w2²) - 1||²`` (eq. 17).
+
+    **Arguments:**
+
+    - `w`: the upgrade ``(3,)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `B`: the constraint matrix ``(M, 4)`` (:func:`constraint_rows`).
+
+    **Returns:**
+
+    ``C(w)``, a scalar.
+    """
     r = B @ _lift_w(w) - 1
     return jnp.sum(r * r)
 

@@ -14,19 +14,21 @@ from .constraint import constraint_rows
 
 
 class SfMDegeneracy(eqx.Module):
-    """Theorem 1–2 predicates of a planar scene (Collins & Bartoli, TPAMI, §II-D–E, Appendices H–J).
+    """Theorem 1–2 predicates of a planar scene (Collins & Bartoli, TPAMI, §II-D–E,
+    Appendices H–J).
 
-    Fields:
-        collinear: () the structure's points are collinear (T1 (i)).
-        critical_motion: () all in-plane projection directions ``ã_i`` are parallel
-            (or zero), ``rank [ã_1 … ã_M] ≤ 1`` (T1 (ii), eq. 40).
-        distinct_directions: () the number D of distinct ``G_i = I - ã_i ã_iᵀ`` (viewing
-            directions up to sign and reflection in the plane, eq. 39).
-        degenerate: () Theorem 1: collinear, critical motion or ``D < 3``.
-        rank_B: () rank of the constraint matrix ``B`` built from the cameras.
-        unique: () (M ≥ 4) Theorem 2: the metric structure is unique iff ``rank B = 4``
-            (some view violates the affine-combination relation of eq. 7); False for
-            M = 3 (two structures in general).
+    **Fields:**
+
+    - `collinear`: ``()`` bool, the structure's points are collinear (T1 (i)).
+    - `critical_motion`: ``()`` bool, all in-plane projection directions ``ã_i`` are
+        parallel (or zero), ``rank [ã_1 … ã_M] ≤ 1`` (T1 (ii), eq. 40).
+    - `distinct_directions`: ``()`` int, the number D of distinct ``G_i = I - ã_i ã_iᵀ``
+        (viewing directions up to sign and reflection in the plane, eq. 39).
+    - `degenerate`: ``()`` bool, Theorem 1: collinear, critical motion or ``D < 3``.
+    - `rank_B`: ``()`` int, rank of the constraint matrix ``B`` built from the cameras.
+    - `unique`: ``()`` bool, (M ≥ 4) Theorem 2: the metric structure is unique iff
+        ``rank B = 4`` (some view violates the affine-combination relation of eq. 7);
+        False for M = 3 (two structures in general).
     """
 
     collinear: Bool[Array, ""]
@@ -39,10 +41,20 @@ class SfMDegeneracy(eqx.Module):
 
 @public(arrays=("tol",))
 def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
-    """Evaluate the Theorem 1–2 predicates for structure ``S`` (N, 2) and rotations ``R``
-    (M, 3, 3) (ground truth, or estimates from a solver — the predicates are properties of
-    a scene, not tests on measurements). ``tol`` is the relative tolerance of the rank
-    and equality decisions (default ``eps**0.5``)."""
+    """Evaluate the Theorem 1–2 predicates of a planar scene (ground truth, or estimates
+    from a solver — the predicates are properties of a scene, not tests on measurements).
+
+    **Arguments:**
+
+    - `S`: structure ``(N, 2)``.
+    - `R`: rotations ``(M, 3, 3)``.
+    - `tol`: the relative tolerance of the rank and equality decisions (default
+        ``eps**0.5``).
+
+    **Returns:**
+
+    An :class:`SfMDegeneracy`.
+    """
     S = jnp.asarray(S)
     R = jnp.asarray(R, S.dtype)
     dtype = S.dtype

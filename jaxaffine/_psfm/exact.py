@@ -59,14 +59,27 @@ def _exact_family(B, dtype):
 
 @public
 def exact_upgrade(MA):
-    """Exact PSfM-O upgrade (Algorithm 1) for three views ``MA`` (3, 2, 2).
+    """Exact PSfM-O upgrade (Algorithm 1) for three views.
 
-    Solves ``b_i · (w, s) = 1`` (i = 1..3), ``s = w1 w3 - w2²`` exactly: ``(w, s) = x' + α z``
-    with ``z`` the null vector of the 3×4 ``B`` and ``x'`` its min-norm solution; ``α`` a
-    root of ``(z2² - z1 z3) α² + (z4 - x'1 z3 + 2 x'2 z2 - x'3 z1) α + (x'2² + s' - x'1 x'3)``
+    Solves ``b_i · (w, s) = 1`` (i = 1..3), ``s = w1 w3 - w2²`` exactly:
+    ``(w, s) = x' + α z`` with ``z`` the null vector of the 3×4 ``B`` and ``x'`` its
+    min-norm solution; ``α`` a root of
+    ``(z2² - z1 z3) α² + (z4 - x'1 z3 + 2 x'2 z2 - x'3 z1) α + (x'2² + s' - x'1 x'3)``
     (eq. 36, with ``s'`` as in Algorithm 1). A root is kept iff ``f(w) ≻ 0`` and
-    ``det(M^A_i f(w) M^A_iᵀ) ≤ 1``. Returns ``(w (2, 3), valid (2,), full_rank ())``;
-    ``full_rank`` False means ``rank B ≤ 2``: the scene is degenerate (Lemma 3).
+    ``det(M^A_i f(w) M^A_iᵀ) ≤ 1``.
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` of three views ``(3, 2, 2)``.
+
+    **Returns:**
+
+    A triple ``(w, valid, full_rank)``:
+
+    - `w`: the upgrades ``(2, 3)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `valid`: ``(2,)`` bool.
+    - `full_rank`: ``()`` bool; False means ``rank B ≤ 2``: the scene is degenerate
+        (Lemma 3).
     """
     dtype = MA.dtype
     B = constraint_rows(MA)

@@ -1,6 +1,6 @@
 """Planar SfM with weak-perspective and paraperspective cameras and known intrinsics —
-Collins & Bartoli (TPAMI) §III-E (the image normalized by ``K⁻¹``, then the orthographic upgrade and a
-weak-/paraperspective resection of every view)."""
+Collins & Bartoli (TPAMI) §III-E (the image normalized by ``K⁻¹``, then the orthographic
+upgrade and a weak-/paraperspective resection of every view)."""
 
 import jax
 import jax.numpy as jnp
@@ -37,20 +37,29 @@ def psfm_weak_perspective(
     max_steps: int = 100,
     refine: bool = False,
 ) -> PSfMResult:
-    """Weak-perspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E, Theorem 7
-    case 1 via Theorem 8).
+    """Weak-perspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E,
+    Theorem 7 case 1 via Theorem 8).
 
     Weak-perspective planar SfM has 6 unknowns per view against 6 constraints and is
     degenerate without prior knowledge (§II-D). Assumed here (Theorem 8): the perspective
-    intrinsics ``K`` (3, 3) are known and every view is far from the plane at about the
-    same distance, so that in normalized coordinates ``K⁻¹ y`` all cameras share one
+    intrinsics ``K`` are known and every view is far from the plane at about the same
+    distance, so that in normalized coordinates ``K⁻¹ y`` all cameras share one
     magnification (``A_i = [K]_{2×2}``, common ``k``). The upgrade is PSfM-O on the
-    normalized points; every view is then resected with the weak-perspective solver, so
-    ``scale[k, i]`` is view i's magnification relative to the common one. Structure in
-    normalized-image units (the absolute scale is unrecoverable); cameras map the plane
-    to normalized coordinates. ``Y`` (M, N, 2) in pixels. ``refine=True`` polishes every
-    valid slot by weak-perspective bundle adjustment in normalized coordinates (see
-    :func:`psfm_orthographic`).
+    normalized points; every view is then resected with the weak-perspective solver.
+
+    **Arguments:**
+
+    - `Y`: image points ``(M, N, 2)`` in pixels.
+    - `K`: the perspective intrinsics ``(3, 3)``.
+    - `visible`, `method`, `fallback`, `max_steps`: as :func:`psfm_orthographic`.
+    - `refine`: polish every valid slot by weak-perspective bundle adjustment in
+        normalized coordinates (see :func:`psfm_orthographic`). Keyword only.
+
+    **Returns:**
+
+    A :class:`PSfMResult`: ``scale[k, i]`` is view i's magnification relative to the
+    common one; structure in normalized-image units (the absolute scale is
+    unrecoverable); cameras map the plane to normalized coordinates.
     """
     Yn = _normalized(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     if visible is not None:
@@ -71,17 +80,28 @@ def psfm_paraperspective(
     max_steps: int = 100,
     refine: bool = False,
 ) -> PSfMResult:
-    """Paraperspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E, Theorem 8,
-    Table IV).
+    """Paraperspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E,
+    Theorem 8, Table IV).
 
     Assumed: known ``K`` and views far from the plane at about the same distance. Per
     view, with ``v_i`` the normalized centroid of its visible points, the camera is
-    ``k_i Â_i R̂_i`` with ``Â_i Â_iᵀ = I + v_i v_iᵀ`` (the projection direction through the
-    centroid, :func:`paraperspective_direction` ``d_i = -v_i``); the points are mapped
-    by ``Â_i⁻¹`` (symmetric square root; any other root only re-rotates the image),
-    PSfM-O runs on them, and every view is resected with the paraperspective solver and
-    ``d_i``. Units and outputs as :func:`psfm_weak_perspective`; ``refine=True``
-    polishes every valid slot by paraperspective bundle adjustment (``d_i`` fixed).
+    ``k_i Â_i R̂_i`` with ``Â_i Â_iᵀ = I + v_i v_iᵀ`` (the projection direction through
+    the centroid, :func:`paraperspective_direction` ``d_i = -v_i``); the points are
+    mapped by ``Â_i⁻¹`` (symmetric square root; any other root only re-rotates the
+    image), PSfM-O runs on them, and every view is resected with the paraperspective
+    solver and ``d_i``.
+
+    **Arguments:**
+
+    - `Y`: image points ``(M, N, 2)`` in pixels.
+    - `K`: the perspective intrinsics ``(3, 3)``.
+    - `visible`, `method`, `fallback`, `max_steps`: as :func:`psfm_orthographic`.
+    - `refine`: polish every valid slot by paraperspective bundle adjustment (``d_i``
+        fixed). Keyword only.
+
+    **Returns:**
+
+    A :class:`PSfMResult`, units and outputs as :func:`psfm_weak_perspective`.
     """
     Yn = _normalized(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     M, N = Yn.shape[:2]

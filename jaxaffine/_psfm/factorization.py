@@ -44,24 +44,27 @@ from .affine_refine import refine_affine, residuals
 class AffineFactorization(eqx.Module):
     """An affine reconstruction of planar points seen in M views.
 
-    Fields:
-        MA: (M, 2, 2) the 2×2 blocks ``M^A_i`` (the affine cameras' linear parts).
-        SA: (N, 2) the affine structure, centered on the used points (rows are points).
-        t: (M, 2) translations: ``y_ij ≈ MA_i @ SA_j + t_i``.
-        residual: () the masked affine reprojection error ``Σ V_ij ||MA_i SA_j + t_i - y_ij||²``
-            (with complete data the sum of the discarded squared singular values).
-        singular_values: (2,) the two largest singular values of the centered
-            measurement matrix (complete data) or of the reconstructed one (missing data).
-        view_used: (M,) bool, the views in the reconstruction (the largest connected
-            component of the view graph; padding views are False).
-        point_used: (N,) bool, the points seen in a used view.
-        visible: (M, N) bool, the visibility actually used.
-        result: ``successful``, ``nonfinite_input``, ``degenerate_points`` (the points
-            are collinear or fewer than 3), ``incomplete_data`` (Type 2 pattern: some
-            observed view or point cannot be connected to the rest, Theorem 3),
-            ``max_steps_reached`` (the missing-data refinement did not converge in
-            ``max_steps``, or the truncated SVD's accuracy check failed: its Ritz
-            residual exceeds ``sqrt(eps)``).
+    **Fields:**
+
+    - `MA`: the 2×2 blocks ``M^A_i`` ``(M, 2, 2)`` (the affine cameras' linear parts).
+    - `SA`: the affine structure ``(N, 2)``, centered on the used points (rows are
+        points).
+    - `t`: translations ``(M, 2)``: ``y_ij ≈ MA_i @ SA_j + t_i``.
+    - `residual`: the masked affine reprojection error
+        ``Σ V_ij ||MA_i SA_j + t_i - y_ij||²`` ``()`` (with complete data the sum of the
+        discarded squared singular values).
+    - `singular_values`: the two largest singular values ``(2,)`` of the centered
+        measurement matrix (complete data) or of the reconstructed one (missing data).
+    - `view_used`: ``(M,)`` bool, the views in the reconstruction (the largest connected
+        component of the view graph; padding views are False).
+    - `point_used`: ``(N,)`` bool, the points seen in a used view.
+    - `visible`: ``(M, N)`` bool, the visibility actually used.
+    - `result`: ``successful``, ``nonfinite_input``, ``degenerate_points`` (the points
+        are collinear or fewer than 3), ``incomplete_data`` (Type 2 pattern: some
+        observed view or point cannot be connected to the rest, Theorem 3),
+        ``max_steps_reached`` (the missing-data refinement did not converge in
+        ``max_steps``, or the truncated SVD's accuracy check failed: its Ritz residual
+        exceeds ``sqrt(eps)``).
 
     Gauge: ``MA`` is normalized so that ``mean_i ||MA_i||_F² = 1`` (any 2×2 re-gauge
     leaves every planar-SfM upgrade invariant up to the plane's O(2)).
@@ -78,7 +81,12 @@ class AffineFactorization(eqx.Module):
     result: RESULTS
 
     def predict(self):
-        """``(M, N, 2)``: ``MA_i SA_j + t_i``."""
+        """The affine reconstruction's images.
+
+        **Returns:**
+
+        ``MA_i SA_j + t_i`` for every view and point, ``(M, N, 2)``.
+        """
         return jnp.einsum("mab,nb->mna", self.MA, self.SA) + self.t[:, None, :]
 
 
@@ -275,26 +283,30 @@ def _missing(Y, V, finite, dtype, max_steps):
 
 @public
 def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFactorization:
-    """Affine reconstruction of N planar points in M views — Collins & Bartoli (TPAMI) §III-A
-    (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).
-
-    Args:
-        Y: (M, N, 2) image points ``y_ij`` (any units; entries at missing
-            correspondences are ignored and may hold anything, NaN included).
-        visible: (M, N) bool, ``V_ij`` (default: all visible). With ``visible`` given the
-            missing-data algorithm runs (also when every entry is True; it then reaches
-            the same optimum as the SVD). All-False rows / columns are padding.
-        max_steps: Levenberg–Marquardt steps of the missing-data refinement (static).
-
-    Returns: an :class:`AffineFactorization` minimizing (complete data) or locally
-    minimizing (missing data; Algorithm 6 is not globally optimal) the affine
-    reprojection error ``Σ_ij V_ij ||M^A_i s^A_j + t_i - y_ij||²``.
+    """Affine reconstruction of N planar points in M views — Collins & Bartoli (TPAMI)
+    §III-A (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).
 
     Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free
     data, exact when the two leading singular values are distinct and the second
     exceeds the third); missing data — the implicit-function tangent of the refinement's
     minimum (exact for gauge-invariant outputs such as :meth:`AffineFactorization.predict`
     and everything planar SfM computes from it).
+
+    **Arguments:**
+
+    - `Y`: image points ``y_ij`` ``(M, N, 2)`` (any units; entries at missing
+        correspondences are ignored and may hold anything, NaN included).
+    - `visible`: ``(M, N)`` bool, ``V_ij`` (default: all visible). With ``visible``
+        given the missing-data algorithm runs (also when every entry is True; it then
+        reaches the same optimum as the SVD). All-False rows / columns are padding.
+    - `max_steps`: Levenberg–Marquardt steps of the missing-data refinement (static).
+        Keyword only.
+
+    **Returns:**
+
+    An :class:`AffineFactorization` minimizing (complete data) or locally minimizing
+    (missing data; Algorithm 6 is not globally optimal) the affine reprojection error
+    ``Σ_ij V_ij ||M^A_i s^A_j + t_i - y_ij||²``.
     """
     Y, V, finite, dtype = _inputs(Y, visible)
     if visible is None:

@@ -39,37 +39,43 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
 def psfm_orthographic(
     Y, visible=None, *, method: str = "approximate", fallback: bool = False, max_steps: int = 100, refine: bool = False
 ) -> PSfMResult:
-    """Planar structure-from-motion with orthographic cameras — Collins & Bartoli (TPAMI) PSfM-O.
+    """Planar structure-from-motion with orthographic cameras — Collins & Bartoli (TPAMI)
+    PSfM-O.
 
     Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
     the common magnification is unrecoverable and fixed to 1, so the structure is in image
     units). Minimizes (exactly, or approximately) the reprojection error of eq. (6)
     ``Σ_ij V_ij ||R_i[:2,:2] s_j + t_i - y_ij||²`` over structure ``s_j ∈ R²`` and poses.
 
-    Args:
-        Y: (M, N, 2) image points (view i, point j).
-        visible: (M, N) bool or None (complete data). With missing data the affine
-            reconstruction is Algorithm 6 (:func:`affine_factorization`).
-        method: ``"approximate"`` (Algorithms 3–4, M ≥ 3, up to 4 structure slots) or
-            ``"exact"`` (Algorithms 1–2, M = 3, 2 slots; a returned solution reaches the
-            affine residual — Theorem 6 — so it is a global optimum of eq. 6).
-        fallback: fill slot 0 with MOVA's structure when no admissible upgrade exists (the
-            paper's evaluation protocol); ``fallback`` in the result records it.
-        max_steps: LM steps of the missing-data affine refinement (and of the bundle
-            adjustment with ``refine=True``).
-        refine: polish every valid slot by orthographic bundle adjustment (OBA, Collins & Bartoli, TPAMI
-            §IV) from its structure and poses, resect every view again and re-sort the
-            slots (a slot keeps its algebraic solution where BA does not lower eq. 6).
-            Not the paper's method, which is the default; the method name gets
-            ``"_refined"``.
+    Derivatives: structure and poses are differentiable with respect to ``Y`` (SVD JVP,
+    the implicit function theorem at the minimum of C, the resection's implicit
+    tangents). The choice and order of slots are discrete. Batch scenes with
+    ``jax.vmap``.
 
-    Returns: a :class:`PSfMResult`; slots sorted by reprojection error, so slot 0 is the
-    paper's "Approximate PSfM-O (LRE)" choice (see :func:`select_lowest_reprojection`).
-    Each slot carries both poses of every view (the per-view two-fold ambiguity, §II-C).
+    **Arguments:**
 
-    Derivatives: structure and poses are differentiable w.r.t. ``Y`` (SVD JVP, the
-    implicit function theorem at the minimum of C, the resection's implicit tangents).
-    The choice and order of slots are discrete. Batch scenes with ``jax.vmap``.
+    - `Y`: image points ``(M, N, 2)`` (view i, point j).
+    - `visible`: ``(M, N)`` bool or None (complete data). With missing data the affine
+        reconstruction is Algorithm 6 (:func:`affine_factorization`).
+    - `method`: ``"approximate"`` (Algorithms 3–4, M ≥ 3, up to 4 structure slots) or
+        ``"exact"`` (Algorithms 1–2, M = 3, 2 slots; a returned solution reaches the
+        affine residual — Theorem 6 — so it is a global optimum of eq. 6). Keyword only.
+    - `fallback`: fill slot 0 with MOVA's structure when no admissible upgrade exists
+        (the paper's evaluation protocol); ``fallback`` in the result records it.
+        Keyword only.
+    - `max_steps`: LM steps of the missing-data affine refinement (and of the bundle
+        adjustment with ``refine=True``). Keyword only.
+    - `refine`: polish every valid slot by orthographic bundle adjustment (OBA, Collins &
+        Bartoli, TPAMI, §IV) from its structure and poses, resect every view again and
+        re-sort the slots (a slot keeps its algebraic solution where BA does not lower
+        eq. 6). Not the paper's method, which is the default; the method name gets
+        ``"_refined"``. Keyword only.
+
+    **Returns:**
+
+    A :class:`PSfMResult`; slots sorted by reprojection error, so slot 0 is the paper's
+    "Approximate PSfM-O (LRE)" choice (see :func:`select_lowest_reprojection`). Each slot
+    carries both poses of every view (the per-view two-fold ambiguity, §II-C).
     """
     if method not in ("approximate", "exact"):
         raise ValueError(f"`method` must be 'approximate' or 'exact', got {method!r}")
@@ -96,8 +102,17 @@ def psfm_orthographic(
 
 @public
 def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
-    """Approximate PSfM-O (LRE) (Collins & Bartoli, TPAMI, §IV-A): keep only the solution with the lowest
-    reprojection error (slot 0 of the sorted result), as a one-slot :class:`PSfMResult`."""
+    """Approximate PSfM-O (LRE) (Collins & Bartoli, TPAMI, §IV-A): keep only the solution
+    with the lowest reprojection error (slot 0 of the sorted result).
+
+    **Arguments:**
+
+    - `res`: a :class:`PSfMResult`, e.g. from :func:`psfm_orthographic`.
+
+    **Returns:**
+
+    A one-slot :class:`PSfMResult`; its method name gets ``"_lre"``.
+    """
     one = lambda a: a[:1]  # noqa: E731
     return PSfMResult(
         one(res.S),

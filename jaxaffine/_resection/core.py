@@ -37,18 +37,19 @@ from .implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
 class ResectionResult(eqx.Module):
     """The two solutions of a planar resection problem (Bartoli & Collins, JMIV 2018, §3.4).
 
-    Fields:
-        R: (2, 3, 3) rotations, model to camera.
-        t: (2, 2) translations.
-        scale: (2,) the scale γ of each solution (equal for the two; the known
-            magnification for orthographic).
-        cost: (2,) ``Σ_j w_j ||P x_j + t - y_j||²`` of each solution, evaluated on the
-            given (3D) points. The two are equal (the ambiguity preserves the cost).
-        valid: (2,) bool; both slots are always filled (they may coincide).
-        d: (2,) the paraperspective direction (zeros for the other models).
-        result: ``successful``, ``degenerate_points`` (fewer than 3 effective points,
-            colinear or coincident model points), ``nonfinite_input``.
-        model: "orthographic", "weak_perspective" or "paraperspective" (static).
+    **Fields:**
+
+    - `R`: rotations ``(2, 3, 3)``, model to camera.
+    - `t`: translations ``(2, 2)``.
+    - `scale`: the scale γ of each solution ``(2,)`` (equal for the two; the known
+        magnification for orthographic).
+    - `cost`: ``Σ_j w_j ||P x_j + t - y_j||²`` of each solution ``(2,)``, evaluated on
+        the given (3D) points. The two are equal (the ambiguity preserves the cost).
+    - `valid`: ``(2,)`` bool; both slots are always filled (they may coincide).
+    - `d`: the paraperspective direction ``(2,)`` (zeros for the other models).
+    - `result`: ``successful``, ``degenerate_points`` (fewer than 3 effective points,
+        colinear or coincident model points), ``nonfinite_input``.
+    - `model`: "orthographic", "weak_perspective" or "paraperspective" (static).
 
     Slot order: the costs are equal, so slot 0 is the solution whose out-of-plane
     component ``+ũ`` follows a fixed convention (the second left singular vector of the
@@ -65,7 +66,19 @@ class ResectionResult(eqx.Module):
     model: str = eqx.field(static=True)
 
     def camera(self, i: int = 0):
-        """Solution ``i`` as a camera module."""
+        """One solution as a camera module.
+
+        **Arguments:**
+
+        - `i`: the slot (0 or 1).
+
+        **Returns:**
+
+        An :class:`~jaxaffine.OrthographicCamera`,
+        :class:`~jaxaffine.WeakPerspectiveCamera` or
+        :class:`~jaxaffine.ParaperspectiveCamera` (batched results keep their leading
+        axes).
+        """
         R, t, s = self.R[..., i, :, :], self.t[..., i, :], self.scale[..., i]
         if self.model == "orthographic":
             return OrthographicCamera(R, t, s)
@@ -75,8 +88,13 @@ class ResectionResult(eqx.Module):
 
     def best(self):
         """The best solution without the slot axis, as a camera module (slot 0: the two
-        solutions have equal cost, see "Slot order"; batched results keep their leading
-        axes). Every result with solution slots offers ``best()`` the same way."""
+        solutions have equal cost, see "Slot order"). Every result with solution slots
+        offers ``best()`` the same way.
+
+        **Returns:**
+
+        ``self.camera(0)``; batched results keep their leading axes.
+        """
         return self.camera(0)
 
 

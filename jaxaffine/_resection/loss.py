@@ -33,20 +33,26 @@ def _check_last(x, name, shape):
 def ambiguity_loss(solutions, R_true, t_true=None, *, temperature=0.0, translation_weight=1.0, valid=None):
     """Pose error of the closer of the two solutions (hard or soft minimum).
 
-    Args:
-        solutions: a :class:`ResectionResult` (its ``R``, ``t`` and ``valid`` are used), or
-            an array (..., 2, 3, 3) of the two rotations.
-        R_true: (..., 3, 3) the target rotation.
-        t_true: optional (..., 2) target translation (image units); then the error adds
-            ``translation_weight · ‖t_i - t*‖²`` (needs ``solutions`` a result).
-        temperature: 0 for the hard minimum, ``τ > 0`` for the soft minimum (same units as
-            the error, i.e. of ``‖R - R*‖²_F``; ``τ ≈ 0.01`` blends slots within ~3°).
-        translation_weight: ``λ`` above.
-        valid: optional (..., 2) bool slot mask (default: the result's ``valid``); an invalid
-            slot takes the other slot's error (both invalid: slot 0's, which is finite).
-
-    Returns the loss (...,) per problem (leading axes broadcast); average it for a batch.
     Equations: module docstring (Bartoli & Collins, JMIV 2018, §3.4 for the ambiguity).
+
+    **Arguments:**
+
+    - `solutions`: a :class:`ResectionResult` (its ``R``, ``t`` and ``valid`` are used),
+        or an array ``(..., 2, 3, 3)`` of the two rotations.
+    - `R_true`: the target rotation ``(..., 3, 3)``.
+    - `t_true`: optional target translation ``(..., 2)`` (image units); then the error
+        adds ``translation_weight · ‖t_i - t*‖²`` (needs ``solutions`` a result).
+    - `temperature`: 0 for the hard minimum, ``τ > 0`` for the soft minimum (same units
+        as the error, i.e. of ``‖R - R*‖²_F``; ``τ ≈ 0.01`` blends slots within ~3°).
+        Keyword only.
+    - `translation_weight`: ``λ`` of the module docstring. Keyword only.
+    - `valid`: optional ``(..., 2)`` bool slot mask (default: the result's ``valid``); an
+        invalid slot takes the other slot's error (both invalid: slot 0's, which is
+        finite). Keyword only.
+
+    **Returns:**
+
+    The loss ``(...,)`` per problem (leading axes broadcast); average it for a batch.
     """
     if isinstance(solutions, ResectionResult):
         R, t = solutions.R, solutions.t

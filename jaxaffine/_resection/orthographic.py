@@ -399,19 +399,30 @@ def resect_orthographic(
     weights: PointWeights = None,
     scale: Scalar = 1.0,
 ) -> ResectionResult:
-    """Globally optimal planar resection of the orthographic camera — Bartoli & Collins (JMIV 2018) §4,
-    Table 3 (ALGOR), with the Table 2 sextic in a stable form (module docstring).
+    """Globally optimal planar resection of the orthographic camera — Bartoli & Collins
+    (JMIV 2018) §4, Table 3 (ALGOR), with the Table 2 sextic in a stable form (module
+    docstring).
 
     Solves ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` for a *known*
-    magnification ``s = scale`` (f / depth for a calibrated camera, or a telecentric
-    lens's magnification; 1 for images in model units). Every KKT candidate (the O(2)
-    case, every real root of the sextic in the admissible range and its critical points
-    with both ellipse / unit-circle intersections, case 0.2.2) is evaluated and the best
-    is polished; ``result.scale`` holds ``s``.
+    magnification ``s = scale``. Every KKT candidate (the O(2) case, every real root of
+    the sextic in the admissible range and its critical points with both ellipse /
+    unit-circle intersections, case 0.2.2) is evaluated and the best is polished.
 
-    Args, returns: as :func:`jaxaffine.resect_weak_perspective`. Derivatives: implicit
-    differentiation of each branch's optimality conditions (w.r.t. ``X``, ``Y``,
-    ``weights`` and ``scale``); finite at frontal views.
+    Derivatives: implicit differentiation of each branch's optimality conditions (with
+    respect to ``X``, ``Y``, ``weights`` and ``scale``); finite at frontal views.
+
+    **Arguments:**
+
+    - `X`: coplanar model points ``(m, 3)`` (any plane), or ``(m, 2)`` points on
+        ``z = 0``.
+    - `Y`: image points ``(m, 2)``.
+    - `weights`: optional ``(m,)`` ≥ 0; zero-weight points are ignored (padding).
+    - `scale`: the known magnification ``s`` (f / depth for a calibrated camera, or a
+        telecentric lens's magnification; 1 for images in model units).
+
+    **Returns:**
+
+    A :class:`ResectionResult` (two solutions); its ``scale`` holds ``s``.
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, scale, False)
     mo = moments(X, Y, w)

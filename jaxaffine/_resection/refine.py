@@ -38,9 +38,12 @@ from .._core.results import RESULTS
 class RefineResult(eqx.Module):
     """Result of :func:`refine_resection`.
 
-    Fields: ``camera`` the refined camera (same type as the initial one); ``cost`` ()
-    the weighted sum of squared reprojection residuals; ``num_steps`` () int;
-    ``result``: ``successful``, ``max_steps_reached`` or ``solver_failed``.
+    **Fields:**
+
+    - `camera`: the refined camera (same type as the initial one).
+    - `cost`: the weighted sum of squared reprojection residuals ``()``.
+    - `num_steps`: the number of LM steps taken ``()`` (int).
+    - `result`: ``successful``, ``max_steps_reached`` or ``solver_failed``.
     """
 
     camera: eqx.Module
@@ -57,17 +60,30 @@ def _resection_residuals(params, args):
 
 @public(arrays=("rtol", "atol"))
 def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=None, atol=None) -> RefineResult:
-    """Levenberg–Marquardt refinement of a planar (or any) resection — Bartoli & Collins (JMIV 2018) REF*.
+    """Levenberg–Marquardt refinement of a planar (or any) resection — Bartoli & Collins
+    (JMIV 2018) REF*.
 
     Minimizes ``Σ_j w_j ||camera.project(x_j) - y_j||²`` over the pose — rotation
-    ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the weak-perspective and
-    paraperspective models — from the initial ``camera`` (an
-    :class:`OrthographicCamera` (known scale), :class:`WeakPerspectiveCamera`,
-    :class:`ParaperspectiveCamera` (known ``d``) or :class:`PerspectiveCamera` (known
-    ``K``, ``t ∈ R³``)). ``X`` (m, 3) or (m, 2); ``Y`` (m, 2); ``weights`` (m,) ≥ 0.
+    ``R = R₀ cay(ω)`` (Cayley), translation, and ``γ = γ₀ exp(δ)`` for the
+    weak-perspective and paraperspective models — from the initial ``camera``.
+    Derivatives with respect to ``X``, ``Y``, ``weights`` (and the camera's fixed
+    intrinsics) by the implicit function theorem.
 
-    Returns a :class:`RefineResult`. Derivatives with respect to ``X``, ``Y``,
-    ``weights`` (and the camera's fixed intrinsics) by the implicit function theorem.
+    **Arguments:**
+
+    - `camera`: the initial camera: an :class:`OrthographicCamera` (known scale),
+        :class:`WeakPerspectiveCamera`, :class:`ParaperspectiveCamera` (known ``d``) or
+        :class:`PerspectiveCamera` (known ``K``, ``t ∈ R³``).
+    - `X`: model points ``(m, 3)`` or ``(m, 2)``.
+    - `Y`: image points ``(m, 2)``.
+    - `weights`: optional ``(m,)`` ≥ 0.
+    - `max_steps`: the LM step limit (static). Keyword only.
+    - `rtol`, `atol`: the LM tolerances (default 1e-12 in float64, 1e-5 in float32).
+        Keyword only.
+
+    **Returns:**
+
+    A :class:`RefineResult`.
     """
     if not isinstance(camera, CAMERA_TYPES):
         raise TypeError(f"`camera` must be one of {[c.__name__ for c in CAMERA_TYPES]}, got {type(camera).__name__}")

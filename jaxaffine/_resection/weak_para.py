@@ -120,23 +120,29 @@ _solve_pp = implicit_pose(lambda C, K, d, s, floor, fin: _solve_wp_pp(C, K, d, s
 
 @public
 def resect_weak_perspective(X: ModelPoints, Y: ImagePoints, weights: PointWeights = None) -> ResectionResult:
-    """Optimal planar resection of the weak-perspective camera — Bartoli & Collins (JMIV 2018) §5, Table 9.
+    """Optimal planar resection of the weak-perspective camera — Bartoli & Collins (JMIV
+    2018) §5, Table 9.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ R[:2] x_j + t - y_j||²`` in closed form:
     PrepareData, ``B = Z W⁻¹``, ``γ = μ₊(B)``, ``u = rank₁(I - BBᵀ/γ²)``,
     ``R± = det(U) [B/γ, ±u; ·] Uᵀ`` (third row a cross product), ``t = ȳ - γ R[:2] x̄``
     (eq. 3). The optimal cost is the part of the image the plane cannot explain (eq. 5);
-    for m = 3 it is 0.
+    for m = 3 it is 0. Non-coplanar 3D points are implicitly projected onto their
+    least-squares plane; ``cost`` is always the true reprojection cost.
 
-    Args:
-        X: (m, 3) coplanar model points (any plane), or (m, 2) points on ``z = 0``.
-        Y: (m, 2) image points. Units are arbitrary (pixels in the papers).
-        weights: optional (m,) ≥ 0; zero-weight points are ignored (padding).
+    Derivatives: implicit differentiation of each branch's optimality conditions (finite
+    at frontal views, where the branches meet).
 
-    Returns a :class:`ResectionResult` (two solutions). Non-coplanar 3D points are
-    implicitly projected onto their least-squares plane; ``cost`` is always the true
-    reprojection cost. Derivatives: implicit differentiation of each branch's optimality
-    conditions (finite at frontal views, where the branches meet).
+    **Arguments:**
+
+    - `X`: coplanar model points ``(m, 3)`` (any plane), or ``(m, 2)`` points on
+        ``z = 0``.
+    - `Y`: image points ``(m, 2)``. Units are arbitrary (pixels in the papers).
+    - `weights`: optional ``(m,)`` ≥ 0; zero-weight points are ignored (padding).
+
+    **Returns:**
+
+    A :class:`ResectionResult` (two solutions).
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, 1.0, False)
     mo = moments(X, Y, w)
@@ -151,13 +157,27 @@ def resect_paraperspective(
     d: Direction,
     weights: PointWeights = None,
 ) -> ResectionResult:
-    """Optimal planar resection of the paraperspective camera — Bartoli & Collins (JMIV 2018) §5, Table 4.
+    """Optimal planar resection of the paraperspective camera — Bartoli & Collins (JMIV
+    2018) §5, Table 4.
 
     Solves ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` with the known
-    direction ``d`` (2,) (see :func:`jaxaffine.paraperspective_direction`): as the
-    weak-perspective solver after the change of basis ``H⁻¹`` of Table 8
-    (``H Hᵀ = I + d dᵀ``, ``[I d] R_d = [H 0]``): ``B̃ = H⁻¹ B``, ``γ = μ₊(B̃)``,
-    ``R± = det(U) R_d [B̃/γ, ±ũ; ·] Uᵀ``. Shapes as :func:`resect_weak_perspective`.
+    direction ``d``: as the weak-perspective solver after the change of basis ``H⁻¹`` of
+    Table 8 (``H Hᵀ = I + d dᵀ``, ``[I d] R_d = [H 0]``): ``B̃ = H⁻¹ B``,
+    ``γ = μ₊(B̃)``, ``R± = det(U) R_d [B̃/γ, ±ũ; ·] Uᵀ``. Derivatives as
+    :func:`resect_weak_perspective` (also with respect to ``d``).
+
+    **Arguments:**
+
+    - `X`: coplanar model points ``(m, 3)`` (any plane), or ``(m, 2)`` points on
+        ``z = 0``.
+    - `Y`: image points ``(m, 2)``.
+    - `d`: the known paraperspective direction ``(2,)`` (see
+        :func:`jaxaffine.paraperspective_direction`).
+    - `weights`: optional ``(m,)`` ≥ 0; zero-weight points are ignored (padding).
+
+    **Returns:**
+
+    A :class:`ResectionResult` (two solutions).
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, d, 1.0, True)
     mo = moments(X, Y, w)
