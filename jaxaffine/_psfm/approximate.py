@@ -1,4 +1,4 @@
-"""Approximate PSfM-O — paper 002 §III-D, Algorithms 3–4 (M ≥ 3).
+"""Approximate PSfM-O — Collins & Bartoli (TPAMI) §III-D, Algorithms 3–4 (M ≥ 3).
 
 All local minima of ``C(w) = ||B (w, s(w)) - 1||²`` from the real roots of a degree-7
 polynomial in the Lagrange multiplier (eq. 25), plus the zero-cost points of Algorithm 1
@@ -41,7 +41,7 @@ def lagrange_polynomial(B):
     The stationarity conditions of ``min ||B x - 1||²`` s.t. ``x4 = x1 x3 - x2²`` are
     ``H x - Bᵀ1 + ν (F w, 1) = 0`` with ``H = BᵀB``, ``F = [[0,0,-1],[0,2,0],[-1,0,0]]``.
     Three independent combinations of them without ``x4`` (the paper takes the first
-    three rows of ``Qᵀ·`` for the QL factorisation ``H = QL``; any basis ``N`` of the
+    three rows of ``Qᵀ·`` for the QL factorization ``H = QL``; any basis ``N`` of the
     complement of ``H e4`` gives the same roots — here a Householder reflection) give
     ``M(ν) w = r(ν)`` with ``M(ν) = N H[:, :3] + ν N [F; 0]``, ``r(ν) = N Bᵀ1 - ν N e4``,
     so ``w = adj(M) r / det M``; the fourth row ``ν = (Bᵀ1)_4 - h4 · x`` multiplied by
@@ -173,13 +173,26 @@ def _stationary_jvp(primals, tangents):
 @public
 def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     """Approximate PSfM-O upgrade (Algorithm 3): the positive-definite local minima of
-    ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17) for ``MA`` (M, 2, 2), M ≥ 3.
+    ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17), M ≥ 3.
 
     Candidates (see :func:`lagrange_polynomial` and ``_candidates``) are polished by
     Newton's method on ``∇C = 0``; a candidate is a local minimum iff ``∇²C ≻ 0``;
-    duplicates are merged. ``used`` (M,) bool masks padding views. Returns
-    ``(w (slots, 3), valid (slots,), cost (slots,))`` sorted by ``C``; derivatives by
-    the implicit function theorem on ``∇C = 0``.
+    duplicates are merged. Derivatives by the implicit function theorem on ``∇C = 0``.
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` ``(M, 2, 2)`` (e.g.
+        :attr:`AffineFactorization.MA`).
+    - `used`: ``(M,)`` bool, masks padding views (default: all used).
+    - `slots`: the number of minima returned (static).
+
+    **Returns:**
+
+    A triple ``(w, valid, cost)`` sorted by ``C``:
+
+    - `w`: the upgrades ``(slots, 3)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `valid`: ``(slots,)`` bool.
+    - `cost`: ``C(w)`` ``(slots,)`` (``inf`` for invalid slots).
     """
     dtype = MA.dtype
     used = jnp.ones(MA.shape[:1], bool) if used is None else used

@@ -1,4 +1,4 @@
-"""Exact PSfM-O — paper 002 §III-C, Algorithms 1–2 (M = 3).
+"""Exact PSfM-O — Collins & Bartoli (TPAMI) §III-C, Algorithms 1–2 (M = 3).
 
 The 3×4 system ``B (w, s) = 1``'s one-parameter solution family meets the quadric
 ``s = w1 w3 - w2²`` in 0, 1 or 2 points; a returned solution reaches the affine residual
@@ -19,7 +19,7 @@ EXACT_SLOTS = 2
 
 
 def _null4(B3):
-    """Unit null vector of a 3×4 matrix by the generalised cross product."""
+    """Unit null vector of a 3×4 matrix by the generalized cross product."""
     cols = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]
     z = jnp.stack([(-1.0) ** k * adjugate3(B3[:, c])[1] for k, c in enumerate(cols)])
     n = jnp.sqrt(jnp.sum(z * z))
@@ -59,14 +59,27 @@ def _exact_family(B, dtype):
 
 @public
 def exact_upgrade(MA):
-    """Exact PSfM-O upgrade (Algorithm 1) for three views ``MA`` (3, 2, 2).
+    """Exact PSfM-O upgrade (Algorithm 1) for three views.
 
-    Solves ``b_i · (w, s) = 1`` (i = 1..3), ``s = w1 w3 - w2²`` exactly: ``(w, s) = x' + α z``
-    with ``z`` the null vector of the 3×4 ``B`` and ``x'`` its min-norm solution; ``α`` a
-    root of ``(z2² - z1 z3) α² + (z4 - x'1 z3 + 2 x'2 z2 - x'3 z1) α + (x'2² + s' - x'1 x'3)``
+    Solves ``b_i · (w, s) = 1`` (i = 1..3), ``s = w1 w3 - w2²`` exactly:
+    ``(w, s) = x' + α z`` with ``z`` the null vector of the 3×4 ``B`` and ``x'`` its
+    min-norm solution; ``α`` a root of
+    ``(z2² - z1 z3) α² + (z4 - x'1 z3 + 2 x'2 z2 - x'3 z1) α + (x'2² + s' - x'1 x'3)``
     (eq. 36, with ``s'`` as in Algorithm 1). A root is kept iff ``f(w) ≻ 0`` and
-    ``det(M^A_i f(w) M^A_iᵀ) ≤ 1``. Returns ``(w (2, 3), valid (2,), full_rank ())``;
-    ``full_rank`` False means ``rank B ≤ 2``: the scene is degenerate (Lemma 3).
+    ``det(M^A_i f(w) M^A_iᵀ) ≤ 1``.
+
+    **Arguments:**
+
+    - `MA`: the affine cameras ``M^A`` of three views ``(3, 2, 2)``.
+
+    **Returns:**
+
+    A triple ``(w, valid, full_rank)``:
+
+    - `w`: the upgrades ``(2, 3)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
+    - `valid`: ``(2,)`` bool.
+    - `full_rank`: ``()`` bool; False means ``rank B ≤ 2``: the scene is degenerate
+        (Lemma 3).
     """
     dtype = MA.dtype
     B = constraint_rows(MA)

@@ -1,4 +1,4 @@
-"""Plane-based resection of the orthographic camera (paper 000 §4, Tables 2–3).
+"""Plane-based resection of the orthographic camera (Bartoli & Collins, JMIV 2018, §4, Tables 2–3).
 
 ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` with a known magnification
 ``s``. After PrepareData (dividing the image by ``s``) the problem is
@@ -7,15 +7,15 @@
 
 * case 2.x.x: ``B ∈ O(2)`` (closed form, appendix I, one solution);
 * case 1.2.2 (general): the Lagrange multiplier matrix is ``M = β q qᵀ``; ``β`` is a
-  real root of the sextic ``p₃`` (§4.5.6–4.5.7) and ``q`` an intersection of a centred
+  real root of the sextic ``p₃`` (§4.5.6–4.5.7) and ``q`` an intersection of a centered
   ellipse with the unit circle (appendix F);
 * case 0.2.2: ``β = 0`` (a root of ``p₃`` as well).
 
 Every candidate is evaluated (fixed shapes, masked argmin) and the best is kept.
 
-Numerics (study notes §5.6): the sextic's coefficients are formed from the invariants
-``u = ||b₁||² - 1``, ``v = ||b₂||² - 1``, ``k = b₁·b₂`` of ``B₀ = Z W⁻¹`` and
-``D = σ₂²/σ₁²`` (the "stable form"): near fronto-parallel views four roots crowd within
+Numerics: the sextic (§4.5.7, Table 2) is re-derived from eqs. 28–30, its coefficients
+formed from the invariants ``u = ||b₁||² - 1``, ``v = ||b₂||² - 1``, ``k = b₁·b₂`` of
+``B₀ = Z W⁻¹`` and ``D = σ₂²/σ₁²`` (the "stable form"): near fronto-parallel views four roots crowd within
 ~tilt² of 0 and the paper's expanded monomials lose every digit there (the printed
 procedure then misses the global minimum on ~17 % of problems with tilt below 2°). The
 roots are found by real-root isolation (``_poly.real_roots``; no companion-matrix
@@ -56,7 +56,7 @@ ROOT_ITERATIONS = 16
 POLISH_STEPS = 3
 
 # ----------------------------------------------------------------------------------
-# the sextic (study notes §5.6.3, re-derived from paper eqs. 28–30)
+# the sextic p₃ of §4.5.7 / Table 2, re-derived from eqs. 28–30 in the invariants of B₀
 
 
 def sextic_coefficients(u, v, K, D):
@@ -176,7 +176,7 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
     ``(betas (..., 11), valid (..., 11))`` — 6 root slots, then 5 critical points."""
     # (constant, lower-triangular T: written out elementwise, no tiny matmul kernel)
     Pc = jnp.stack([sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1)
-    # normalise (the overall scale is arbitrary; keeps the iterates in range)
+    # normalize (the overall scale is arbitrary; keeps the iterates in range)
     Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), jnp.finfo(c.dtype).tiny)
     lo = -0.5 - 1e-7
     hi = 0.5 * (1 - 1e-12)
@@ -193,7 +193,7 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
 
 def _o2_candidate(Zn, sn):
     """Case 2.x.x (appendix I): the best ``B ∈ O(2)``: ``B = [[s a, -b], [s b, a]]``,
-    ``s = sign(det Z)``, ``(a, b) ∝ (s Z₁₁ + σ₂ Z₂₂, s Z₂₁ - σ₂ Z₁₂)`` (normalised units)."""
+    ``s = sign(det Z)``, ``(a, b) ∝ (s Z₁₁ + σ₂ Z₂₂, s Z₂₁ - σ₂ Z₁₂)`` (normalized units)."""
     det = Zn[0, 0] * Zn[1, 1] - Zn[0, 1] * Zn[1, 0]
     s = sign_nonneg(det)
     a = s * Zn[0, 0] + sn * Zn[1, 1]
@@ -217,14 +217,14 @@ def _project_ss22(b00, b01, b10, b11):
 
 
 def _beta_candidates(Zn, sn, beta, valid):
-    """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centred
+    """Case 1.2.2 candidates for every ``β`` (``(..., k)``): ``q`` from the centered
     ellipse ``qᵀ Ē q = 1`` ∩ unit circle (robust eigen form, appendix F), ``M = β q qᵀ``,
     ``b_j = σ_j (M + σ_j² I)⁻¹ z_j`` (Sherman–Morrison), projected onto SS(2,2).
     Returns ``(entries, valid)``: the four entries ``(b00, b01, b10, b11)`` of the
     candidates, each ``(..., 2k)`` (every β with the first intersection, then every β
     with the second), and their validity — kept as separate arrays (stacking them into
     candidate matrices costs more than the arithmetic)."""
-    s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalised units)
+    s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalized units)
     tiny = jnp.finfo(beta.dtype).eps * 16
     den = [sj * sj + beta for sj in s]
     okd = [jnp.abs(dj) > tiny for dj in den]
@@ -399,19 +399,30 @@ def resect_orthographic(
     weights: PointWeights = None,
     scale: Scalar = 1.0,
 ) -> ResectionResult:
-    """Globally optimal planar resection of the orthographic camera — paper 000 §4,
-    Table 3 (ALGOR) with the stable sextic of the study notes.
+    """Globally optimal planar resection of the orthographic camera — Bartoli & Collins
+    (JMIV 2018) §4, Table 3 (ALGOR), with the Table 2 sextic in a stable form (module
+    docstring).
 
     Solves ``min_{R ∈ SO(3), t} Σ_j w_j ||s R[:2] x_j + t - y_j||²`` for a *known*
-    magnification ``s = scale`` (f / depth for a calibrated camera, or a telecentric
-    lens's magnification; 1 for images in model units). Every KKT candidate (the O(2)
-    case, every real root of the sextic in the admissible range and its critical points
-    with both ellipse / unit-circle intersections, case 0.2.2) is evaluated and the best
-    is polished; ``result.scale`` holds ``s``.
+    magnification ``s = scale``. Every KKT candidate (the O(2) case, every real root of
+    the sextic in the admissible range and its critical points with both ellipse /
+    unit-circle intersections, case 0.2.2) is evaluated and the best is polished.
 
-    Args, returns: as :func:`jaxaffine.resect_weak_perspective`. Derivatives: implicit
-    differentiation of each branch's optimality conditions (w.r.t. ``X``, ``Y``,
-    ``weights`` and ``scale``); finite at frontal views.
+    Derivatives: implicit differentiation of each branch's optimality conditions (with
+    respect to ``X``, ``Y``, ``weights`` and ``scale``); finite at frontal views.
+
+    **Arguments:**
+
+    - `X`: coplanar model points ``(m, 3)`` (any plane), or ``(m, 2)`` points on
+        ``z = 0``.
+    - `Y`: image points ``(m, 2)``.
+    - `weights`: optional ``(m,)`` ≥ 0; zero-weight points are ignored (padding).
+    - `scale`: the known magnification ``s`` (f / depth for a calibrated camera, or a
+        telecentric lens's magnification; 1 for images in model units).
+
+    **Returns:**
+
+    A :class:`ResectionResult` (two solutions); its ``scale`` holds ``s``.
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, scale, False)
     mo = moments(X, Y, w)

@@ -1,8 +1,8 @@
-"""Brute-force global minima for the planar resection tests (paper 000).
+"""Brute-force global minima for the planar resection tests (Bartoli & Collins, JMIV 2018).
 
     python tests/data/make_resection_reference.py [--fresh]   # writes resection_reference.npz
 
-Independent of jaxaffine (numpy + scipy only). Problems follow paper 000 §6.2.1: m
+Independent of jaxaffine (numpy + scipy only). Problems follow Bartoli & Collins (JMIV 2018) §6.2.1: m
 points uniform in a disk, rescaled to a mean centroid distance of 50√2 px, a random
 rotation with a given tilt, Gaussian image noise; weak-perspective / paraperspective
 scales U[0.3, 2], d ~ N(0, 0.3²). Groups: tilt U[0°, 80°]; near-frontal tilt U[0°, 2°];
@@ -11,7 +11,7 @@ of the reprojection cost is found by (i) evaluating the cost — with translatio
 in closed form for a fixed rotation — at 3,000 random rotations, (ii) running scipy's
 Levenberg–Marquardt (``least_squares``, tolerances 1e-15) on the full parameters
 (rotation vector, t, log γ) from the 12 best samples and 8 random ones, (iii) polishing
-the best once more from a re-centred rotation parameterisation; the lowest cost is
+the best once more from a re-centered rotation parameterization; the lowest cost is
 stored. Deterministic (seeded); about 15 minutes on 2 cores from scratch (``--fresh``);
 otherwise the stored minima of unchanged problems are reused.
 """
