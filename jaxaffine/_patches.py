@@ -1,10 +1,10 @@
 """Local planar patches of a deforming surface: batched resection and a joint choice of
-the two-fold ambiguity by neighbour consistency (shape-from-template with locally planar
+the two-fold ambiguity by neighbor consistency (shape-from-template with locally planar
 patches, after Collins & Bartoli 2010, "Locally affine and planar deformable surface
-reconstruction from video"; the per-patch solvers are those of paper 000).
+reconstruction from video"; the per-patch solvers are those of Bartoli & Collins, JMIV 2018).
 
 Locally, a smoothly bending isometric surface is a plane: each patch of template points
-seen in one image is a planar resection (paper 000), which gives the local rotation
+seen in one image is a planar resection (Bartoli & Collins, JMIV 2018), which gives the local rotation
 ``R_p`` (template to camera) up to the two-fold ambiguity of §3.4. For the weak-perspective
 and orthographic models the two solutions' normals ``n = R e₃`` are mirror images,
 ``(n₁, n₂, n₃) ↔ (-n₁, -n₂, n₃)`` (the plane reflected about the projection plane).
@@ -18,8 +18,8 @@ Label ``x_p ∈ {+1 (slot 0), -1 (slot 1)}``. For an edge ``(p, q)`` of the patc
 the edge asks ``x_p x_q = r_pq = sign(D_cross - D_same)`` with reliability
 ``w_pq = |D_cross - D_same|`` (0 when either patch is fronto-parallel, where its two
 solutions coincide). A smooth surface satisfies every edge up to noise, so the labels are
-a ℤ₂ synchronisation on the graph. We solve it exactly on the *maximum-reliability
-spanning forest* (Borůvka's algorithm: every component hooks to its neighbour along its
+a ℤ₂ synchronization on the graph. We solve it exactly on the *maximum-reliability
+spanning forest* (Borůvka's algorithm: every component hooks to its neighbor along its
 most reliable edge, components at least halve per round; the relative labels are
 composed by pointer jumping): the least reliable edges — those between near-frontal
 patches, where the choice matters least — are the ones left out. Everything is gathers
@@ -31,7 +31,7 @@ The global reversal
 -------------------
 Flipping *every* label of a connected component leaves every ``D`` unchanged (exactly for
 weak perspective and orthographic, to first order for paraperspective): this is the
-concave / convex ambiguity inherent to affine views, which no neighbour consistency can
+concave / convex ambiguity inherent to affine views, which no neighbor consistency can
 remove. By default the lowest-index patch of each component keeps slot 0; a ``prior``
 normal field (or one direction) fixes the reversal instead, per component, by the sign of
 ``Σ_p (n_p(x_p) - n_p(-x_p)) · prior_p``. A surface that passes through a fronto-parallel
@@ -95,14 +95,14 @@ def _edge_relations(N, nb, usable):
     reliability ``w`` (≥ 0, or -1 where the edge is absent). ``N`` (P, 2, 3) unit normals.
 
     For unit normals ``‖a - b‖² = 2 - 2 a·b``, so ``D_cross - D_same = 2 δ_p · δ_q`` with
-    ``δ = n⁰ - n¹``: one 3-vector per patch, gathered per neighbour column.
+    ``δ = n⁰ - n¹``: one 3-vector per patch, gathered per neighbor column.
     """
     P, k = nb.shape
     nbs = jnp.clip(nb, 0, P - 1)
     present = (nb >= 0) & (nb < P) & (nb != jnp.arange(P, dtype=nb.dtype)[:, None])
     present = present & usable[:, None] & usable[nbs]
     delta = N[:, 0] - N[:, 1]  # (P, 3)
-    # stored once: gathered per neighbour, it would otherwise be recomputed (with the
+    # stored once: gathered per neighbor, it would otherwise be recomputed (with the
     # solver's last steps fused into it) at every gathered index
     delta = barrier(delta, 1 + 0 * delta[:1, :1])
     diff = 2 * sum(delta[:, c : c + 1] * delta[:, c][nbs] for c in range(3))
@@ -140,9 +140,9 @@ def _edge_keys(w, nbs):
 
     The key is ``q(w) · 2^nb + (2^nb - 1 - e)`` with ``e < P k`` (nb bits) the flat index
     of the edge's canonical entry (the one at its lower end where it is listed at both
-    ends): ``q`` quantises ``log₂ w`` on ``31 - nb`` bits over the 38 octaves below the
+    ends): ``q`` quantizes ``log₂ w`` on ``31 - nb`` bits over the 38 octaves below the
     largest reliability (smaller ones and 0 map to 0), so a component's most reliable edge
-    is one ``segment_max``; edges whose reliabilities agree to the quantisation step
+    is one ``segment_max``; edges whose reliabilities agree to the quantization step
     (≤ 5.5 % relative for P k ≤ 2²²) are ordered by index: an approximately maximum
     spanning forest, still with a strict order.
 
@@ -171,13 +171,13 @@ def _edge_keys(w, nbs):
 
 
 def spanning_forest_labels(r, w, nbs):
-    """ℤ₂ synchronisation on the maximum-reliability spanning forest (Borůvka).
+    """ℤ₂ synchronization on the maximum-reliability spanning forest (Borůvka).
 
     **Arguments:**
 
     - `r`: (P, k) int32 ±1, the relative label each edge asks for.
     - `w`: (P, k) reliabilities ≥ 0, -1 for absent edges.
-    - `nbs`: (P, k) int32 neighbour indices (clipped into range).
+    - `nbs`: (P, k) int32 neighbor indices (clipped into range).
 
     Every edge is used from both ends (lists need not be symmetric; an edge listed at
     both ends counts once). Each round, every component hooks onto the far end of its
@@ -349,11 +349,11 @@ def resect_patches(
 ) -> PatchResult:
     """Resect every local patch of a bending surface and choose the ambiguity jointly.
 
-    Solves, for every patch ``p``, the planar resection of paper 000 (§4 orthographic,
+    Solves, for every patch ``p``, the planar resection of Bartoli & Collins (JMIV 2018), §4 (orthographic),
     §5 weak-perspective / paraperspective) on its template points ``X[p]`` and image points
-    ``Y[p]``, then picks one of its two solutions so that neighbouring normals agree: a ℤ₂
-    synchronisation solved on the maximum-reliability spanning forest of the patch graph
-    (module docstring). Patches without usable neighbours keep slot 0.
+    ``Y[p]``, then picks one of its two solutions so that neighboring normals agree: a ℤ₂
+    synchronization solved on the maximum-reliability spanning forest of the patch graph
+    (module docstring). Patches without usable neighbors keep slot 0.
 
     **Arguments:**
 

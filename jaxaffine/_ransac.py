@@ -1,4 +1,4 @@
-"""Robust planar resection: batched RANSAC over minimal 3-point closed forms (paper 000).
+"""Robust planar resection: batched RANSAC over minimal 3-point closed forms (Bartoli & Collins, JMIV 2018).
 
 Every hypothesis is the globally optimal resection of a random 3-point sample (for three
 points the affine models fit exactly, and both solutions are kept), so hypothesis
@@ -10,14 +10,14 @@ Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
 1. **Sample.** ``H`` samples of 3 distinct present points (``weights > 0``), by Gumbel
    top-k (uniform over present points).
 2. **Solve.** The model's resection on each sample, two solutions each. For
-   ``"perspective"``, a paraperspective solve in normalised coordinates ``K⁻¹ y`` with
+   ``"perspective"``, a paraperspective solve in normalized coordinates ``K⁻¹ y`` with
    ``d`` the sample centroid's sightline, lifted to a perspective pose: depth
-   ``Z₀ = 1 / γ``, ``t = Z₀ (ĉ, 1) - R x̄`` (``ĉ`` the normalised sample centroid, ``x̄``
+   ``Z₀ = 1 / γ``, ``t = Z₀ (ĉ, 1) - R x̄`` (``ĉ`` the normalized sample centroid, ``x̄``
    the model centroid of the sample), so that the sample centroid is seen exactly.
 3. **Score.** MSAC, ``Σ_j min(r_j², τ²)`` over the present points, with ``r_j`` the
    reprojection residual in pixels (perspective reprojection for ``"perspective"``).
    Solutions of a degenerate sample (colinear or coincident points) score ``+∞``.
-4. **Local optimisation** (one step). The affine model refit on the best hypothesis's
+4. **Local optimization** (one step). The affine model refit on the best hypothesis's
    inliers (``r < τ``): both slots, returned as ``solutions``; the slot with the lower
    MSAC score becomes the camera. For the affine models this refit is already the global
    optimum on the inliers (closed form), so ``refine`` changes nothing there.
@@ -48,7 +48,7 @@ class RansacResult(eqx.Module):
     - `camera`: the selected pose as a camera module (``PerspectiveCamera(R, t, K)`` for
         "perspective"; otherwise the affine model's camera).
     - `solutions`: the affine model refit on the best hypothesis's inliers, both slots (a
-        :class:`ResectionResult`; paraperspective in normalised coordinates for
+        :class:`ResectionResult`; paraperspective in normalized coordinates for
         "perspective").
     - `inliers`: (m,) bool, ``r_j < threshold`` under ``camera`` (present points only).
     - `n_inliers`: () int32.
@@ -87,7 +87,7 @@ class _Problem(eqx.Module):
 
     @property
     def affine_model(self) -> str:
-        """The affine model that is fitted: paraperspective (normalised) for perspective."""
+        """The affine model that is fitted: paraperspective (normalized) for perspective."""
         return "paraperspective" if self.perspective else self.spec.name
 
 
@@ -127,7 +127,7 @@ def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Proble
 def _direction(pb: _Problem, wv):
     """The paraperspective direction for the points weighted by ``wv`` (``None`` for the
     other models): given, from the weighted image centroid's sightline and ``K``, or —
-    for perspective, in normalised coordinates — minus the normalised centroid."""
+    for perspective, in normalized coordinates — minus the normalized centroid."""
     if not MODELS[pb.affine_model].needs_direction:
         return None
     if pb.d is not None:
@@ -144,7 +144,7 @@ def _fit(pb: _Problem, wv) -> ResectionResult:
 
 
 def _lift(sol, X3, Yn, w, K):
-    """Both paraperspective slots (normalised coordinates) as perspective cameras."""
+    """Both paraperspective slots (normalized coordinates) as perspective cameras."""
     W = jnp.maximum(jnp.sum(w), jnp.finfo(X3.dtype).tiny)
     xbar = jnp.sum(w[:, None] * X3, 0) / W
     cbar = jnp.sum(w[:, None] * Yn, 0) / W

@@ -4,7 +4,7 @@ Input
 -----
 CSV with a header naming the columns ``x,y[,z],u,v`` (model points ``x, y[, z]``, image
 points ``u, v`` in pixels; any order, extra columns ignored, ``problem`` and ``weight``
-recognised), or ``.npz`` with ``X`` (m, 2|3), ``Y`` (m, 2) and optional ``weights`` (m,).
+recognized), or ``.npz`` with ``X`` (m, 2|3), ``Y`` (m, 2) and optional ``weights`` (m,).
 With ``--batch``: an ``.npz`` with a problem axis (``X`` (B, m, ·), ``Y`` (B, m, 2),
 optional ``weights`` (B, m)), or a CSV / ``.npz`` with a ``problem`` index column (rows
 grouped by it; shorter problems are padded with zero weights).
@@ -257,7 +257,7 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
             rec["camera"] = {"R": cam.R.tolist(), "t": cam.t.tolist()}
             if spec.needs_K:
                 rec["camera"]["K"] = cam.K.tolist()
-                rec["note"] = "solutions: paraperspective in normalised coordinates K^-1 y"
+                rec["note"] = "solutions: paraperspective in normalized coordinates K^-1 y"
             if ransac is not None:
                 rec["inliers"] = np.asarray(out.inliers[b]).tolist()
                 rec["n_inliers"] = int(out.n_inliers[b])

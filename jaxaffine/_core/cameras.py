@@ -171,10 +171,10 @@ class PerspectiveCamera(eqx.Module):
 
 def paraperspective_direction(y_centroid, K):
     """Paraperspective direction ``d`` for image points with centroid ``y_centroid``
-    (pixels, ``(2,)``) seen by a camera of intrinsics ``K`` (3, 3) — paper 000 §2.2,
+    (pixels, ``(2,)``) seen by a camera of intrinsics ``K`` (3, 3) — Bartoli & Collins (JMIV 2018) §2.2,
     following Horaud et al. (1997): the sightline through the centroid.
 
-    With ``c = K⁻¹ (ȳ, 1)`` normalised to ``c₃ = 1``, ``d = -(c₁, c₂)``: the camera maps
+    With ``c = K⁻¹ (ȳ, 1)`` normalized to ``c₃ = 1``, ``d = -(c₁, c₂)``: the camera maps
     the centroid's sightline ``(c₁, c₂, 1)`` to a point, i.e. ``[I d] (c₁, c₂, 1)ᵀ = 0``.
     This sign convention is inferred (the paper gives no formula) and matches
     ``y = γ [I d] R x + t`` as the first-order expansion of perspective projection about
@@ -256,7 +256,7 @@ def camera_for(model: str, R, t, scale=None, d=None, K=None):
 
 
 # ----------------------------------------------------------------------------------
-# local parameterisation (refine_resection, bundle_adjust)
+# local parameterization (refine_resection, bundle_adjust)
 
 CAMERA_TYPES = tuple(_BUILD)
 

@@ -9,7 +9,7 @@ re-tracing hundreds of small operations on every call. Inside a user's ``jax.jit
 A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) is
 compiled for a fast first answer, with :data:`EAGER_COMPILER_OPTIONS`: XLA:CPU's loop
 emitters and one code-generation module instead of the fusion emitters and a split into
-parallel modules, and LLVM's optimisation level 0. For the programs of one problem this
+parallel modules, and LLVM's optimization level 0. For the programs of one problem this
 compiles several times faster and maps a fraction of the memory regions
 (docs/performance.md, "Compile time"). One resection or correction runs as fast as
 before (a call is bound by its dispatch); the larger programs (RANSAC, planar SfM,
@@ -43,11 +43,19 @@ import jax.numpy as jnp
 
 from .results import RESULTS
 
-_THROW_DOC = """
-    **Raising on failure:** with the keyword `throw=True` (default ``False``) the call
-    raises, through ``equinox.error_if``, where the result is a failure: any code but
-    ``successful`` and ``ambiguous``. Works under ``jit`` and ``vmap`` (it raises if any
-    problem of the batch failed)."""
+_THROW_DOC = """    - `throw`: raise, through ``equinox.error_if``, where the result is a failure: any
+        code but ``successful`` and ``ambiguous``. Works under ``jit`` and ``vmap`` (it
+        raises if any problem of the batch failed). Keyword only, default ``False``.
+"""
+
+
+def _with_throw_doc(doc: str) -> str:
+    """``doc`` with the ``throw`` bullet appended to its **Arguments:** list."""
+    marker = "\n    **Returns:**"
+    if marker in doc:
+        head, tail = doc.split(marker, 1)
+        return head.rstrip() + "\n" + _THROW_DOC + marker + tail
+    return doc.rstrip() + "\n\n    **Arguments:**\n\n" + _THROW_DOC
 
 
 def _failed(result):
@@ -115,5 +123,5 @@ def public(fn=None, *, arrays: tuple[str, ...] = ()):
         params = list(sig.parameters.values())
         params.append(inspect.Parameter("throw", inspect.Parameter.KEYWORD_ONLY, default=False, annotation="bool"))
         wrapper.__signature__ = sig.replace(parameters=params)
-        wrapper.__doc__ = (fn.__doc__ or "").rstrip() + "\n" + _THROW_DOC + "\n"
+        wrapper.__doc__ = _with_throw_doc(fn.__doc__ or "")
     return wrapper

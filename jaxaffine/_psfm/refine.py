@@ -1,5 +1,6 @@
 """Refined planar SfM solutions (``refine=True``): every valid slot polished by bundle
-adjustment — paper 002's OBA (orthographic) or its weak-/paraperspective counterparts —
+adjustment — the OBA of Collins & Bartoli (TPAMI) (orthographic) or its weak-/paraperspective
+counterparts —
 then every view resected again and the slots re-sorted. Not the paper's method (the paper
 evaluates its algebraic solutions as they are and BA separately): an option for users who
 want the maximum-likelihood solution nearest to each algebraic one.

@@ -1,8 +1,8 @@
-"""Planar SfM results, and the steps after an upgrade that every method shares — paper 002 §III.
+"""Planar SfM results, and the steps after an upgrade that every method shares — Collins & Bartoli (TPAMI) §III.
 
 The result type, and the steps after an upgrade that every method shares: each structure
 ``Ŝ = X⁻¹ S^A`` is followed by the optimal orthographic resection of each view
-(:func:`~jaxaffine.resect_orthographic`, paper 000; both poses per view), slots sorted by
+(:func:`~jaxaffine.resect_orthographic`, Bartoli & Collins, JMIV 2018; both poses per view), slots sorted by
 reprojection error (eq. 6).
 """
 
@@ -19,13 +19,13 @@ from .factorization import AffineFactorization
 
 
 class PSfMResult(eqx.Module):
-    """Solutions of a planar SfM problem (paper 002), ``K`` fixed slots sorted by
+    """Solutions of a planar SfM problem (Collins & Bartoli, TPAMI), ``K`` fixed slots sorted by
     reprojection error (best first; invalid slots last).
 
     **Fields:**
 
     - `S`: (K, N, 2) metric structure of each solution (on the plane ``z = 0``, in the
-        image units for orthographic cameras with ``k = 1``), centred.
+        image units for orthographic cameras with ``k = 1``), centered.
     - `R`: (K, M, 2, 3, 3) both resection solutions of every view (plane to camera).
     - `t`: (K, M, 2) translations (equal for the two poses of a view).
     - `scale`: (K, M) per-view magnification (1 for orthographic).
@@ -38,7 +38,7 @@ class PSfMResult(eqx.Module):
     - `affine`: the :class:`AffineFactorization` used.
     - `result`: ``successful``; ``no_solution`` (no admissible upgrade; see ``fallback``);
         ``degenerate_motion`` (Theorem 1 (ii)/(iii): ``rank B ≤ 2``);
-        or the affine factorisation's code.
+        or the affine factorization's code.
     - `method`: static name.
     """
 
@@ -73,9 +73,9 @@ class PSfMSolution(eqx.Module):
 
     **Fields:**
 
-    - `S`: (N, 2) metric structure on the plane ``z = 0``, centred.
+    - `S`: (N, 2) metric structure on the plane ``z = 0``, centered.
     - `R`: (M, 2, 3, 3) both resection solutions of every view (plane to camera; the two
-        have equal cost, the two-fold ambiguity of paper 000 §3.4).
+        have equal cost, the two-fold ambiguity of Bartoli & Collins, JMIV 2018, §3.4).
     - `t`: (M, 2) translations.
     - `scale`: (M,) per-view magnification (1 for orthographic).
     - `cost`: () the reprojection error of eq. (6).

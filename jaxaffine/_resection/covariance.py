@@ -1,14 +1,14 @@
-"""First-order pose covariance of the plane-based resections (paper 000, §4–5 solvers).
+"""First-order pose covariance of the plane-based resections (Bartoli & Collins, JMIV 2018, §4–5 solvers).
 
 Isotropic image noise ``δy_j ~ N(0, σ²/w_j I₂)`` (weights read as inverse variances;
 ``weights=None``: ``σ² I₂``) propagated through the implicit Jacobian of each solution:
-``Σ = J Λ Jᵀ``. The resections depend on the image only through the centred
+``Σ = J Λ Jᵀ``. The resections depend on the image only through the centered
 cross-moment ``K = Σ_j w_j (y_j - ȳ)(x_j - x̄)ᵀ`` and the centroid ``ȳ``
 (:mod:`jaxaffine._resection_core`), whose noise is exactly
 
     ``Cov(vec K) = σ² I₂ ⊗ C``,  ``Cov(ȳ) = σ²/W I₂``,  ``Cov(K, ȳ) = 0``
 
-(``C`` the centred model scatter, ``W = Σ w``; row-major ``vec``). So
+(``C`` the centered model scatter, ``W = Σ w``; row-major ``vec``). So
 
     ``Σ = σ² (J_K (I₂ ⊗ C) J_Kᵀ + J_ȳ J_ȳᵀ / W)``,
 
@@ -249,7 +249,7 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
     for p_ in range(nb):
         for q in range(p_):
             F[p_][q] = F[q][p_]
-    # materialised: each is read by many consumers (XLA would otherwise duplicate the
+    # materialized: each is read by many consumers (XLA would otherwise duplicate the
     # scalar graphs that produce them into every one; _implicit._freeze)
     F = materialize(F, one)
     # A = -H⁺ in the Schur form of PoseMap.__call__
