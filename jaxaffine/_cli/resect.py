@@ -234,6 +234,15 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
         )(X, Y, w, dd)
         out = None
     names = ja.result_names(out.result if out is not None else sols.result)
+    return _records(sols, out, names, model, ransac), names
+
+
+def _records(sols, out, names, model, ransac):
+    """One JSON-able dict per problem: both solutions, the RANSAC camera and inliers."""
+    import jax
+
+    spec = MODEL_SPECS[model]
+    B = len(names)
     records = []
     for b in range(B):
         rec = {
@@ -263,7 +272,7 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
                 rec["n_inliers"] = int(out.n_inliers[b])
                 rec["threshold"] = ransac
         records.append(rec)
-    return records, names
+    return records
 
 
 def run(args) -> int:

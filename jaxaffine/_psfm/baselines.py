@@ -87,59 +87,12 @@ def psfm_tk_factor(Y) -> PSfMResult:
     dtype = fac.SA.dtype
     Yv = jnp.asarray(Y, dtype)
     M, N = Yv.shape[:2]
-    Qc = Yv - jnp.mean(Yv, axis=1, keepdims=True)
-    Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
-    # thin SVD by one-sided Jacobi on the side with fewer columns (no LAPACK)
-    if 2 * M <= N:
-        V_, s, U = jacobi_svd(Q.T)  # Qᵀ = V_ diag(s) Uᵀ
-    else:
-        U, s, V_ = jacobi_svd(Q)
-    k = min(3, s.shape[0])
-    s3 = jnp.zeros((3,), dtype).at[:k].set(s[:k])
-    U3 = jnp.zeros((2 * M, 3), dtype).at[:, :k].set(U[:, :k])
-    V3 = jnp.zeros((3, N), dtype).at[:k].set(V_[:, :k].T)
-    rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
-    rs = jnp.sqrt(s3)
-    Ma = (U3 * rs).reshape(M, 2, 3)
-    Sa = rs[:, None] * V3
-
-    def sym_row(a, b):  # coefficients of a Z bᵀ in (Z11, Z12, Z13, Z22, Z23, Z33)
-        return jnp.stack(
-            [
-                a[0] * b[0],
-                a[0] * b[1] + a[1] * b[0],
-                a[0] * b[2] + a[2] * b[0],
-                a[1] * b[1],
-                a[1] * b[2] + a[2] * b[1],
-                a[2] * b[2],
-            ]
-        )
-
-    rows = jnp.concatenate(
-        [jnp.stack([sym_row(m[0], m[0]), sym_row(m[1], m[1]), sym_row(m[0], m[1])]) for m in [Ma[i] for i in range(M)]]
-    )
-    rhs = jnp.tile(jnp.array([1.0, 1.0, 0.0], dtype), M)
-    # least squares by the SVD of the (3M, 6) design (one-sided Jacobi: no LAPACK, the
-    # normal matrix's condition number is not squared)
-    Ur, sr, Vr = jacobi_svd(rows)
-    inv = jnp.where(sr * sr > 1e3 * eps(dtype) * sr[0] * sr[0], 1 / jnp.where(sr > 0, sr, 1), 0)
-    z = Vr @ (inv * (Ur.T @ rhs))
-    Z = jnp.array([[z[0], z[1], z[2]], [z[1], z[3], z[4]], [z[2], z[4], z[5]]])
-    lz, _ = eigh_sym3(Z)
-    pd = lz[2] > 1e3 * eps(dtype) * jnp.abs(lz[0])
-    Zs = jnp.where(pd, Z, jnp.eye(3, dtype=dtype))
-    L = cholesky(Zs)
-    x0 = Sa[0] / L[0, 0]  # S3 = L⁻¹ Sa by forward substitution
-    x1 = (Sa[1] - L[1, 0] * x0) / L[1, 1]
-    x2 = (Sa[2] - L[2, 0] * x0 - L[2, 1] * x1) / L[2, 2]
-    S3 = jnp.stack([x0, x1, x2])  # (3, N)
-    S3 = S3 - jnp.mean(S3, axis=1, keepdims=True)
-    Up = jacobi_svd(S3.T)[2]  # left singular vectors of S3, descending
-    S2 = (Up[:, :2].T @ S3).T  # (N, 2)
+    Ma, Sa, rank3 = _rank3_factorization(Yv)
+    L, pd = _tk_upgrade(Ma)
+    S2 = _planar_structure(L, Sa)
     ok = rank3 & pd & (fac.result == RESULTS.successful)
     S2 = jnp.where(ok, S2, fac.SA)
-    V = jnp.ones((M, N), bool)
-    R, t, kk, costs, _ = resect_all(S2[None], Yv, V)
+    R, t, kk, costs, _ = resect_all(S2[None], Yv, jnp.ones((M, N), bool))
     total = jnp.where(ok, jnp.sum(costs, axis=1), jnp.inf)
     result = first_failure((fac.result != RESULTS.successful, fac.result), (~ok, RESULTS.no_solution))
     return PSfMResult(
@@ -156,3 +109,74 @@ def psfm_tk_factor(Y) -> PSfMResult:
         result,
         "tk_factor",
     )
+
+
+def _rank3_factorization(Yv):
+    """Tomasi–Kanade step 1: the rank-3 factorization ``Q ≈ M_a S_a`` of the centered
+    (2M, N) measurement matrix (thin SVD by one-sided Jacobi on its smaller side, no
+    LAPACK). Returns ``M_a`` (M, 2, 3), ``S_a`` (3, N) and whether the rank is 3."""
+    dtype = Yv.dtype
+    M, N = Yv.shape[:2]
+    Qc = Yv - jnp.mean(Yv, axis=1, keepdims=True)
+    Q = jnp.transpose(Qc, (0, 2, 1)).reshape(2 * M, N)
+    if 2 * M <= N:
+        V_, s, U = jacobi_svd(Q.T)  # Qᵀ = V_ diag(s) Uᵀ
+    else:
+        U, s, V_ = jacobi_svd(Q)
+    k = min(3, s.shape[0])
+    s3 = jnp.zeros((3,), dtype).at[:k].set(s[:k])
+    U3 = jnp.zeros((2 * M, 3), dtype).at[:, :k].set(U[:, :k])
+    V3 = jnp.zeros((3, N), dtype).at[:k].set(V_[:, :k].T)
+    rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
+    rs = jnp.sqrt(s3)
+    return (U3 * rs).reshape(M, 2, 3), rs[:, None] * V3, rank3
+
+
+def _sym_row(a, b):
+    """The coefficients of ``a Z bᵀ`` in ``(Z11, Z12, Z13, Z22, Z23, Z33)``."""
+    return jnp.stack(
+        [
+            a[0] * b[0],
+            a[0] * b[1] + a[1] * b[0],
+            a[0] * b[2] + a[2] * b[0],
+            a[1] * b[1],
+            a[1] * b[2] + a[2] * b[1],
+            a[2] * b[2],
+        ]
+    )
+
+
+def _tk_upgrade(Ma):
+    """Tomasi–Kanade step 2, the metric upgrade: ``Z`` (3×3 symmetric) by linear least
+    squares on ``m_a Z m_bᵀ = δ_ab`` for the two rows of every view, then ``Z = L Lᵀ``.
+    Returns ``L`` (identity where ``Z`` is not positive definite) and whether it is."""
+    dtype = Ma.dtype
+    M = Ma.shape[0]
+    rows = jnp.concatenate(
+        [
+            jnp.stack([_sym_row(m[0], m[0]), _sym_row(m[1], m[1]), _sym_row(m[0], m[1])])
+            for m in [Ma[i] for i in range(M)]
+        ]
+    )
+    rhs = jnp.tile(jnp.array([1.0, 1.0, 0.0], dtype), M)
+    # least squares by the SVD of the (3M, 6) design (one-sided Jacobi: no LAPACK, the
+    # normal matrix's condition number is not squared)
+    Ur, sr, Vr = jacobi_svd(rows)
+    inv = jnp.where(sr * sr > 1e3 * eps(dtype) * sr[0] * sr[0], 1 / jnp.where(sr > 0, sr, 1), 0)
+    z = Vr @ (inv * (Ur.T @ rhs))
+    Z = jnp.array([[z[0], z[1], z[2]], [z[1], z[3], z[4]], [z[2], z[4], z[5]]])
+    lz, _ = eigh_sym3(Z)
+    pd = lz[2] > 1e3 * eps(dtype) * jnp.abs(lz[0])
+    return cholesky(jnp.where(pd, Z, jnp.eye(3, dtype=dtype))), pd
+
+
+def _planar_structure(L, Sa):
+    """Tomasi–Kanade step 3: the metric 3D structure ``L⁻¹ S_a`` (forward substitution),
+    centered and projected on its two principal directions: (N, 2)."""
+    x0 = Sa[0] / L[0, 0]
+    x1 = (Sa[1] - L[1, 0] * x0) / L[1, 1]
+    x2 = (Sa[2] - L[2, 0] * x0 - L[2, 1] * x1) / L[2, 2]
+    S3 = jnp.stack([x0, x1, x2])  # (3, N)
+    S3 = S3 - jnp.mean(S3, axis=1, keepdims=True)
+    Up = jacobi_svd(S3.T)[2]  # left singular vectors of S3, descending
+    return (Up[:, :2].T @ S3).T
