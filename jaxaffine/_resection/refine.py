@@ -1,8 +1,10 @@
-"""Levenberg–Marquardt refinement of resection and bundle adjustment (optimistix).
+"""Levenberg–Marquardt refinement of a resection (optimistix).
 
-The papers judge their closed forms against iterative refinement (Bartoli & Collins, JMIV 2018, "REF*",
-§6.2.2–6.2.4; Collins & Bartoli, TPAMI, "Best+OBA" / "Best+PBA", §IV). These are the JAX equivalents,
-built on ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``:
+Bartoli & Collins (JMIV 2018) judge their closed forms against iterative refinement
+("REF*", §6.2.2–6.2.4). This is the JAX equivalent, built on
+``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``; planar SfM's bundle
+adjustment (:mod:`jaxaffine._psfm.bundle`) uses the same camera parameterization
+(:func:`~jaxaffine._core.cameras.camera_from_increments`):
 
 * rotations are updated on SO(3) through a local parameterization around the initial
   rotation, ``R = R₀ cay(ω)`` (the Cayley map, equal to ``exp([ω]×)`` to second order
