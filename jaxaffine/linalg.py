@@ -42,3 +42,25 @@ from ._numerics.linalg import sqrtm_psd2 as sqrtm_psd2
 from ._numerics.linalg import svd2 as svd2
 from ._numerics.linalg import svd2x3 as svd2x3
 from ._numerics.top_svd import top_svd as top_svd
+
+__all__ = [
+    "adjugate3",
+    "adjugate_solve3",
+    "cho_solve",
+    "cholesky",
+    "det2",
+    "eigh_sym2",
+    "eigh_sym3",
+    "inv2",
+    "jacobi_svd",
+    "polar2",
+    "rank1_factor",
+    "safe_div",
+    "safe_norm",
+    "safe_sqrt",
+    "singular_values",
+    "sqrtm_psd2",
+    "svd2",
+    "svd2x3",
+    "top_svd",
+]

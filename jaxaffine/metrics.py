@@ -330,3 +330,18 @@ def success_rate(valid):
     The success rate, a scalar in ``[0, 100]``.
     """
     return 100.0 * jnp.mean(jnp.any(jnp.asarray(valid, bool), axis=-1))
+
+
+__all__ = [
+    "Similarity2D",
+    "absor_2d",
+    "pose_errors",
+    "reprojection_error",
+    "reprojection_residuals",
+    "rms_reprojection_error",
+    "rotation_error_deg",
+    "sfm_errors",
+    "sfm_reprojection_error",
+    "structure_error",
+    "success_rate",
+]

@@ -726,3 +726,20 @@ def deformed_sheet(
         sigma=jnp.asarray(sigma, dtype),
         grid=(ny, nx),
     )
+
+
+__all__ = [
+    "MEAN_CENTROID_DISTANCE",
+    "CorrectionProblem",
+    "DeformedSheet",
+    "PerspectiveResectionProblem",
+    "ResectionProblem",
+    "SfMScene",
+    "affine_camera_problem",
+    "batch",
+    "deformed_sheet",
+    "perspective_resection_problem",
+    "planar_points",
+    "planar_sfm_scene",
+    "resection_problem",
+]

@@ -58,6 +58,7 @@ AREAS = {
         "test_results.py",
         "test_throw.py",
         "test_layout.py",
+        "test_docs.py",
         "test_import.py",
         "test_annotations.py",
         "test_fuzz.py",
