@@ -52,6 +52,7 @@ from ._numerics.linalg import (
     safe_sqrt,
     svd2x3_parts,
 )
+from ._numerics.lists import l_from_array, l_from_array_split, l_inner, l_matmul, l_to_array_flat, l_transpose
 
 
 class CorrectionResult(eqx.Module):
@@ -128,32 +129,16 @@ def _from_polar(r1, r2, sp, d, paraperspective: bool):
     return _rotation_rows(od1, od2, w1, w2), nuc / (2 + dd)
 
 
-def _stack3(rows):
-    flat = jnp.stack([x for r in rows for x in r], axis=-1)  # one kernel, not four
-    return flat.reshape(flat.shape[:-1] + (3, 3))
-
-
-def _rows(A):
-    return [[A[..., i, j] for j in range(A.shape[-1])] for i in range(A.shape[-2])]
-
-
 def _solve_svd(P, d, paraperspective):
     """Value: closed-form thin SVD (robust at every rank), in scalar form."""
-    p1, p2 = _rows(P)
+    p1, p2 = l_from_array(P)
     cu, su, s1, s2, v1, v2 = svd2x3_parts(p1, p2)
     r1 = [cu * x - su * y for x, y in zip(v1, v2)]  # O_p = U V̄ᵀ
     r2 = [su * x + cu * y for x, y in zip(v1, v2)]
     sp = (cu * cu * s1 + su * su * s2, cu * su * (s1 - s2), su * su * s1 + cu * cu * s2)
     dd = None if d is None else (d[..., 0], d[..., 1])
     rows, alpha = _from_polar(r1, r2, sp, dd, paraperspective)
-    return _stack3(rows), alpha, jnp.stack([s1, s2], axis=-1), jnp.stack(v1, axis=-1)
-
-
-def _entries(A):
-    """Nested lists of the entries of ``A`` (..., r, c) by ``jnp.split`` (whose transpose
-    is a concatenation; indexing would transpose to a pad per entry)."""
-    rows = jnp.split(A, A.shape[-2], axis=-2)
-    return [[e[..., 0, 0] for e in jnp.split(r, A.shape[-1], axis=-1)] for r in rows]
+    return l_to_array_flat(rows), alpha, jnp.stack([s1, s2], axis=-1), jnp.stack(v1, axis=-1)
 
 
 def _polar_tangent(R, P, d, dP, dd):
@@ -167,12 +152,12 @@ def _polar_tangent(R, P, d, dP, dd):
     solved by its adjugate (0 where it is singular: rank ≤ 1, where the rotation is
     not unique). ``dα = (<dA, R> - α d||D||²) / ||D||²`` (the ``<A, dR>`` term vanishes:
     ``S`` is symmetric). ``dR = R [ω]×``."""
-    Rl = _entries(R)
-    Pl = _entries(P)
+    Rl = l_from_array_split(R)
+    Pl = l_from_array_split(P)
     # the input tangents pass a materialisation point: in reverse mode their cotangents
     # are then computed once, not once per entry of the concatenated gradient
     one = 1 + 0 * jax.lax.stop_gradient(R[..., 2, 2])
-    dPl = barrier(_entries(dP), one)
+    dPl = barrier(l_from_array_split(dP), one)
     dd = None if dd is None else barrier(dd, one)
     if d is None:
         A, dA = Pl, dPl
@@ -185,11 +170,9 @@ def _polar_tangent(R, P, d, dP, dd):
         dnD2 = 2 * (d0 * dd[0] + d1 * dd[1])
     rows = len(A)  # A = [P; 0] has two non-zero rows for d = 0
 
-    def rt_mul(X):  # (Rᵀ X)_ij = Σ_k R_ki X_kj
-        return [[sum(Rl[k][i] * X[k][j] for k in range(rows)) for j in range(3)] for i in range(3)]
-
-    S = rt_mul(A)
-    T = rt_mul(dA)
+    Rt = l_transpose(Rl[:rows])  # (Rᵀ X)_ij = Σ_k R_ki X_kj over the rows of A
+    S = l_matmul(Rt, A)
+    T = l_matmul(Rt, dA)
     tr = S[0][0] + S[1][1] + S[2][2]
     # M = tr(S) I - sym(S) and its adjugate
     m00, m11, m22 = tr - S[0][0], tr - S[1][1], tr - S[2][2]
@@ -220,11 +203,11 @@ def _polar_tangent(R, P, d, dP, dd):
         [Rl[i][1] * w[2] - Rl[i][2] * w[1], Rl[i][2] * w[0] - Rl[i][0] * w[2], Rl[i][0] * w[1] - Rl[i][1] * w[0]]
         for i in range(3)
     ]
-    AR = sum(A[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
-    dAR = sum(dA[i][j] * Rl[i][j] for i in range(rows) for j in range(3))
+    AR = l_inner(A, Rl[:rows])
+    dAR = l_inner(dA, Rl[:rows])
     inv_nD2 = 1 / nD2 if d is None else barrier(1 / nD2, one)
     dalpha = (dAR - AR * inv_nD2 * dnD2) * inv_nD2
-    return _stack3(dR), dalpha
+    return l_to_array_flat(dR), dalpha
 
 
 @jax.custom_jvp

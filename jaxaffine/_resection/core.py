@@ -27,8 +27,19 @@ from .._core.cameras import OrthographicCamera, ParaperspectiveCamera, WeakPersp
 from .._core.check import check_points, check_shape, check_weights, float_dtype, sanitize
 from .._core.results import RESULTS, first_failure
 from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
+from .._numerics.lists import (
+    l_as_array,
+    l_det3,
+    l_dot,
+    l_materialize,
+    l_matmul,
+    l_matvec,
+    l_sym_from_upper,
+    l_to_array,
+    l_transpose,
+)
 from .._numerics.sums import multi_sum
-from .implicit import PlaneMap, PoseMap, as_array, materialize, rotation_tangent
+from .implicit import PlaneMap, PoseMap, rotation_tangent
 
 # ----------------------------------------------------------------------------------
 # result type
@@ -188,20 +199,6 @@ def _moments(X, Y, w) -> Moments:
 moments = jax.checkpoint(_moments, policy=jax.checkpoint_policies.nothing_saveable)
 
 
-def _upper_to_lists(Cu, k):
-    """Nested k×k lists from the row-major upper triangle."""
-    idx, n = {}, 0
-    for i in range(k):
-        for j in range(i, k):
-            idx[i, j] = idx[j, i] = n
-            n += 1
-    return [[Cu[idx[i, j]] for j in range(k)] for i in range(k)]
-
-
-def _stack2(A):
-    return jnp.stack([jnp.stack(row, axis=-1) for row in A], axis=-2)
-
-
 def degeneracy_floor(mo: Moments):
     """The scatter eigenvalue below which the model points are colinear (or coincident)
     to working precision; ``+inf`` with fewer than 3 present points.
@@ -233,25 +230,17 @@ def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
         lam = [l1, l2, 0.0]
     else:
         lam, vecs = eigh_sym3_lists(*Cu)
-        U = [[vecs[j][i] for j in range(3)] for i in range(3)]
-        detU = _det3_l(U)
+        U = l_transpose(vecs)
+        detU = l_det3(U)
         # materialised: the frame feeds many consumers (in the derivative programs XLA
         # would otherwise recompute the eigen-decomposition inside each of them)
         one = 1 + 0 * jax.lax.stop_gradient(Cu[0])
         lam, U, detU = barrier((lam, U, detU), one)
     Kl = [list(Ku[:k]), list(Ku[k:])]
-    Zraw = [[sum(Kl[a][i] * U[i][c] for i in range(k)) for c in range(2)] for a in range(2)]
+    Zraw = l_matmul(Kl, [row[:2] for row in U[:k]])
     sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
     degenerate = (lam[0] <= floor) | (lam[1] <= 100 * eps(dtype) * lam[0] + floor)
     return PlaneFrame(U, lam, detU, sigma, Zraw, degenerate & finite)
-
-
-def _det3_l(U):
-    return (
-        U[0][0] * (U[1][1] * U[2][2] - U[1][2] * U[2][1])
-        - U[0][1] * (U[1][0] * U[2][2] - U[1][2] * U[2][0])
-        + U[0][2] * (U[1][0] * U[2][1] - U[1][1] * U[2][0])
-    )
 
 
 def _projection_l(R, gamma, d):
@@ -264,16 +253,7 @@ def _projection_l(R, gamma, d):
 
 def _translation_l(P, x_mean, y_mean):
     """Eq. (3): ``t = ȳ - P x̄`` (a pair), ``P`` nested 2×3 lists."""
-    return [y_mean[a] - dot_l(P[a], x_mean) for a in range(2)]
-
-
-def dot_l(a, b):
-    out = 0.0
-    for x, y in zip(a, b):
-        if isinstance(y, float) and y == 0:
-            continue
-        out = out + x * y
-    return out
+    return [y_mean[a] - l_dot(P[a], x_mean) for a in range(2)]
 
 
 def _zero_tangent(x):
@@ -299,8 +279,8 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     def wrapped(Cu, Ku, d, s, floor, finite):
         R, gamma, fr = solve(Cu, Ku, d, s, floor, finite)
         like = gamma[0]
-        Rl = tuple(tuple(tuple(as_array(x, like) for x in row) for row in Ri) for Ri in R)
-        return Rl, tuple(gamma), jax.tree.map(lambda x: as_array(x, like), fr)
+        Rl = tuple(tuple(tuple(l_as_array(x, like) for x in row) for row in Ri) for Ri in R)
+        return Rl, tuple(gamma), jax.tree.map(lambda x: l_as_array(x, like), fr)
 
     @wrapped.defjvp
     def _jvp(primals, tangents):
@@ -312,13 +292,13 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         # materialised: with derivatives, the solutions are read by the implicit map's
         # coefficients as well as by the translation, the costs and the outputs (XLA
         # would recompute them inside each)
-        Rl, gamma = materialize((Rl, gamma), one)
-        Cl, dCl = _upper_to_lists(Cu, k), _upper_to_lists(dCu, k)
+        Rl, gamma = l_materialize((Rl, gamma), one)
+        Cl, dCl = l_sym_from_upper(Cu, k), l_sym_from_upper(dCu, k)
         Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
         if k == 3:
             plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
             Ct, Kt = plane.Ct, plane.Kt
-            dCt, dKt = materialize(plane(dCl, dKl), one)
+            dCt, dKt = l_materialize(plane(dCl, dKl), one)
         else:  # points on z = 0: the plane is fixed; Python zeros fold at trace time
             Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
             Kt = [row + [0.0] for row in Kl]
@@ -329,10 +309,10 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         res = pose(dCt, dKt, list(dd) if has_d else None, ds if known_scale else None)
         like = gamma[0]
         dR = tuple(
-            tuple(tuple(as_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
+            tuple(tuple(l_as_array(x, like) for x in row) for row in rotation_tangent(dphi, Rn[i]))
             for i, (dphi, _) in enumerate(res)
         )
-        dg = (ds, ds) if known_scale else tuple(as_array(g, like) for _, g in res)
+        dg = (ds, ds) if known_scale else tuple(l_as_array(g, like) for _, g in res)
         return (Rl, gamma, fr), (dR, dg, jax.tree.map(_zero_tangent, fr))
 
     return wrapped
@@ -375,14 +355,15 @@ def _cost_formula(P, C, K, Syy):
     """``tr(P C Pᵀ) - 2 tr(P Kᵀ) + tr(S_yy)`` per solution ``P`` (nested 2×3 lists): the
     cost with the translation of eq. (3), from the moments (exact for any points)."""
     k = 3 if len(C) == 6 else 2
-    Cl = _upper_to_lists(C, k)
+    Cl = l_sym_from_upper(C, k)
     Kl = [list(K[:k]), list(K[k:])]
     out = []
     for Pi in P:
         acc = Syy[0] + Syy[2]
         for a in range(2):
-            PC = [sum(Pi[a][i] * Cl[i][j] for i in range(k)) for j in range(k)]
-            acc = acc + sum(PC[j] * Pi[a][j] for j in range(k)) - 2 * sum(Pi[a][j] * Kl[a][j] for j in range(k))
+            p = Pi[a][:k]
+            PC = l_matvec(l_transpose(Cl), p)  # the row pᵀ C
+            acc = acc + l_dot(PC, p) - 2 * l_dot(p, Kl[a])
         out.append(acc)
     return out
 
@@ -425,7 +406,7 @@ def finish_resection(X, Y, w, mo: Moments, d, Rl, gamma, fr: PlaneFrame, finite,
     P = [_projection_l(Rn[i], gamma[i], dl) for i in range(2)]
     t = [_translation_l(P[i], mo.x_mean, mo.y_mean) for i in range(2)]
     cost = jnp.stack(_costs(X, Y, w, P, t, mo.C, mo.K, mo.Syy), axis=-1)
-    R = jnp.stack([_stack2(Ri) for Ri in Rn], axis=-3)
+    R = jnp.stack([l_to_array(Ri) for Ri in Rn], axis=-3)
     t = jnp.stack([jnp.stack(ti, axis=-1) for ti in t], axis=-2)
     gamma = jnp.stack(gamma, axis=-1)
     degenerate = fr.degenerate

@@ -26,31 +26,30 @@ from jaxtyping import Array, Float
 from .._core.check import check_model_args
 from .._core.jit import public
 from .._core.results import RESULTS
+from .._numerics.lists import (
+    l_add,
+    l_dot,
+    l_hat,
+    l_materialize,
+    l_matmul,
+    l_matvec,
+    l_mul,
+    l_neg,
+    l_recip,
+    l_sub,
+    l_sym_from_upper,
+    l_to_array,
+    l_transpose,
+)
 from .core import (
     ResectionResult,
-    _upper_to_lists,
     as_pair,
     degeneracy_floor,
     finish_resection,
     moments,
     resection_inputs,
 )
-from .implicit import (
-    PlaneMap,
-    PoseMap,
-    _add,
-    _dot,
-    _hat,
-    _mul,
-    _mv,
-    _neg,
-    _recip,
-    _sub,
-    materialize,
-    mm,
-    stack_mat,
-    tr_,
-)
+from .implicit import PlaneMap, PoseMap
 from .orthographic import _solve_or_jvp
 from .weak_para import _solve_pp, _solve_wp
 
@@ -154,7 +153,7 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     as ``jax.jacfwd`` of the solver (the tests compare them), at a fraction of the cost.
     """
     one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
-    Cl = _upper_to_lists(mo.C, k)
+    Cl = l_sym_from_upper(mo.C, k)
     Kl = [list(mo.K[:k]), list(mo.K[k:])]
     if k == 3:
         plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
@@ -162,7 +161,7 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     else:
         Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
         Kt = [row + [0.0] for row in Kl]
-    Rn = materialize([[list(row) for row in Ri] for Ri in Rl], one)
+    Rn = l_materialize([[list(row) for row in Ri] for Ri in Rl], one)
     # points on z = 0 (data tangents in the model plane) and d held fixed: the second
     # solution's tangents are the mirror image of the first's, (dφ₋, dγ₋) = (-M dφ₊, dγ₊)
     # (PoseMap; M the reflection along the projection direction (-d, 1)), so
@@ -172,33 +171,33 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     D = pm.D
     # H⁺ of the reduced Hessian: the solvers' own pseudo-inverse (PoseMap), S₋ = M S₊ M
     g = gamma[0]
-    inv_W = _recip(mo.W, mo.W)
+    inv_W = l_recip(mo.W, mo.W)
     out = []
     for i in range(1 if mirror else 2):
         R = Rn[i]
         if i == 0:
-            Sth = materialize(_slot_cov(pm.slots[0], pm.slots[0]["Sinv"], R, D, g, Ct, known_scale, one), one)
+            Sth = l_materialize(_slot_cov(pm.slots[0], pm.slots[0]["Sinv"], R, D, g, Ct, known_scale, one), one)
         else:  # 3D points: slot 1's own map, with S₋ = M S₊ M
-            Sth = materialize(_slot_cov(pm.slots[1], pm.slots[1]["Sinv"], R, D, g, Ct, known_scale, one), one)
+            Sth = l_materialize(_slot_cov(pm.slots[1], pm.slots[1]["Sinv"], R, D, g, Ct, known_scale, one), one)
         # translation rows: dt = T (dφ, dγ) + dȳ
-        pvec = _mv(R, mo.x_mean)
-        Dp = _mv(D, pvec)
-        px = _hat(pvec)
-        T = [[_mul(g, x) for x in row] for row in mm(D, px)]
+        pvec = l_matvec(R, mo.x_mean)
+        Dp = l_matvec(D, pvec)
+        px = l_hat(pvec)
+        T = [[l_mul(g, x) for x in row] for row in l_matmul(D, px)]
         if not known_scale:
-            T = [row + [_neg(Dp[a])] for a, row in enumerate(T)]
-        TS = mm(T, Sth)
-        Stt = mm(TS, tr_(T))
-        Stt = [[_add(Stt[a][b], inv_W) if a == b else Stt[a][b] for b in range(2)] for a in range(2)]
+            T = [row + [l_neg(Dp[a])] for a, row in enumerate(T)]
+        TS = l_matmul(T, Sth)
+        Stt = l_matmul(TS, l_transpose(T))
+        Stt = [[l_add(Stt[a][b], inv_W) if a == b else Stt[a][b] for b in range(2)] for a in range(2)]
         # φ -> ω = Rᵀ φ
-        RT = tr_(R)
+        RT = l_transpose(R)
         Sphi = [row[:3] for row in Sth[:3]]
-        Som = mm(mm(RT, Sphi), R)
-        Sto = mm([row[:3] for row in TS], R)  # Cov(t, ω)
+        Som = l_matmul(l_matmul(RT, Sphi), R)
+        Sto = l_matmul([row[:3] for row in TS], R)  # Cov(t, ω)
         blocks = [[Som[r][c] for c in range(3)] + [Sto[0][r], Sto[1][r]] for r in range(3)]
         blocks += [[Sto[a][c] for c in range(3)] + [Stt[a][0], Stt[a][1]] for a in range(2)]
         if not known_scale:
-            Sog = _mv(RT, [Sth[r][3] for r in range(3)])
+            Sog = l_matvec(RT, [Sth[r][3] for r in range(3)])
             for r in range(3):
                 blocks[r].append(Sog[r])
             for a in range(2):
@@ -211,8 +210,8 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
         # and γ₋ = γ₊: the second solution's covariance is the first's with the signs of
         # (ω₁, ω₂) flipped
         sgn = [-1.0, -1.0, 1.0] + [1.0] * (len(out[0]) - 3)
-        out.append([[_mul(sgn[r] * sgn[c], x) for c, x in enumerate(row)] for r, row in enumerate(out[0])])
-    return jnp.stack([stack_mat(b, g) for b in out], -3)
+        out.append([[l_mul(sgn[r] * sgn[c], x) for c, x in enumerate(row)] for r, row in enumerate(out[0])])
+    return jnp.stack([l_to_array(b, g) for b in out], -3)
 
 
 def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
@@ -225,38 +224,38 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
         for c in range(3):
             v = [R[0][c], R[1][c], R[2][c]]
             ax = [
-                _sub(_mul(u[2], v[1]), _mul(u[1], v[2])),
-                _sub(_mul(u[0], v[2]), _mul(u[2], v[0])),
-                _sub(_mul(u[1], v[0]), _mul(u[0], v[1])),
+                l_sub(l_mul(u[2], v[1]), l_mul(u[1], v[2])),
+                l_sub(l_mul(u[0], v[2]), l_mul(u[2], v[0])),
+                l_sub(l_mul(u[1], v[0]), l_mul(u[0], v[1])),
             ]  # ax(u vᵀ)
-            entry = [_mul(-2.0, _mul(g, x)) for x in ax]
+            entry = [l_mul(-2.0, l_mul(g, x)) for x in ax]
             if not known_scale:
-                entry.append(_mul(-2.0, _dot(u, v)))
+                entry.append(l_mul(-2.0, l_dot(u, v)))
             L[a, c] = entry
     nb = len(L[0, 0])
     F = [[0.0] * nb for _ in range(nb)]
     for a in range(2):
         for c in range(3):
-            CL = [_add(*[_mul(Ct[r][c], L[a, r][q]) for r in range(3)]) for q in range(nb)]
+            CL = [l_add(*[l_mul(Ct[r][c], L[a, r][q]) for r in range(3)]) for q in range(nb)]
             for p_ in range(nb):
                 for q in range(p_, nb):
-                    F[p_][q] = _add(F[p_][q], _mul(L[a, c][p_], CL[q]))
+                    F[p_][q] = l_add(F[p_][q], l_mul(L[a, c][p_], CL[q]))
     for p_ in range(nb):
         for q in range(p_):
             F[p_][q] = F[q][p_]
     # materialised: each is read by many consumers (XLA would otherwise duplicate the
     # scalar graphs that produce them into every one; _implicit._freeze)
-    F = materialize(F, one)
+    F = l_materialize(F, one)
     # A = -H⁺ in the Schur form of PoseMap.__call__
     hpg, inv_h = sl["hpg"], sl["inv_h"]
     if known_scale:
-        A = [[_neg(x) for x in row] for row in Sinv]
+        A = [[l_neg(x) for x in row] for row in Sinv]
     else:
-        Sh = _mv(Sinv, hpg)
-        Aphig = [_mul(x, inv_h) for x in Sh]
-        hSh = _dot(hpg, Sh)
-        A = [[_neg(Sinv[r][c]) for c in range(3)] + [Aphig[r]] for r in range(3)]
-        A.append(Aphig + [_neg(_add(inv_h, _mul(_mul(inv_h, inv_h), hSh)))])
-    A = materialize(A, one)
-    Sth = mm(mm(A, F), tr_(A))  # Cov(φ[, γ]) / σ²
+        Sh = l_matvec(Sinv, hpg)
+        Aphig = [l_mul(x, inv_h) for x in Sh]
+        hSh = l_dot(hpg, Sh)
+        A = [[l_neg(Sinv[r][c]) for c in range(3)] + [Aphig[r]] for r in range(3)]
+        A.append(Aphig + [l_neg(l_add(inv_h, l_mul(l_mul(inv_h, inv_h), hSh)))])
+    A = l_materialize(A, one)
+    Sth = l_matmul(l_matmul(A, F), l_transpose(A))  # Cov(φ[, γ]) / σ²
     return Sth

@@ -40,6 +40,7 @@ from .._core.check import ImagePoints, ModelPoints, PointWeights, Scalar
 from .._core.jit import public
 from .._core.rotations import FLIP, complete_rotation, so3_exp
 from .._numerics.linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
+from .._numerics.lists import l_from_array
 from .._numerics.poly import real_roots
 from .core import (
     ResectionResult,
@@ -386,7 +387,7 @@ def _solve_or(Cu, Ku, d, s, floor, finite):
     Q = _polish(Q, Zn, sn)
     Qm = Q * FLIP.astype(dtype)
     R = [fr.detU * (Qi @ U.T) for Qi in (Q, Qm)]
-    return [[[Ri[a, b] for b in range(3)] for a in range(3)] for Ri in R], (s, s), fr
+    return [l_from_array(Ri) for Ri in R], (s, s), fr
 
 
 _solve_or_jvp = implicit_pose(_solve_or, known_scale=True, has_d=False)

@@ -13,13 +13,13 @@ import jax.numpy as jnp
 
 from .._core.check import Direction, ImagePoints, ModelPoints, PointWeights
 from .._core.jit import public
-from .._numerics.linalg import hypot, safe_sqrt, svd2_lists
+from .._numerics.linalg import cross3, hypot, safe_sqrt, svd2_lists
+from .._numerics.lists import l_dot, l_matmul, l_transpose
 from .core import (
     PlaneFrame,
     ResectionResult,
     as_pair,
     degeneracy_floor,
-    dot_l,
     finish_resection,
     implicit_pose,
     moments,
@@ -60,7 +60,7 @@ def _table8_lists(d1, d2):
     de = bpp * d2
     Hinv = [[app, 0.0], [-c * de, ap * bpp]]
     RdT = [[app, 0.0, c], [-c * de, ap * bpp, app * de], [-bpp * d1, -de, bpp]]
-    return Hinv, [[RdT[j][i] for j in range(3)] for i in range(3)]
+    return Hinv, l_transpose(RdT)
 
 
 def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
@@ -73,7 +73,7 @@ def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
     B = [[fr.detU * fr.Zraw[a][c] * inv_s2[c] for c in range(2)] for a in range(2)]
     if para:
         Hinv, Rd = _table8_lists(*d)
-        Bt = [[Hinv[a][0] * B[0][c] + (0.0 if a == 0 else Hinv[a][1] * B[1][c]) for c in range(2)] for a in range(2)]
+        Bt = l_matmul(Hinv, B)
     else:
         Rd = None
         Bt = B
@@ -95,7 +95,7 @@ def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
     (_, u01, _, u11), _, _ = svd2_lists(Bt[0][0], Bt[0][1], Bt[1][0], Bt[1][1])
     r1 = [Bt[0][0] * inv_g, Bt[0][1] * inv_g, u01 * mag]
     r2 = [Bt[1][0] * inv_g, Bt[1][1] * inv_g, u11 * mag]
-    r3 = [r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2], r1[0] * r2[1] - r1[1] * r2[0]]
+    r3 = cross3(r1, r2)
     Qp = [r1, r2, r3]
     flip = [[1, 1, -1], [1, 1, -1], [-1, -1, 1]]
     Qm = [[Qp[i][j] if flip[i][j] > 0 else -Qp[i][j] for j in range(3)] for i in range(3)]
@@ -103,8 +103,8 @@ def _wp_pp_from_frame(fr: PlaneFrame, d, para: bool):
     U = fr.U
     for Q in (Qp, Qm):
         if Rd is not None:
-            Q = [[sum(Rd[i][k] * Q[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-        Rs.append([[fr.detU * dot_l(Q[i], U_row) for U_row in U] for i in range(3)])
+            Q = l_matmul(Rd, Q)
+        Rs.append([[fr.detU * l_dot(Q[i], U_row) for U_row in U] for i in range(3)])
     return Rs, jnp.where(fr.degenerate, jnp.ones_like(gamma), gamma)
 
 
