@@ -72,3 +72,34 @@ def reference_tangents(model, res, X, Y, w, d, s, dX, dY, dw, dd, ds):
         dg = ds if model == "orthographic" else th[5]
         out.append((res.R[i] @ hat(th[:3]), th[3:5], dg))
     return tuple(jnp.stack(z) for z in zip(*out))
+
+
+def table8(d):
+    """The change of basis of the paraperspective resection, as arrays (Bartoli & Collins
+    (JMIV 2018) Appendices B–C, Table 8); the solver uses its scalar form
+    ``jaxaffine._resection.weak_para._table8_lists``.
+
+    **Arguments:**
+
+    - `d`: (2,) the paraperspective direction.
+
+    **Returns:**
+
+    ``(H, H⁻¹, R_d)``: ``H`` (2, 2) lower triangular with ``H Hᵀ = I + d dᵀ``, its
+    inverse, and ``R_d ∈ SO(3)`` (3, 3) with ``[I d] R_d = [H 0]``. No singularity at
+    ``d = 0``.
+    """
+    d1, d2 = d[0], d[1]
+    a = 1 + d1 * d1
+    b = a + d2 * d2
+    ap, bp = jnp.sqrt(a), jnp.sqrt(b)
+    app, bpp = 1 / ap, 1 / bp
+    c = app * d1
+    de = bpp * d2
+    z = jnp.zeros_like(d1)
+    H = jnp.stack([jnp.stack([ap, z]), jnp.stack([c * d2, app * bp])])
+    Hinv = jnp.stack([jnp.stack([app, z]), jnp.stack([-c * de, ap * bpp])])
+    RdT = jnp.stack(
+        [jnp.stack([app, z, c]), jnp.stack([-c * de, ap * bpp, app * de]), jnp.stack([-bpp * d1, -de, bpp])]
+    )
+    return H, Hinv, RdT.T

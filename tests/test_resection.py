@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from _reference import pose_loss as _pose_loss
+from _reference import table8
 from jax.test_util import check_grads
 
 import jaxaffine as ja
@@ -111,13 +112,11 @@ def test_frontal_views_give_coinciding_solutions(model):
     """The branches meet when the plane is fronto-parallel in the aligned frame: facing the
     optical axis (weak-perspective), facing the projection direction (-d, 1)
     (paraperspective: R = R_d Rz, paper Table 8)."""
-    from jaxaffine._resection.weak_para import _table8
-
     pb = synth.batch(synth.resection_problem, jax.random.key(5), 100, m=6, model=model, max_tilt_deg=0.0)
     R_true, X, Y = pb.camera.R, pb.X, pb.Y
     d = pb.camera.d if model == "paraperspective" else jnp.zeros((100, 2))
     if model == "paraperspective":
-        R_true = jax.vmap(lambda d, R: _table8(d)[2] @ R)(d, pb.camera.R)
+        R_true = jax.vmap(lambda d, R: table8(d)[2] @ R)(d, pb.camera.R)
         cams = jax.vmap(ja.ParaperspectiveCamera)(R_true, pb.camera.t, pb.camera.scale, d)
         Y = jax.vmap(lambda c, X: c.project(X))(cams, X)
     res = SOLVE[model](X, Y, d, jnp.ones((100, 6)))

@@ -31,27 +31,9 @@ from .core import (
 # weak-perspective / paraperspective (§5)
 
 
-def _table8(d):
-    """Appendix B / C / Table 8: ``H`` (lower triangular, ``H Hᵀ = I + d dᵀ``), ``H⁻¹``
-    and ``R_d ∈ SO(3)`` with ``[I d] R_d = [H 0]``. No singularity at ``d = 0``."""
-    d1, d2 = d[0], d[1]
-    a = 1 + d1 * d1
-    b = a + d2 * d2
-    ap, bp = jnp.sqrt(a), jnp.sqrt(b)
-    app, bpp = 1 / ap, 1 / bp
-    c = app * d1
-    de = bpp * d2
-    z = jnp.zeros_like(d1)
-    H = jnp.stack([jnp.stack([ap, z]), jnp.stack([c * d2, app * bp])])
-    Hinv = jnp.stack([jnp.stack([app, z]), jnp.stack([-c * de, ap * bpp])])
-    RdT = jnp.stack(
-        [jnp.stack([app, z, c]), jnp.stack([-c * de, ap * bpp, app * de]), jnp.stack([-bpp * d1, -de, bpp])]
-    )
-    return H, Hinv, RdT.T
-
-
 def _table8_lists(d1, d2):
-    """:func:`_table8` on scalars: ``(H⁻¹, R_d)`` as nested lists."""
+    """Bartoli & Collins (JMIV 2018) Appendices B–C, Table 8, on scalars: ``(H⁻¹, R_d)``
+    as nested lists (``H Hᵀ = I + d dᵀ``, ``[I d] R_d = [H 0]``)."""
     a = 1 + d1 * d1
     b = a + d2 * d2
     app, bpp = jax.lax.rsqrt(a), jax.lax.rsqrt(b)
