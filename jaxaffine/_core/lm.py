@@ -89,7 +89,7 @@ class _TrustRegion(optx.ClassicalTrustRegion):
         return eqx.tree_at(lambda s: s.step_size, state, jnp.ones((), dtype))
 
 
-def _lm(rtol, atol):
+def _lm_solver(rtol, atol):
     lm = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=linear_solver())
     return eqx.tree_at(lambda s: s.search, lm, _TrustRegion())
 
@@ -136,7 +136,9 @@ def least_squares(fn, y0, args, rtol, atol, max_steps):
     # the adjoint's operator is the (symmetric) Hessian of the cost at the solution:
     # solved directly, without squaring its condition number in normal equations
     adjoint = optx.ImplicitAdjoint(linear_solver=ClosedCholesky())
-    sol = optx.least_squares(fn, _lm(rtol, atol), y0, args=args, max_steps=max_steps, throw=False, adjoint=adjoint)
+    sol = optx.least_squares(
+        fn, _lm_solver(rtol, atol), y0, args=args, max_steps=max_steps, throw=False, adjoint=adjoint
+    )
     y_lm = sol.value
     y_fix, a_fix = jax.lax.stop_gradient((y_lm, args))
     y_pol = _gauss_newton_polish(fn, y_fix, a_fix, POLISH_STEPS)

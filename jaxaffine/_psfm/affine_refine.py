@@ -31,8 +31,10 @@ same camera held; exact for every gauge-invariant output (for the affine cameras
 points themselves it is the tangent in that gauge).
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
 
 from .._numerics.linalg import cho_solve, cholesky, inv2
 
@@ -99,7 +101,7 @@ def _points_inverse(P, w):
     return jnp.where(used[:, None, None], jax.vmap(inv2)(jnp.where(used[:, None, None], P, eye)), 0)
 
 
-def _solve(C, P, W, gF, gS, mu, floor, fixed, w):
+def _schur_solve(C, P, W, gF, gS, mu, floor, fixed, w):
     """Solve ``(H + μ (diag H + floor)) δ = -g`` by the Schur complement on the points,
     with the cameras ``fixed`` held."""
     M, N = W.shape[:2]
@@ -122,7 +124,7 @@ def _solve(C, P, W, gF, gS, mu, floor, fixed, w):
 
 
 def _solve_gn(F, S, w, gF, gS, mu, floor, fixed):
-    """:func:`_solve` for the Gauss–Newton blocks, using their Kronecker structure
+    """:func:`_schur_solve` for the Gauss–Newton blocks, using their Kronecker structure
     ``W_ij = w_ij² h_j ⊗ A_i`` (half the work of the generic form):
     ``(W P⁻¹ Wᵀ)_(i,a,p),(k,b,q) = Σ_j w_ij² w_kj² h_jp h_jq (A_i P_j⁻¹ A_kᵀ)_ab``."""
     M = F.shape[0]
@@ -164,6 +166,29 @@ def fixed_cameras(F, w):
     return ~used | (jnp.arange(F.shape[0]) == ref)
 
 
+class _LMState(eqx.Module):
+    """The state of the Levenberg–Marquardt loop of :func:`_lm`.
+
+    **Fields:**
+
+    - `F`: (M, 2, 3) the affine cameras.
+    - `S`: (N, 2) the points.
+    - `cost`: () the masked reprojection cost ``Σ r²`` at ``(F, S)``.
+    - `mu`: () the damping.
+    - `nu`: () Nielsen's factor by which a rejected step multiplies the damping.
+    - `steps`: () int, the iterations taken.
+    - `converged`: () bool, a stopping test has passed (the loop ends).
+    """
+
+    F: Float[Array, "M 2 3"]
+    S: Float[Array, "N 2"]
+    cost: Float[Array, ""]
+    mu: Float[Array, ""]
+    nu: Float[Array, ""]
+    steps: Int[Array, ""]
+    converged: Bool[Array, ""]
+
+
 def _lm(F, S, Y, w, max_steps: int, rtol):
     dtype = F.dtype
     tiny = jnp.finfo(dtype).tiny
@@ -175,8 +200,8 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         r = residuals(F, S, Y, w)
         return jnp.sum(r * r)
 
-    def body(state):
-        F, S, c, mu, nu, k, done, _ = state
+    def body(state: _LMState) -> _LMState:
+        F, S, c, mu, nu, done = state.F, state.S, state.cost, state.mu, state.nu, state.converged
         gF, gS, _ = _gradient(F, S, Y, w)
         floor = _floor(F, S, w)
         dF, dS, dC, dP = _solve_gn(F, S, w, gF, gS, mu, floor, fixed)
@@ -203,14 +228,15 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         S = jnp.where(accept, Sn, S)
         c = jnp.where(accept, cn, c)
         converged = done | small | flat | stuck | (c <= tiny)
-        return F, S, c, mu, nu, k + 1, converged, converged
+        return _LMState(F, S, c, mu, nu, state.steps + 1, converged)
 
-    def cond(state):
-        return (~state[6]) & (state[5] < max_steps)
+    def cond(state: _LMState):
+        return (~state.converged) & (state.steps < max_steps)
 
     c0 = cost(F, S)
-    state = (F, S, c0, jnp.asarray(_MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), c0 <= tiny, c0 <= tiny)
-    F, S, c, _, _, k, _, converged = jax.lax.while_loop(cond, body, state)
+    init = _LMState(F, S, c0, jnp.asarray(_MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), c0 <= tiny)
+    final = jax.lax.while_loop(cond, body, init)
+    F, S, c, k, converged = final.F, final.S, final.cost, final.steps, final.converged
 
     # Newton polish: LM stops once cost decreases fall below the cost's rounding, with
     # the parameters still ~sqrt(eps) from the optimum; undamped Newton steps on the full
@@ -221,7 +247,7 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         F, S, c = state
         gF, gS, r = _gradient(F, S, Y, w)
         C, P, W = _blocks(F, S, w, r)
-        dF, dS, _, _ = _solve(C, P, W, gF, gS, 0.0, _floor(F, S, w), fixed, w)
+        dF, dS, _, _ = _schur_solve(C, P, W, gF, gS, 0.0, _floor(F, S, w), fixed, w)
         Fn, Sn = F + dF, S + dS
         cn = cost(Fn, Sn)
         ok = jnp.isfinite(cn) & (cn <= c * (1 + 64 * jnp.finfo(dtype).eps))
@@ -259,5 +285,5 @@ def _attach_jvp(primals, tangents):
     r = residuals(F, S, Y, w)
     C, P, W = _blocks(F, S, w, r)
     floor = _floor(F, S, w)
-    dF, dS, _, _ = _solve(C, P, W, dgF, dgS, 0.0, floor, fixed_cameras(F, w), w)
+    dF, dS, _, _ = _schur_solve(C, P, W, dgF, dgS, 0.0, floor, fixed_cameras(F, w), w)
     return (F, S), (dF, dS)
