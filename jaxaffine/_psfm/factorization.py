@@ -110,14 +110,14 @@ def _degenerate_sv(sv, dtype):
     return sv[1] <= 1e3 * eps(dtype) * sv[0]
 
 
-def _normalise(MA, SA, view_used):
+def _normalize_gauge(MA, SA, view_used):
     n = jnp.sum(view_used).astype(MA.dtype)
     scale = jnp.sqrt(safe_div(jnp.sum(jnp.where(view_used[:, None, None], MA * MA, 0)), n))
     scale = jnp.where(scale > 0, scale, 1)
     return MA / scale, SA * scale
 
 
-def _complete(Y, finite, dtype):
+def _complete_data(Y, finite, dtype):
     M, N = Y.shape[:2]
     t = jnp.mean(Y, axis=1)
     Qc = Y - t[:, None, :]
@@ -129,7 +129,7 @@ def _complete(Y, finite, dtype):
     resid = Q - (U * s[None, :]) @ V.T
     residual = jnp.sum(resid * resid)
     ones_v = jnp.ones((M,), bool)
-    MA, SA = _normalise(MA, SA, ones_v)
+    MA, SA = _normalize_gauge(MA, SA, ones_v)
     result = first_failure(
         (~finite, RESULTS.nonfinite_input),
         (_degenerate_sv(s, dtype), RESULTS.degenerate_points),
@@ -191,19 +191,47 @@ def _rank2_singular_values(MA, SA):
     return jacobi_svd(SA @ (Vm * sm[None, :]))[1]
 
 
-def _missing(Y, V, finite, dtype, max_steps):
-    M, N = Y.shape[:2]
-    view_obs = jnp.any(V, axis=1)
-    point_obs = jnp.any(V, axis=0)
-    Yn, _, _ = _view_normalisation(Y, V)
-    Yn = jax.lax.stop_gradient(Yn)
-    # 1. the view graph: T[j, k] maps view j to view k, weight = condition number
+def _view_graph(Yn, V, dtype):
+    """Collins & Bartoli (TPAMI) Algorithm 6, line 2: the view graph.
+
+    **Arguments:**
+
+    - `Yn`: (M, N, 2) the image points, normalized per view.
+    - `V`: (M, N) bool, the visibility.
+    - `dtype`: the floating dtype.
+
+    **Returns:**
+
+    ``(T, Wt)``: ``T`` (M, M, 2, 3) the least-squares affine transfers, ``T[j, k]`` from
+    view ``j`` to view ``k`` on their shared points; ``Wt`` (M, M) the edge weights, the
+    condition numbers of those fits (``inf`` where a fit is ill-posed, and on the
+    diagonal).
+    """
+    M = Yn.shape[0]
     shared = V[:, None, :] & V[None, :, :]  # (M, M, N)
     fit = jax.vmap(jax.vmap(_ls_affine, in_axes=(None, 0, 0)), in_axes=(0, None, 0))
     T, cond, ok = fit(Yn, Yn, shared.astype(dtype))
     ok = ok & ok.T & ~jnp.eye(M, dtype=bool)
-    Wt = jnp.where(ok, cond, jnp.inf)
-    # 2.–3. all-pairs shortest paths (Floyd–Warshall), largest component, root view
+    return T, jnp.where(ok, cond, jnp.inf)
+
+
+def _root_view(Wt, view_obs, dtype):
+    """Collins & Bartoli (TPAMI) Algorithm 6, lines 3–4: the largest connected component
+    of the view graph and its root view, the one with the smallest sum of shortest-path
+    lengths (all-pairs shortest paths by Floyd–Warshall in a fixed loop).
+
+    **Arguments:**
+
+    - `Wt`: (M, M) the edge weights (:func:`_view_graph`).
+    - `view_obs`: (M,) bool, the views with a visible point (the others are padding).
+    - `dtype`: the floating dtype.
+
+    **Returns:**
+
+    ``(comp, root)``: ``comp`` (M,) bool, the views of the largest component; ``root``
+    () int, the root view's index.
+    """
+    M = Wt.shape[0]
     D = jnp.where(jnp.eye(M, dtype=bool), 0.0, Wt).astype(dtype)
 
     def relax(k, D):  # Floyd–Warshall through view k
@@ -215,8 +243,28 @@ def _missing(Y, V, finite, dtype, max_steps):
     seed = jnp.argmax(size)
     comp = reach[seed]
     total = jnp.where(comp, jnp.sum(jnp.where(reach, D, 0), axis=1), jnp.inf)
-    root = jnp.argmin(total)
-    # 4. transfers into the root view along shortest paths (Bellman–Ford on distances)
+    return comp, jnp.argmin(total)
+
+
+def _transfers_to_root(T, Wt, root, dtype):
+    """Collins & Bartoli (TPAMI) Algorithm 6, line 5: the affine transfers ``F_i`` from
+    each view to the root view, chained along shortest paths (Bellman–Ford on the
+    distances to the root, ``M - 1`` sweeps in a fixed loop).
+
+    **Arguments:**
+
+    - `T`: (M, M, 2, 3) the pairwise transfers and `Wt` (M, M) the edge weights
+      (:func:`_view_graph`).
+    - `root`: () int, the root view (:func:`_root_view`).
+    - `dtype`: the floating dtype.
+
+    **Returns:**
+
+    ``(dist, Fi)``: ``dist`` (M,) the shortest-path length to the root (``inf`` for a
+    view with no path); ``Fi`` (M, 2, 3) the chained transfers (the identity where
+    there is no path).
+    """
+    M = Wt.shape[0]
     eye = jnp.eye(2, 3, dtype=dtype)
     dist = jnp.where(jnp.arange(M) == root, 0.0, jnp.inf).astype(dtype)
     Fi = jnp.broadcast_to(eye, (M, 2, 3))
@@ -231,34 +279,139 @@ def _missing(Y, V, finite, dtype, max_steps):
         Fn = jax.vmap(_compose)(Fi[kbest], Tk)
         return jnp.where(better, cbest, dist), jnp.where(better[:, None, None], Fn, Fi)
 
-    dist, Fi = jax.lax.fori_loop(0, max(M - 1, 1), sweep, (dist, Fi))
-    view_used = comp & jnp.isfinite(dist)
-    # 5.–6. median of the transferred points
-    Vu = V & view_used[:, None]
+    return jax.lax.fori_loop(0, max(M - 1, 1), sweep, (dist, Fi))
+
+
+def _median_structure(Fi, Yn, Vu, dtype):
+    """Collins & Bartoli (TPAMI) Algorithm 6, lines 6–7: the initial affine structure,
+    each point the coordinate-wise median of its measurements transferred to the root
+    view, centred on the used points.
+
+    **Arguments:**
+
+    - `Fi`: (M, 2, 3) the transfers to the root view (:func:`_transfers_to_root`).
+    - `Yn`: (M, N, 2) the normalized image points.
+    - `Vu`: (M, N) bool, the visibility restricted to the used views.
+    - `dtype`: the floating dtype.
+
+    **Returns:**
+
+    ``(S0, point_used, wpt)``: ``S0`` (N, 2) the structure (0 for unused points);
+    ``point_used`` (N,) bool, the points seen in a used view; ``wpt`` (N,) the same as
+    weights in ``dtype``.
+    """
     P = jnp.einsum("mab,mnb->mna", Fi[:, :, :2], Yn) + Fi[:, None, :, 2]
     S0 = jnp.stack([_masked_median(P[..., a], Vu) for a in range(2)], axis=-1)
     point_used = jnp.any(Vu, axis=0)
     S0 = jnp.where(point_used[:, None], S0, 0.0)
     wpt = point_used.astype(dtype)
     c0 = safe_div(jnp.sum(S0 * wpt[:, None], 0), jnp.sum(wpt))
-    S0 = (S0 - c0) * wpt[:, None]
-    # 7. per-view LS affine fits
+    return (S0 - c0) * wpt[:, None], point_used, wpt
+
+
+def _view_fits(S0, Y, Vu, view_used, dtype):
+    """Collins & Bartoli (TPAMI) Algorithm 6, line 8: per view, the least-squares affine
+    map ``F'_i`` from the structure to the measured points.
+
+    **Arguments:**
+
+    - `S0`: (N, 2) the initial structure (:func:`_median_structure`).
+    - `Y`: (M, N, 2) the image points.
+    - `Vu`: (M, N) bool, the visibility restricted to the used views.
+    - `view_used`: (M,) bool, the views in the reconstruction.
+    - `dtype`: the floating dtype.
+
+    **Returns:**
+
+    ``(F0, fit_ok)``: ``F0`` (M, 2, 3) the maps (``[I 0]`` for unused views);
+    ``fit_ok`` (M,) bool, the fit was well-posed.
+    """
     F0, _, fit_ok = jax.vmap(_ls_affine, in_axes=(None, 0, 0))(S0, Y, Vu.astype(dtype))
-    F0 = jnp.where(view_used[:, None, None], F0, eye)
-    # 8. joint LM refinement (Levenberg–Marquardt, Schur complement on the points)
+    return jnp.where(view_used[:, None, None], F0, jnp.eye(2, 3, dtype=dtype)), fit_ok
+
+
+def _joint_refinement(F0, S0, Y, Vu, dtype, max_steps):
+    """Collins & Bartoli (TPAMI) Algorithm 6, line 9: the joint Levenberg–Marquardt
+    refinement of the maps and the structure (Schur complement on the points,
+    :func:`~jaxaffine._psfm.affine_refine.refine_affine`).
+
+    **Arguments:**
+
+    - `F0`: (M, 2, 3) the initial maps (:func:`_view_fits`).
+    - `S0`: (N, 2) the initial structure (:func:`_median_structure`).
+    - `Y`: (M, N, 2) the image points.
+    - `Vu`: (M, N) bool, the visibility restricted to the used views.
+    - `dtype`: the floating dtype.
+    - `max_steps`: the Levenberg–Marquardt steps (static).
+
+    **Returns:**
+
+    ``(F, SA, r, converged)``: the refined maps (M, 2, 3) and structure (N, 2), the
+    masked residuals (M, N, 2) and whether the refinement converged.
+    """
     sw = Vu.astype(dtype)
     rtol, _ = tolerances(dtype, None, None)
     F, SA, _, converged = refine_affine(F0, jax.lax.stop_gradient(S0), Y, sw, max_steps, rtol)
-    r = residuals(F, SA, Y, sw)
+    return F, SA, residuals(F, SA, Y, sw), converged
+
+
+def _affine_output(F, SA, wpt, view_used):
+    """Collins & Bartoli (TPAMI) Algorithm 6, line 10: ``M^A`` (the maps' 2×2 blocks),
+    ``S^A`` and the translations, re-centred on the used points and in the gauge
+    ``mean_i ||MA_i||_F² = 1``.
+
+    **Arguments:**
+
+    - `F`: (M, 2, 3) the refined maps and `SA` (N, 2) the structure
+      (:func:`_joint_refinement`).
+    - `wpt`: (N,) the used points as weights (:func:`_median_structure`).
+    - `view_used`: (M,) bool, the views in the reconstruction.
+
+    **Returns:**
+
+    ``(MA, SA, t)``: (M, 2, 2), (N, 2) and (M, 2), with ``y_ij ≈ MA_i SA_j + t_i`` (0 for
+    unused views and points).
+    """
     SA = SA * wpt[:, None]
     MA = F[:, :, :2]
     t = F[:, :, 2]
-    # re-centre on the used points
     c = safe_div(jnp.sum(SA * wpt[:, None], 0), jnp.sum(wpt))
     t = t + jnp.einsum("mab,b->ma", MA, c)
     SA = (SA - c) * wpt[:, None]
     MA = jnp.where(view_used[:, None, None], MA, 0.0)
-    MA, SA = _normalise(MA, SA, view_used)
+    MA, SA = _normalize_gauge(MA, SA, view_used)
+    return MA, SA, t
+
+
+def _missing(Y, V, finite, dtype, max_steps):
+    """Collins & Bartoli (TPAMI) Algorithm 6 (Appendix F): the affine factorization with
+    missing data, and its result code.
+
+    **Arguments:**
+
+    - `Y`: (M, N, 2) the image points (0 where missing) and `V` (M, N) bool the
+      visibility (:func:`_inputs`).
+    - `finite`: () bool, every visible point is finite.
+    - `dtype`: the floating dtype.
+    - `max_steps`: the Levenberg–Marquardt steps (static).
+
+    **Returns:**
+
+    The :class:`AffineFactorization`.
+    """
+    view_obs = jnp.any(V, axis=1)
+    point_obs = jnp.any(V, axis=0)
+    Yn, _, _ = _view_normalisation(Y, V)
+    Yn = jax.lax.stop_gradient(Yn)
+    T, Wt = _view_graph(Yn, V, dtype)
+    comp, root = _root_view(Wt, view_obs, dtype)
+    dist, Fi = _transfers_to_root(T, Wt, root, dtype)
+    view_used = comp & jnp.isfinite(dist)
+    Vu = V & view_used[:, None]
+    S0, point_used, wpt = _median_structure(Fi, Yn, Vu, dtype)
+    F0, fit_ok = _view_fits(S0, Y, Vu, view_used, dtype)
+    F, SA, r, converged = _joint_refinement(F0, S0, Y, Vu, dtype, max_steps)
+    MA, SA, t = _affine_output(F, SA, wpt, view_used)
     sv = _rank2_singular_values(jax.lax.stop_gradient(MA), jax.lax.stop_gradient(SA))
     lost = jnp.any(view_obs & ~view_used) | jnp.any(point_obs & ~point_used)
     few = (jnp.sum(point_used) < 3) | (jnp.sum(view_used) < 2)
@@ -297,5 +450,5 @@ def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFact
     """
     Y, V, finite, dtype = _inputs(Y, visible)
     if visible is None:
-        return _complete(Y, finite, dtype)
+        return _complete_data(Y, finite, dtype)
     return _missing(Y, V, finite, dtype, max_steps)
