@@ -244,7 +244,7 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
         for q in range(p_):
             F[p_][q] = F[q][p_]
     # materialised: each is read by many consumers (XLA would otherwise duplicate the
-    # scalar graphs that produce them into every one; _implicit._freeze)
+    # scalar graphs that produce them into every one; lists.l_materialize)
     F = l_materialize(F, one)
     # A = -H⁺ in the Schur form of PoseMap.__call__
     hpg, inv_h = sl["hpg"], sl["inv_h"]
