@@ -49,9 +49,8 @@ from .core import (
     moments,
     resection_inputs,
 )
+from .dispatch import SOLVE_MOMENTS
 from .implicit import PlaneMap, PoseMap
-from .orthographic import _solve_or_jvp
-from .weak_para import _solve_pp, _solve_wp
 
 
 class PoseCovariance(eqx.Module):
@@ -124,7 +123,7 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
     mo = moments(X, Y, w)
     floor = degeneracy_floor(mo)
     dpair = as_pair(d_arr)
-    solve = {"orthographic": _solve_or_jvp, "weak_perspective": _solve_wp, "paraperspective": _solve_pp}[model]
+    solve = SOLVE_MOMENTS[model]
     dl = list(dpair) if para else None
     k = X.shape[-1]
 

@@ -12,8 +12,12 @@ from .._core.cameras import AffineModel
 from .._core.check import ImagePoints, ModelPoints, PointWeights, check_model_args
 from .._core.jit import public
 from .core import ResectionResult
-from .orthographic import resect_orthographic
-from .weak_para import resect_paraperspective, resect_weak_perspective
+from .orthographic import _solve_or_jvp, resect_orthographic
+from .weak_para import _solve_pp, _solve_wp, resect_paraperspective, resect_weak_perspective
+
+# the closed forms on the moments (Cu, Ku, d, s, floor, finite) -> (R, γ, frame), with
+# their implicit tangents: what pose_covariance differentiates
+SOLVE_MOMENTS = {"orthographic": _solve_or_jvp, "weak_perspective": _solve_wp, "paraperspective": _solve_pp}
 
 # the solvers' bodies (``__wrapped__``: without their own ``jit``; :func:`resect` has one)
 _SOLVE = {
