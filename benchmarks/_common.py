@@ -5,12 +5,16 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import shutil
 import time
 
 import jax
 from _timing import block, machine_info, time_jitted, time_pair  # noqa: F401
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+# figures the documentation site shows: mkdocs builds from docs/, so a copy lives there
+DOCS_FIGURES = pathlib.Path(__file__).resolve().parents[1] / "docs" / "figures"
+SHOWN_IN_DOCS = ("correction.png", "patches.png", "refine.png", "resection_or.png")
 
 
 def save_json(name: str, payload: dict) -> pathlib.Path:
@@ -41,12 +45,17 @@ def pyplot():
 
 
 def save_figure(fig, axes, path, legend_size=8):
-    """Grid and legend on every axis, tight layout, write ``path`` (PNG, 120 dpi)."""
+    """Grid and legend on every axis, tight layout, write ``path`` (PNG, 120 dpi); a
+    figure the documentation shows (``SHOWN_IN_DOCS``) is also written to docs/figures/."""
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=legend_size)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    path = pathlib.Path(path)
+    if path.name in SHOWN_IN_DOCS:
+        DOCS_FIGURES.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, DOCS_FIGURES / path.name)
 
 
 def ippe_seconds_per_call(X, Y, K, n_calls=None):
