@@ -8,6 +8,7 @@ finite outputs, the other problems are unaffected. Use ``result == RESULTS.succe
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 
 class RESULTS(eqx.Enumeration):
@@ -89,7 +90,7 @@ def result_names(result) -> list[str]:
 
     A list of item names (``str``), one per problem.
     """
-    masks = {k: jnp.ravel(v) for k, v in _masks(result).items()}
+    masks = {k: np.ravel(np.asarray(v)) for k, v in _masks(result).items()}  # one transfer per code
     n = next(iter(masks.values())).size
     out = []
     for i in range(n):
