@@ -49,7 +49,7 @@ AREAS = {
     "psfm": ("test_psfm.py",),
     "ransac": ("test_ransac.py", "test_real_template.py"),
     "patches": ("test_patches.py",),
-    "cli": ("test_cli.py", "test_cli_resect.py", "test_notebooks.py"),
+    "cli": ("test_cli.py", "test_cli_resect.py", "test_notebooks.py", "test_doc_examples.py"),
     "core": (
         "test_linalg.py",
         "test_rotations.py",
