@@ -329,7 +329,7 @@ process still traces and lowers, but reads the program instead of compiling it.
 ```python
 import jax
 
-jax.config.update("jax_compilation_cache_dir", "/path/to/cache")
+jax.config.update("jax_compilation_cache_dir", "jax_cache")  # a folder (here relative to the working directory)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # the default, 1 s, skips small programs
 ```
 
