@@ -310,7 +310,7 @@ def child(mode, name, kind, dtype, npz):
         row["first_s"] = time.perf_counter() - t0
     else:
         # an eager row's program is the public wrapper's, compiled with its options
-        options = getattr(ja._jit, "EAGER_COMPILER_OPTIONS", None) if jax.default_backend() == "cpu" else None
+        options = getattr(ja._core.jit, "EAGER_COMPILER_OPTIONS", None) if jax.default_backend() == "cpu" else None
         g = f if kind != "eager" else jax.jit(fn, compiler_options=options)
         t0 = time.perf_counter()
         traced = g.trace(*args)

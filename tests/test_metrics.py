@@ -64,7 +64,7 @@ def test_pose_errors_zero_in_a_transformed_gauge(rng):
     Y = k_est[:, None, None] * np.einsum("mij,nj->mni", R_est[:, :2, :2], S_est) + t_est[:, None, :]
     np.testing.assert_allclose(Y, np.asarray(sc.Y), atol=1e-9)
     sim = metrics.absor_2d(jnp.asarray(S_est), sc.S)
-    wrong = R_est * np.asarray(ja._rotations.FLIP)
+    wrong = R_est * np.asarray(ja._core.rotations.FLIP)
     pairs = jnp.stack([jnp.asarray(wrong), jnp.asarray(R_est)], axis=1)
     E_R, E_T, per_view = metrics.pose_errors(pairs, jnp.asarray(t_est), sc.R, sc.t, sim, k_est=jnp.asarray(k_est))
     assert float(E_R) < 1e-6 and float(E_T) < 1e-9
@@ -86,5 +86,5 @@ def test_reprojection_errors(rng):
 
 def test_rotation_error_deg_batched():
     R = ja.random_rotation(jax.random.key(0), shape=(5,))
-    Rz = ja._rotations.rot_z(jnp.deg2rad(jnp.asarray([1.0, 2.0, 3.0, 4.0, 5.0])))
+    Rz = ja._core.rotations.rot_z(jnp.deg2rad(jnp.asarray([1.0, 2.0, 3.0, 4.0, 5.0])))
     np.testing.assert_allclose(metrics.rotation_error_deg(R, R @ Rz), [1, 2, 3, 4, 5], rtol=1e-12)

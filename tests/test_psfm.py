@@ -387,7 +387,7 @@ def _square(N, seed=0):
 
 
 def test_degenerate_scenes_give_a_code_and_the_theorem1_predicate_flags_them():
-    rz, rx = ja._rotations.rot_z, ja._rotations.rot_x
+    rz, rx = ja._core.rotations.rot_z, ja._core.rotations.rot_x
     tilts = jnp.deg2rad(jnp.array([20.0, 40.0, 60.0, 75.0]))
     spins = jnp.deg2rad(jnp.array([10.0, 100.0, -50.0, 170.0]))
     # critical motion: every projection direction in one vertical plane (same azimuth)
@@ -429,7 +429,7 @@ def test_degenerate_scenes_give_a_code_and_the_theorem1_predicate_flags_them():
 def test_theorem2_a_special_fourth_view_leaves_two_structures():
     """Theorem 2 / eq. (7): a 4th view with ã₄ã₄ᵀ an affine combination of the first
     three's leaves rank B = 3 and two zero-cost structures; a generic 4th view one."""
-    rz, rx = ja._rotations.rot_z, ja._rotations.rot_x
+    rz, rx = ja._core.rotations.rot_z, ja._core.rotations.rot_x
     R3 = jnp.stack([rz(0.1) @ rx(0.5) @ rz(0.3), rz(1.3) @ rx(0.9) @ rz(-0.7), rz(-2.0) @ rx(1.1) @ rz(2.2)])
     a = R3[:, 2, :2]
     G = jnp.einsum("mi,mj->mij", a, a)
