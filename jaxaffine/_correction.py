@@ -22,7 +22,7 @@ PPAC (``R = V_d Z V_pᵀ``, ``α = η / δ``), which the tests check against bru
 Implementation: the value is computed with the closed-form thin SVDs of ``_linalg``
 (robust at rank 1 and 0, where the rotation is a family); derivatives (``custom_jvp``)
 are the implicit derivatives of the polar factor's optimality condition (``RᵀA``
-symmetric), a 3×3 symmetric solve by its adjugate (:func:`_polar_tangent`) — smooth
+symmetric), a 3×3 symmetric solve by its adjugate (`_polar_tangent`) — smooth
 wherever ``rank(P) = 2``, including ``σ₁ = σ₂`` (exact weak-perspective cameras) and
 ``d = 0``, where the SVD's own derivative is NaN. Near rank 1 the rotation is
 ill-conditioned and its derivative grows like ``1 / σ₂`` (an inherent property, not a
@@ -30,7 +30,7 @@ bug); at rank ≤ 1 the rotation's derivative is set to 0.
 
 Uniqueness (paper Table 1): the scale is always unique; the rotation is unique for
 ``rank(P) = 2``, a one-parameter SO(2) family for ``rank(P) = 1`` (``result`` is
-``ambiguous``; enumerate it with :func:`correction_family`), and unrecoverable for
+``ambiguous``; enumerate it with [`correction_family`][jaxaffine.correction_family]), and unrecoverable for
 ``P = 0`` (``rank_deficient``).
 """
 
@@ -61,7 +61,7 @@ class CorrectionResult(eqx.Module):
     **Fields:**
 
     - `R`: rotation ``(3, 3)`` (model to camera) — for rank-1 ``P`` one member of the
-        optimal SO(2) family (see :func:`correction_family`), for ``P = 0`` arbitrary.
+        optimal SO(2) family (see [`correction_family`][jaxaffine.correction_family]), for ``P = 0`` arbitrary.
     - `scale`: the scale α ``()`` (exactly 1 for orthographic).
     - `cost`: ``||P - scale · [I d] R[:, :]||²_F`` ``()`` over the 2×3 part (``d = 0``
         for orthographic and weak-perspective), evaluated at the returned solution.
@@ -291,7 +291,7 @@ def correct_orthographic(P: AffineCamera) -> CorrectionResult:
 
     **Returns:**
 
-    A :class:`CorrectionResult` with ``scale = 1``.
+    A [`CorrectionResult`][jaxaffine.CorrectionResult] with ``scale = 1``.
     """
     return _correct(jnp.asarray(P), None, "orthographic")
 
@@ -311,7 +311,7 @@ def correct_weak_perspective(P: AffineCamera) -> CorrectionResult:
 
     **Returns:**
 
-    A :class:`CorrectionResult`.
+    A [`CorrectionResult`][jaxaffine.CorrectionResult].
     """
     return _correct(jnp.asarray(P), None, "weak_perspective")
 
@@ -330,11 +330,11 @@ def correct_paraperspective(P: AffineCamera, d: Direction) -> CorrectionResult:
 
     - `P`: the affine camera ``(2, 3)`` (its linear part).
     - `d`: the known paraperspective direction ``(2,)``; ``d = 0`` reproduces
-        :func:`correct_weak_perspective`.
+        [`correct_weak_perspective`][jaxaffine.correct_weak_perspective].
 
     **Returns:**
 
-    A :class:`CorrectionResult`.
+    A [`CorrectionResult`][jaxaffine.CorrectionResult].
     """
     P = jnp.asarray(P)
     d = jnp.asarray(d)
@@ -355,7 +355,7 @@ def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3
 
     **Arguments:**
 
-    - `result`: a :class:`CorrectionResult`.
+    - `result`: a [`CorrectionResult`][jaxaffine.CorrectionResult].
     - `angle`: the angle ``θ`` (radians), ``()`` or batched ``(...,)``.
 
     **Returns:**

@@ -63,7 +63,7 @@ class PatchResult(eqx.Module):
 
     **Fields:** (``P`` patches)
 
-    - `solutions`: the batched :class:`ResectionResult` (leading axis P), both slots.
+    - `solutions`: the batched [`ResectionResult`][jaxaffine.ResectionResult] (leading axis P), both slots.
     - `choice`: (P,) int32, the slot chosen for each patch (0 or 1).
     - `R`: (P, 3, 3) the chosen rotations, template to camera.
     - `normal`: (P, 3) ``R[:, :, 2]``, the unit normal of the template plane in the camera
@@ -181,7 +181,7 @@ def spanning_forest_labels(r, w, nbs):
 
     Every edge is used from both ends (lists need not be symmetric; an edge listed at
     both ends counts once). Each round, every component hooks onto the far end of its
-    best edge in the strict order of :func:`_edge_keys` — one ``segment_max`` over the
+    best edge in the strict order of `_edge_keys` — one ``segment_max`` over the
     P k listed entries, plus one over the entries listed at one end only when there are
     any (``lax.cond``) — so the hooks form trees with one mutual pair each; the pair's
     lower index becomes the root and pointer jumping composes the relative labels.
@@ -240,7 +240,7 @@ def spanning_forest_labels(r, w, nbs):
 
 
 class _Patches(eqx.Module):
-    """Checked inputs of :func:`resect_patches` (``P`` patches of ``m`` points)."""
+    """Checked inputs of [`resect_patches`][jaxaffine.resect_patches] (``P`` patches of ``m`` points)."""
 
     X: Array  # (P, m, 2|3)
     Y: Array  # (P, m, 2)
@@ -286,7 +286,7 @@ def _patch_inputs(X, Y, weights, model, neighbors, d, scale, prior) -> _Patches:
 
 
 def _solve_patches(pt: _Patches, model) -> ResectionResult:
-    """Every patch's resection (both slots), one vmapped :func:`jaxaffine.resect`."""
+    """Every patch's resection (both slots), one vmapped [`jaxaffine.resect`][]."""
     # without weights the solvers' own (m,) ones stay unbatched: a (P, m) constant would
     # be constant-folded by XLA through the solvers' checks (seconds at P = 10⁵)
     axes = tuple(None if a is None else 0 for a in (pt.w, pt.d, pt.scale))
@@ -368,7 +368,7 @@ def resect_patches(
         An index outside ``[-1, P)`` counts as none and makes the patch's ``result``
         ``invalid_index`` (``throw=True`` raises); a patch listing itself is ignored.
     - `d`: (P, 2) paraperspective directions (required for "paraperspective"), e.g.
-        :func:`jaxaffine.paraperspective_direction` of each patch's image centroid.
+        [`jaxaffine.paraperspective_direction`][] of each patch's image centroid.
     - `scale`: the known magnification, () or (P,) (orthographic only; default 1).
     - `prior`: optional (3,) or (P, 3) prior normals (camera frame) that fix each
         component's global reversal (module docstring); by default the lowest-index
@@ -381,7 +381,7 @@ def resect_patches(
 
     **Returns:**
 
-    A :class:`PatchResult`. Cost: one batched resection plus ``O(log² P)``
+    A [`PatchResult`][jaxaffine.PatchResult]. Cost: one batched resection plus ``O(log² P)``
     gathers and segment reductions of the ``P·k`` edges.
     """
     pt = _patch_inputs(X, Y, weights, model, neighbors, d, scale, prior)

@@ -22,7 +22,7 @@ Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
    MSAC score becomes the camera. For the affine models this refit is already the global
    optimum on the inliers (closed form), so ``refine`` changes nothing there.
 5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined by
-   :func:`jaxaffine.refine_resection` (perspective Levenberg–Marquardt) on the inliers;
+   [`jaxaffine.refine_resection`][] (perspective Levenberg–Marquardt) on the inliers;
    the lower MSAC score wins. Perspective resolves the planar two-fold ambiguity that the
    affine models leave.
 6. **Inliers.** ``r < τ`` under the final camera.
@@ -41,14 +41,14 @@ from ._resection import ResectionResult, refine_resection, resect
 
 
 class RansacResult(eqx.Module):
-    """Result of :func:`ransac_resection`.
+    """Result of [`ransac_resection`][jaxaffine.ransac_resection].
 
     **Fields:**
 
     - `camera`: the selected pose as a camera module (``PerspectiveCamera(R, t, K)`` for
         "perspective"; otherwise the affine model's camera).
     - `solutions`: the affine model refit on the best hypothesis's inliers, both slots (a
-        :class:`ResectionResult`; paraperspective in normalized coordinates for
+        [`ResectionResult`][jaxaffine.ResectionResult]; paraperspective in normalized coordinates for
         "perspective").
     - `inliers`: (m,) bool, ``r_j < threshold`` under ``camera`` (present points only).
     - `n_inliers`: () int32.
@@ -233,7 +233,7 @@ def ransac_resection(
 
     **Returns:**
 
-    A :class:`RansacResult`. Batch problems with ``jax.vmap`` (over ``X``,
+    A [`RansacResult`][jaxaffine.RansacResult]. Batch problems with ``jax.vmap`` (over ``X``,
     ``Y``, ``key``, …). Not differentiable through the sampling; differentiate the refit
     or refinement on the returned inliers instead.
     """

@@ -6,21 +6,25 @@ at repeated or zero singular values / eigenvalues, and follows the input's dtype
 Singular values and eigenvalues are in **descending** order (numpy's and JAX's ``eigh`` are
 ascending). Accuracy and the reasons for each closed form: ``docs/design.md``.
 
-* :func:`svd2` — ``A = U diag(s) Vᵀ`` of a (…, 2, 2) matrix.
-* :func:`polar2` — the rotation factor of a (…, 2, 2) matrix (``A = Q S``, ``Q ∈ O(2)``).
-* :func:`svd2x3` — the thin SVD of a (…, 2, 3) matrix (small singular value to full
+* [`svd2`][jaxaffine.linalg.svd2] — ``A = U diag(s) Vᵀ`` of a (…, 2, 2) matrix.
+* [`polar2`][jaxaffine.linalg.polar2] — the rotation factor of a (…, 2, 2) matrix (``A = Q S``, ``Q ∈ O(2)``).
+* [`svd2x3`][jaxaffine.linalg.svd2x3] — the thin SVD of a (…, 2, 3) matrix (small singular value to full
   relative accuracy via ``s₁ s₂ = ‖p₁ × p₂‖``).
-* :func:`eigh_sym2`, :func:`eigh_sym3` — symmetric eigen-decompositions.
-* :func:`sqrtm_psd2` — the PSD square root of a (…, 2, 2) PSD matrix.
-* :func:`rank1_factor` — ``M ≈ u vᵀ``, the best rank-1 factor.
-* :func:`det2`, :func:`inv2`, :func:`adjugate3`, :func:`adjugate_solve3` — 2×2
-  determinant / inverse, the 3×3 adjugate and a guarded 3×3 solve by it.
-* :func:`jacobi_svd`, :func:`singular_values` — the SVD of a small dense (m, n) matrix
-  by one-sided Jacobi (fixed sweeps; singular values to absolute accuracy ``eps·s₁``).
-* :func:`cholesky`, :func:`cho_solve` — a fixed-loop Cholesky factorization and solve.
-* :func:`top_svd` — the leading singular triplets of an (m, n) matrix by subspace
+* [`eigh_sym2`][jaxaffine.linalg.eigh_sym2], [`eigh_sym3`][jaxaffine.linalg.eigh_sym3] — symmetric eigen-decompositions.
+* [`sqrtm_psd2`][jaxaffine.linalg.sqrtm_psd2] — the PSD square root of a (…, 2, 2) PSD matrix.
+* [`rank1_factor`][jaxaffine.linalg.rank1_factor] — ``M ≈ u vᵀ``, the best rank-1 factor.
+* [`det2`][jaxaffine.linalg.det2], [`inv2`][jaxaffine.linalg.inv2], [`adjugate3`][jaxaffine.linalg.adjugate3],
+  [`adjugate_solve3`][jaxaffine.linalg.adjugate_solve3] — 2×2 determinant / inverse, the 3×3 adjugate and a
+  guarded 3×3 solve by it.
+* [`jacobi_svd`][jaxaffine.linalg.jacobi_svd], [`singular_values`][jaxaffine.linalg.singular_values] — the SVD of
+  a small dense (m, n) matrix by one-sided Jacobi (fixed sweeps; singular values to absolute accuracy
+  ``eps·s₁``).
+* [`cholesky`][jaxaffine.linalg.cholesky], [`cho_solve`][jaxaffine.linalg.cho_solve] — a fixed-loop Cholesky
+  factorization and solve.
+* [`top_svd`][jaxaffine.linalg.top_svd] — the leading singular triplets of an (m, n) matrix by subspace
   iteration (planar SfM's affine factorization), with a custom JVP.
-* :func:`safe_sqrt`, :func:`safe_div`, :func:`safe_norm` — with finite derivatives at 0.
+* [`safe_sqrt`][jaxaffine.linalg.safe_sqrt], [`safe_div`][jaxaffine.linalg.safe_div],
+  [`safe_norm`][jaxaffine.linalg.safe_norm] — with finite derivatives at 0.
 """
 
 from ._numerics.linalg import adjugate3 as adjugate3

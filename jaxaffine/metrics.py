@@ -21,7 +21,7 @@ def rotation_error_deg(R_est, R_true):
     """Geodesic angle between rotations in degrees.
 
     Accurate to a few ulps relative to the exact geodesic angle of the inputs from 1e-7°
-    to 180° (see :func:`jaxaffine.rotation_angle`); no ``arccos`` of a clamped trace.
+    to 180° (see [`jaxaffine.rotation_angle`][]); no ``arccos`` of a clamped trace.
 
     **Arguments:**
 
@@ -86,7 +86,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
     **Returns:**
 
-    A :class:`Similarity2D`.
+    A [`Similarity2D`][jaxaffine.metrics.Similarity2D].
     """
     S_est = jnp.asarray(S_est)
     S_true = jnp.asarray(S_true, S_est.dtype)
@@ -113,7 +113,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 @public
 def structure_error(S_est, S_true, valid=None):
     """E_S of Collins & Bartoli (TPAMI) eq. (26): mean point distance after ABSOR
-    alignment (:func:`absor_2d`), minimized over candidate structures.
+    alignment ([`absor_2d`][jaxaffine.metrics.absor_2d]), minimized over candidate structures.
 
     **Arguments:**
 
@@ -163,8 +163,8 @@ def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=Non
     - `t_est`: estimated translations ``(M, 2)``, in the same frame.
     - `R_true`: true rotations ``(M, 3, 3)``.
     - `t_true`: true translations ``(M, 2)``.
-    - `alignment`: the :class:`Similarity2D` that maps ``Ŝ`` to the true frame
-        (:func:`absor_2d` of ``Ŝ`` onto the true structure).
+    - `alignment`: the [`Similarity2D`][jaxaffine.metrics.Similarity2D] that maps ``Ŝ`` to the true frame
+        ([`absor_2d`][jaxaffine.metrics.absor_2d] of ``Ŝ`` onto the true structure).
     - `k_est`: estimated per-view magnifications ``(M,)`` (default 1: orthographic).
 
     **Returns:**
@@ -198,7 +198,7 @@ def reprojection_residuals(camera, X, Y):
 
     **Arguments:**
 
-    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`, or a result's
+    - `camera`: a camera (e.g. [`jaxaffine.WeakPerspectiveCamera`][], or a result's
         ``best()``).
     - `X`: model points ``(m, 3)`` or ``(m, 2)``.
     - `Y`: image points ``(m, 2)``.
@@ -218,7 +218,7 @@ def reprojection_error(camera, X, Y, weights=None):
 
     **Arguments:**
 
-    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`).
+    - `camera`: a camera (e.g. [`jaxaffine.WeakPerspectiveCamera`][]).
     - `X`: model points ``(m, 3)`` or ``(m, 2)``.
     - `Y`: image points ``(m, 2)``.
     - `weights`: per-point weights ``(m,)`` ≥ 0 (default: all 1).
@@ -239,7 +239,7 @@ def rms_reprojection_error(camera, X, Y, weights=None):
 
     **Arguments:**
 
-    - `camera`: a camera (e.g. :class:`jaxaffine.WeakPerspectiveCamera`).
+    - `camera`: a camera (e.g. [`jaxaffine.WeakPerspectiveCamera`][]).
     - `X`: model points ``(m, 3)`` or ``(m, 2)``.
     - `Y`: image points ``(m, 2)``.
     - `weights`: per-point weights ``(m,)`` ≥ 0 (default: all 1).
@@ -285,7 +285,7 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
 
     The structure slot closest to the truth after ABSOR alignment (eq. 26) is selected;
     E_R (eq. 27) and E_T (eq. 28) are then computed for its poses in the aligned frame
-    (:func:`pose_errors`).
+    ([`pose_errors`][jaxaffine.metrics.pose_errors]).
 
     **Arguments:**
 

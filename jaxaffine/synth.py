@@ -2,24 +2,24 @@
 
 Every generator takes a ``jax.random`` key (plus static sizes and options) and returns
 an ``eqx.Module`` of ground truth and observations; it is deterministic given the key
-and jit / vmap clean. Batches come from key splitting: :func:`batch` (or
+and jit / vmap clean. Batches come from key splitting: [`batch`][jaxaffine.synth.batch] (or
 ``jax.vmap(partial(gen, **options))(jax.random.split(key, n))``). With zero noise the
 observations satisfy the camera equations exactly (to rounding).
 
 Generators
 ----------
-:func:`resection_problem`
+[`resection_problem`][jaxaffine.synth.resection_problem]
     Planar resection for the orthographic, weak-perspective and paraperspective models
     (Bartoli & Collins, JMIV 2018, §6.2.1).
-:func:`perspective_resection_problem`
+[`perspective_resection_problem`][jaxaffine.synth.perspective_resection_problem]
     The same point sets seen by a long-focal perspective camera (Bartoli & Collins, JMIV 2018, §6.2.3).
-:func:`affine_camera_problem`
+[`affine_camera_problem`][jaxaffine.synth.affine_camera_problem]
     General affine cameras near metric ones (Bartoli, Collins & Pizarro, CVIU 2015, §6).
-:func:`planar_sfm_scene`
+[`planar_sfm_scene`][jaxaffine.synth.planar_sfm_scene]
     Planar multi-view scenes (Collins & Bartoli, TPAMI, §IV-C, Table III).
-:func:`deformed_sheet`
+[`deformed_sheet`][jaxaffine.synth.deformed_sheet]
     A flat template bent isometrically (cylinder, folds) and cut into local patches, for
-    :func:`jaxaffine.resect_patches`.
+    [`jaxaffine.resect_patches`][].
 
 Point distribution of the resection generators (Bartoli & Collins, JMIV 2018, §6.2.1)
 -------------------------------------------------------------------------------------
@@ -91,7 +91,7 @@ def batch(generator, key, n: int, **options):
 
     **Arguments:**
 
-    - `generator`: a generator of this module, e.g. :func:`resection_problem`.
+    - `generator`: a generator of this module, e.g. [`resection_problem`][jaxaffine.synth.resection_problem].
     - `key`: a ``jax.random`` key.
     - `n`: the batch size.
     - `**options`: the generator's static keyword arguments.
@@ -198,7 +198,7 @@ def resection_problem(
 ) -> ResectionProblem:
     """A planar resection problem as in Bartoli & Collins (JMIV 2018) §6.2.1.
 
-    ``m`` points from :func:`planar_points` (pixel units), a rotation with tilt in
+    ``m`` points from [`planar_points`][jaxaffine.synth.planar_points] (pixel units), a rotation with tilt in
     ``[min_tilt_deg, max_tilt_deg]``, translation ``N(0, translation_sigma²)`` (0 in the
     paper), i.i.d. Gaussian image noise of std ``sigma`` px.
 
@@ -210,7 +210,7 @@ def resection_problem(
     - `sigma`: the image noise standard deviation (px).
     - `max_tilt_deg`, `min_tilt_deg`: the tilt range (degrees).
     - `tilt_distribution`: "uniform" (uniform in degrees) or "haar" (density ∝ sin(tilt));
-        see :func:`jaxaffine.random_rotation_with_tilt`.
+        see [`jaxaffine.random_rotation_with_tilt`][].
     - `scale`: the magnification; defaults to 1 for "orthographic" (the known
         magnification) and to U[0.3, 2] for the other models.
     - `d_sigma`: paraperspective direction ``d ~ N(0, d_sigma² I)``.
@@ -221,7 +221,7 @@ def resection_problem(
 
     **Returns:**
 
-    A :class:`ResectionProblem`.
+    A [`ResectionProblem`][jaxaffine.synth.ResectionProblem].
     """
     if model not in _MODELS:
         raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
@@ -260,10 +260,10 @@ class PerspectiveResectionProblem(eqx.Module):
 
     **Fields:**
 
-    - `X`, `Y`, `Y_clean`, `tilt`, `sigma`: as :class:`ResectionProblem`.
-    - `camera`: the ground-truth :class:`PerspectiveCamera`.
+    - `X`, `Y`, `Y_clean`, `tilt`, `sigma`: as [`ResectionProblem`][jaxaffine.synth.ResectionProblem].
+    - `camera`: the ground-truth [`PerspectiveCamera`][jaxaffine.PerspectiveCamera].
     - `d`: the paraperspective direction of the image centroid ``(2,)``
-        (:func:`paraperspective_direction`).
+        ([`paraperspective_direction`][jaxaffine.paraperspective_direction]).
     - `scale`: ``f / Z₀`` ``()``, the affine magnification at the depth Z₀ of the model
         centroid.
     """
@@ -307,7 +307,7 @@ def perspective_resection_problem(
     - `depth_factor`: the depth of the model centroid in focal lengths.
     - `max_tilt_deg`, `min_tilt_deg`: the tilt range (degrees).
     - `tilt_distribution`: "uniform" or "haar" (see
-        :func:`jaxaffine.random_rotation_with_tilt`).
+        [`jaxaffine.random_rotation_with_tilt`][]).
     - `off_axis`: if ``True`` the centroid projects to a uniform position in the central
         half of the image (the paper does not say; on the optical axis paraperspective
         equals weak-perspective), else onto the principal point.
@@ -315,7 +315,7 @@ def perspective_resection_problem(
 
     **Returns:**
 
-    A :class:`PerspectiveResectionProblem`.
+    A [`PerspectiveResectionProblem`][jaxaffine.synth.PerspectiveResectionProblem].
     """
     dtype = _dtype(dtype)
     kp, kr, kc, kn = jax.random.split(key, 4)
@@ -395,7 +395,7 @@ def affine_camera_problem(
 
     **Returns:**
 
-    A :class:`CorrectionProblem`.
+    A [`CorrectionProblem`][jaxaffine.synth.CorrectionProblem].
     """
     if model not in _MODELS:
         raise ValueError(f"`model` must be one of {_MODELS}, got {model!r}")
@@ -482,7 +482,7 @@ def planar_sfm_scene(
 
     **Returns:**
 
-    An :class:`SfMScene`.
+    An [`SfMScene`][jaxaffine.synth.SfMScene].
     """
     dtype = _dtype(dtype)
     ks, ka, kk, kn, km = jax.random.split(key, 5)
@@ -649,7 +649,7 @@ def deformed_sheet(
 
     **Returns:**
 
-    A :class:`DeformedSheet`.
+    A [`DeformedSheet`][jaxaffine.synth.DeformedSheet].
     """
     if surface not in _SURFACES:
         raise ValueError(f"`surface` must be one of {_SURFACES}, got {surface!r}")

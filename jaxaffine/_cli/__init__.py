@@ -1,7 +1,7 @@
 """The command line (``python -m jaxaffine``): what a user runs on their own files.
 
-* :mod:`.demo` — ``python -m jaxaffine demo``: every solver on built-in synthetic data;
-* :mod:`.resect` — ``python -m jaxaffine resect``: planar resection of CSV / JSON files.
+* `.demo` — ``python -m jaxaffine demo``: every solver on built-in synthetic data;
+* `.resect` — ``python -m jaxaffine resect``: planar resection of CSV / JSON files.
 
 Imports the public API and the shared core (the model table).
 """

@@ -1,12 +1,12 @@
 """The shared core: what every paper's procedures use.
 
-* :mod:`.results` — the enumerated result codes (:data:`jaxaffine.RESULTS`);
-* :mod:`.check` — trace-time argument checks and the argument annotations;
-* :mod:`.jit` — :func:`public`, the compiled public entry points and their ``throw=``;
-* :mod:`.rotations` — SO(3) and SO(2) maps (exponential, logarithm, Cayley, completion);
-* :mod:`.cameras` — the camera modules, :func:`camera_for` and the local
+* `.results` — the enumerated result codes ([`jaxaffine.RESULTS`][]);
+* `.check` — trace-time argument checks and the argument annotations;
+* `.jit` — `public`, the compiled public entry points and their ``throw=``;
+* `.rotations` — SO(3) and SO(2) maps (exponential, logarithm, Cayley, completion);
+* `.cameras` — the camera modules, [`camera_for`][jaxaffine.camera_for] and the local
   parameterization used by the refinements;
-* :mod:`.lm` — a small Levenberg–Marquardt driver with result codes.
+* `.lm` — a small Levenberg–Marquardt driver with result codes.
 
-Imports only :mod:`jaxaffine._numerics`.
+Imports only `jaxaffine._numerics`.
 """

@@ -104,7 +104,7 @@ class ParaperspectiveCamera(_AffineBase):
     ``d ∈ R²``: the projection direction in the camera frame is ``(-d, 1)``. For a
     perspective camera with intrinsics K looking at points whose image centroid is ``ȳ``,
     ``d = -(c₁, c₂)`` with ``(c₁, c₂, 1) ∝ K⁻¹ (ȳ, 1)`` and ``scale = f / Z₀``
-    (see :func:`paraperspective_direction`).
+    (see [`paraperspective_direction`][jaxaffine.paraperspective_direction]).
 
     **Fields:**
 
@@ -228,7 +228,7 @@ _BUILD = {
 
 
 def model_spec(model: str, models=AFFINE_MODELS) -> ModelSpec:
-    """The :class:`ModelSpec` of ``model``; ``ValueError`` naming the argument unless it
+    """The `ModelSpec` of ``model``; ``ValueError`` naming the argument unless it
     is one of ``models``."""
     if not isinstance(model, str) or model not in models:
         raise ValueError(f"`model` must be one of {tuple(models)}, got {model!r}")
@@ -249,8 +249,8 @@ def camera_for(model: str, R, t, scale=None, d=None, K=None):
 
     **Returns:**
 
-    An :class:`OrthographicCamera`, :class:`WeakPerspectiveCamera`,
-    :class:`ParaperspectiveCamera` or :class:`PerspectiveCamera`.
+    An [`OrthographicCamera`][jaxaffine.OrthographicCamera], [`WeakPerspectiveCamera`][jaxaffine.WeakPerspectiveCamera],
+    [`ParaperspectiveCamera`][jaxaffine.ParaperspectiveCamera] or [`PerspectiveCamera`][jaxaffine.PerspectiveCamera].
     """
     return _BUILD[model_spec(model, MODELS).camera](R, t, scale, d, K)
 
@@ -263,7 +263,7 @@ CAMERA_TYPES = tuple(_BUILD)
 
 def camera_from_increments(cam0, params):
     """Camera of the same type as ``cam0`` at the local parameters ``params``
-    (:func:`zero_increments`): ``R = R₀ cay(ω)``, ``t = t₀ + δt`` (perspective:
+    (`zero_increments`): ``R = R₀ cay(ω)``, ``t = t₀ + δt`` (perspective:
     ``t₀ + ||t₀|| δt``), ``γ = γ₀ exp(δ)`` where the scale is estimated."""
     R = cam0.R @ so3_cayley(params["w"])
     if isinstance(cam0, PerspectiveCamera):

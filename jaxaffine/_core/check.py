@@ -98,7 +98,7 @@ def check_model_args(
     model: ``d`` (shape ``d_shape`` in the message) to "paraperspective" (where
     ``direction_from_K``, ``K`` may stand in for it: the direction then comes from the
     image centroid's sightline), ``scale`` to "orthographic", ``K`` to "perspective".
-    ``models`` the names the caller accepts. Returns the model's :class:`ModelSpec`."""
+    ``models`` the names the caller accepts. Returns the model's `ModelSpec`."""
     spec = model_spec(model, models)
     if spec.needs_K and K is None:
         raise ValueError(f"`K` (3, 3) is required for model={model!r}")

@@ -1,13 +1,13 @@
 """Compiled public entry points.
 
-Every public solver is wrapped in :func:`public`: ``equinox.filter_jit`` (as optimistix
+Every public solver is wrapped in `public`: ``equinox.filter_jit`` (as optimistix
 does), so that an *eager* call — in a notebook, a script — compiles once per shape and
 dtype and then dispatches the compiled program in well under a millisecond, instead of
 re-tracing hundreds of small operations on every call. Inside a user's ``jax.jit`` /
 ``jax.vmap`` the wrapper is an inner ``jit`` that XLA inlines: it changes nothing there.
 
 A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) is
-compiled for a fast first answer, with :data:`EAGER_COMPILER_OPTIONS`: XLA:CPU's loop
+compiled for a fast first answer, with `EAGER_COMPILER_OPTIONS`: XLA:CPU's loop
 emitters and one code-generation module instead of the fusion emitters and a split into
 parallel modules, and LLVM's optimization level 0. For the programs of one problem this
 compiles several times faster and maps a fraction of the memory regions
@@ -93,7 +93,7 @@ def _traced(tree) -> bool:
 def public(fn=None, *, arrays: tuple[str, ...] = ()):
     """Decorator: ``eqx.filter_jit(fn)``, with the Python-number arguments named in
     ``arrays`` turned into arrays before the call; a call on concrete arrays compiles
-    with :data:`EAGER_COMPILER_OPTIONS` on the CPU."""
+    with `EAGER_COMPILER_OPTIONS` on the CPU."""
     if fn is None:
         return functools.partial(public, arrays=arrays)
     traced_jit = eqx.filter_jit(fn)

@@ -1,21 +1,21 @@
 """The Levenberg–Marquardt core shared by refinement and factorization (optimistix),
 with a LAPACK-free linear solver.
 
-:func:`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
+`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
 Gauss–Newton steps in one compiled loop, and returns the solution with optimistix's
 implicit adjoint (exact forward- and reverse-mode derivatives of the solution, not of
 the iterations).
 
 Every linear solve — the damped step ``[J; √λ I] δ = [r; 0]`` and the Gauss–Newton
 step on the normal equations (``lineax.Normal``), the adjoint's symmetric ``H x = b``
-directly — goes through :class:`ClosedCholesky`: the matrices are tiny (5–7 parameters for a resection),
+directly — goes through `ClosedCholesky`: the matrices are tiny (5–7 parameters for a resection),
 and a Cholesky factorization written as a fixed loop of elementwise updates replaces
 LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny matrices, and
 jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under sharding or the
 concurrent scheduler, they can deadlock the backend.
 
 This module imports nothing of the package except the result codes and the fixed-loop
-Cholesky of :mod:`jaxaffine._numerics.linalg`.
+Cholesky of `jaxaffine._numerics.linalg`.
 """
 
 from typing import Any
@@ -38,7 +38,7 @@ POLISH_STEPS = 3
 
 class ClosedCholesky(lx.AbstractLinearSolver):
     """A lineax solver for symmetric positive (semi-)definite operators by
-    :func:`cholesky` (fixed loops, no LAPACK). Wrap it in ``lineax.Normal`` for
+    [`cholesky`][jaxaffine.linalg.cholesky] (fixed loops, no LAPACK). Wrap it in ``lineax.Normal`` for
     general (least-squares) systems."""
 
     def init(self, operator, options: dict[str, Any]):
@@ -64,7 +64,7 @@ class ClosedCholesky(lx.AbstractLinearSolver):
 
 
 def linear_solver():
-    """The least-squares solver used everywhere: normal equations, :class:`ClosedCholesky`."""
+    """The least-squares solver used everywhere: normal equations, `ClosedCholesky`."""
     return lx.Normal(ClosedCholesky())
 
 
@@ -73,7 +73,7 @@ def linear_solver():
 
 
 def map_result(sol_result):
-    """optimistix's result -> :data:`RESULTS`."""
+    """optimistix's result -> [`RESULTS`][jaxaffine.RESULTS]."""
     ours = RESULTS.where(sol_result == optx.RESULTS.successful, RESULTS.successful, RESULTS.solver_failed)
     return RESULTS.where(sol_result == optx.RESULTS.nonlinear_max_steps_reached, RESULTS.max_steps_reached, ours)
 
@@ -103,7 +103,7 @@ def tolerances(dtype, rtol, atol):
 def _gauss_newton_polish(fn, y, args, steps):
     """``steps`` undamped Gauss–Newton steps from ``y`` in one compiled loop body: the
     Jacobian by forward mode (one pass per parameter, vmapped), the normal equations by
-    :func:`cholesky`. Primal only: the caller attaches the derivatives."""
+    [`cholesky`][jaxaffine.linalg.cholesky]. Primal only: the caller attaches the derivatives."""
     flat, unravel = jfu.ravel_pytree(y)
 
     def res(p):

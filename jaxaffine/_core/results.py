@@ -3,7 +3,7 @@
 Every solver returns an ``eqx.Module`` with a ``result`` field holding one of the
 items below. Nothing raises inside ``jit``: a bad problem in a batch gets a code and
 finite outputs, the other problems are unaffected. Use ``result == RESULTS.successful``
-(an array, vmappable) to build masks, or :func:`error_if_failed` to raise eagerly.
+(an array, vmappable) to build masks, or [`error_if_failed`][jaxaffine.error_if_failed] to raise eagerly.
 """
 
 import equinox as eqx
@@ -68,7 +68,7 @@ NAMES = (
     "incomplete_data",
     "invalid_index",
 )
-"""Every item of :class:`RESULTS`, by name (the enumeration's public API compares items,
+"""Every item of [`RESULTS`][jaxaffine.RESULTS], by name (the enumeration's public API compares items,
 ``result == RESULTS.successful``; this list gives their names without its internals)."""
 
 
@@ -83,7 +83,7 @@ def result_names(result) -> list[str]:
 
     **Arguments:**
 
-    - `result`: a :class:`RESULTS` item, e.g. the ``result`` field of a solver's output;
+    - `result`: a [`RESULTS`][jaxaffine.RESULTS] item, e.g. the ``result`` field of a solver's output;
         batched results are flattened in C order. Concrete values only (not inside ``jit``).
 
     **Returns:**
@@ -106,12 +106,12 @@ def result_name(result) -> str:
 
     **Arguments:**
 
-    - `result`: one :class:`RESULTS` item (concrete; not inside ``jit``).
+    - `result`: one [`RESULTS`][jaxaffine.RESULTS] item (concrete; not inside ``jit``).
 
     **Returns:**
 
     Its name, e.g. ``"successful"``. Raises ``ValueError`` if ``result`` holds more than
-    one item (use :func:`result_names`).
+    one item (use [`result_names`][jaxaffine.result_names]).
     """
     names = result_names(result)
     if len(names) != 1:
@@ -127,7 +127,7 @@ def error_if_failed(result, allowed=()):
 
     **Arguments:**
 
-    - `result`: a :class:`RESULTS` item, possibly batched (concrete).
+    - `result`: a [`RESULTS`][jaxaffine.RESULTS] item, possibly batched (concrete).
     - `allowed`: result items that are not failures (e.g. ``(RESULTS.ambiguous,)``).
 
     **Returns:**

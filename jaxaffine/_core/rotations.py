@@ -32,7 +32,7 @@ def hat(w):
 
 
 def vee(K):
-    """Inverse of :func:`hat` on the skew part: ``vee(K) = (K32 - K23, K13 - K31, K21 - K12) / 2``."""
+    """Inverse of `hat` on the skew part: ``vee(K) = (K32 - K23, K13 - K31, K21 - K12) / 2``."""
     return 0.5 * jnp.stack(
         [K[..., 2, 1] - K[..., 1, 2], K[..., 0, 2] - K[..., 2, 0], K[..., 1, 0] - K[..., 0, 1]],
         axis=-1,
@@ -151,7 +151,7 @@ def rotation_angle(R1, R2):
 
 
 def rotation_angle_deg(R1, R2):
-    """:func:`rotation_angle` in degrees.
+    """[`rotation_angle`][jaxaffine.rotation_angle] in degrees.
 
     **Arguments:**
 

@@ -214,7 +214,7 @@ def barrier(x, one):
     recomputed for every point. A division is an "expensive" operation that XLA does not
     recompute through a broadcast, so the value is computed once and stored; its
     transpose, ``ct / one``, is a division again, so the cotangent is stored too.
-    (:func:`frozen` blocks only the forward pass; a reduction over a small stacked axis
+    (`frozen` blocks only the forward pass; a reduction over a small stacked axis
     blocks both but becomes a slow library call under vmap.) Value and derivative are
     exactly the identity (IEEE division by 1 is exact)."""
     return jax.tree.map(lambda a: a / one, x)
@@ -312,7 +312,7 @@ def _unit2(x, y):
 
 
 def eigh_sym2_parts(a, b, c):
-    """Scalar-form core of :func:`eigh_sym2` for ``[[a, b], [b, c]]``: returns
+    """Scalar-form core of [`eigh_sym2`][jaxaffine.linalg.eigh_sym2] for ``[[a, b], [b, c]]``: returns
     ``(λ₁, λ₂, x, y)`` with the top eigenvector ``(x, y)``."""
     p = 0.5 * (a + c)
     q = 0.5 * (a - c)
@@ -374,7 +374,7 @@ def svd2(A):
 
 
 def svd2_lists(a, b, c, d):
-    """Scalar form of :func:`svd2` for ``[[a, b], [c, d]]``: returns the entries of
+    """Scalar form of [`svd2`][jaxaffine.linalg.svd2] for ``[[a, b], [c, d]]``: returns the entries of
     ``U``, the singular values and the entries of ``Vh`` (row-major tuples)."""
     E = 0.5 * (a + d)
     F = 0.5 * (a - d)
@@ -453,7 +453,7 @@ def sqrtm_psd2(M, det=None):
 
 
 def svd2x3_parts(p1, p2):
-    """Scalar-form core of :func:`svd2x3` for the rows ``p1``, ``p2`` (lists of three
+    """Scalar-form core of [`svd2x3`][jaxaffine.linalg.svd2x3] for the rows ``p1``, ``p2`` (lists of three
     arrays): returns ``(cu, su, s1, s2, v1, v2)`` with ``U = [[cu, -su], [su, cu]]`` and
     ``v1``, ``v2`` lists of three arrays.
 
@@ -555,7 +555,7 @@ def adjugate3(A):
 
 
 def adjugate_solve3(A, b):
-    """Solve ``A x = b`` for a 3×3 ``A`` by the adjugate (:func:`adjugate3`).
+    """Solve ``A x = b`` for a 3×3 ``A`` by the adjugate ([`adjugate3`][jaxaffine.linalg.adjugate3]).
 
     **Arguments:**
 
@@ -567,7 +567,7 @@ def adjugate_solve3(A, b):
     A pair ``(x, det)``:
 
     - `x`: ``A⁻¹ b``, of ``b``'s shape; 0 where ``det(A) = 0`` (value and gradient
-        finite, :func:`safe_div`).
+        finite, [`safe_div`][jaxaffine.linalg.safe_div]).
     - `det`: ``det(A)``, a scalar.
     """
     adj, det = adjugate3(A)
@@ -643,7 +643,7 @@ def eigh_sym3_primal(A):
 
 
 def eigh_sym3_lists(a00, a01, a02, a11, a12, a22):
-    """Scalar form of :func:`eigh_sym3` for the upper triangle of a symmetric 3×3:
+    """Scalar form of [`eigh_sym3`][jaxaffine.linalg.eigh_sym3] for the upper triangle of a symmetric 3×3:
     returns ``(lam, vecs)`` — the eigenvalues (a list, descending) and the eigenvectors
     (``vecs[j]`` the j-th, a list of 3 entries). Value only (no custom derivative)."""
     # 1. The eigenvalue best separated from the other two. The traceless B = A - q I
@@ -837,7 +837,7 @@ def cho_solve(L, b):
 
     **Arguments:**
 
-    - `L`: ``(n, n)``, lower triangular (from :func:`cholesky`).
+    - `L`: ``(n, n)``, lower triangular (from [`cholesky`][jaxaffine.linalg.cholesky]).
     - `b`: ``(n,)``.
 
     **Returns:**
@@ -923,7 +923,7 @@ def jacobi_svd(A, sweeps: int = JACOBI_SWEEPS):
 
 
 def singular_values(A, sweeps: int = JACOBI_SWEEPS):
-    """Singular values of a small matrix by :func:`jacobi_svd` on ``A`` or ``Aᵀ``
+    """Singular values of a small matrix by [`jacobi_svd`][jaxaffine.linalg.jacobi_svd] on ``A`` or ``Aᵀ``
     (whichever has fewer columns).
 
     **Arguments:**

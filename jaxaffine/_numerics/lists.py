@@ -8,18 +8,18 @@ constant. Working on entries instead of on ``(..., n, n)`` arrays lets XLA fuse 
 solver into a few elementwise loops: there is no small ``dot_general``, and no slicing
 of stacked arrays (whose transpose in reverse mode is a pad per entry).
 
-Constants fold at trace time: :func:`l_mul` by 0 gives the constant 0, by 1 or -1 the
-other factor (negated), and :func:`l_add` drops zero terms, so the known structure of
+Constants fold at trace time: `l_mul` by 0 gives the constant 0, by 1 or -1 the
+other factor (negated), and `l_add` drops zero terms, so the known structure of
 a matrix (the zeros and ones of ``[I d]`` for ``d = 0``, of the moments of points on
 ``z = 0``) costs nothing in the compiled program. Sums run left to right over the inner
 index, the order of the written-out expression ``a₀b₀ + a₁b₁ + …``.
 
 The names carry the prefix ``l_`` (for *lists*), so that they do not collide with the
-array routines of :mod:`.linalg` (``linalg.mm`` multiplies arrays, :func:`l_matmul`
-nested lists). :mod:`.linalg`'s ``*_lists`` / ``*_parts`` routines and ``cross3`` take
+array routines of `.linalg` (``linalg.mm`` multiplies arrays, `l_matmul`
+nested lists). `.linalg`'s ``*_lists`` / ``*_parts`` routines and ``cross3`` take
 and return this layout too.
 
-This module imports only :mod:`.linalg` of the package.
+This module imports only `.linalg` of the package.
 """
 
 import jax
@@ -92,7 +92,7 @@ def l_add(*xs):
 
 
 def l_neg(a):
-    """``-a`` (:func:`l_mul` by -1).
+    """``-a`` (`l_mul` by -1).
 
     **Arguments:**
 
@@ -377,7 +377,7 @@ def l_from_array(A):
 def l_from_array_split(A):
     """The entries of an array, by ``jnp.split``.
 
-    Same value as :func:`l_from_array`; the transpose of a split is one concatenation,
+    Same value as `l_from_array`; the transpose of a split is one concatenation,
     that of indexing a pad per entry, so this is the form to use where a reverse-mode
     derivative flows back into ``A``.
 
@@ -415,7 +415,7 @@ def l_to_array(A, like=None):
     **Arguments:**
 
     - `A`: an (r, c) matrix (nested lists).
-    - `like`: a batch array for the constant entries (:func:`l_as_array`); may be
+    - `like`: a batch array for the constant entries (`l_as_array`); may be
       omitted when every entry is an array.
 
     **Returns:**
@@ -444,7 +444,7 @@ def l_to_array_flat(A):
 
 
 def l_materialize(tree, one):
-    """:func:`~jaxaffine._numerics.linalg.barrier` on the array entries of nested lists
+    """`barrier` on the array entries of nested lists
     (Python constants pass through).
 
     Materializes them once, so that XLA does not duplicate their producers into every
@@ -454,7 +454,7 @@ def l_materialize(tree, one):
     **Arguments:**
 
     - `tree`: a pytree (nested lists, tuples) of entries.
-    - `one`: a runtime array equal to 1 (:func:`~jaxaffine._numerics.linalg.barrier`).
+    - `one`: a runtime array equal to 1 (`barrier`).
 
     **Returns:**
 

@@ -3,7 +3,7 @@
 Coefficients are **ascending** (``c[0] + c[1] x + … + c[n] xⁿ``), an array whose last
 axis holds them (leading axes are batch axes). Degree and iteration counts are static.
 
-:func:`real_roots` isolates every real root in ``[lo, hi]`` by Rolle's theorem: the
+`real_roots` isolates every real root in ``[lo, hi]`` by Rolle's theorem: the
 real roots of ``p'`` split the interval into pieces on which ``p`` is monotone, so each
 piece holds at most one root. The roots of ``p'`` come from the same procedure one
 degree lower, down to the quadratic (closed form). In each piece the root is found by a
@@ -31,7 +31,7 @@ def polyval(c, x):
 
 
 def polyval_der(c, x):
-    """``(p(x), p'(x))`` in one Horner pass; shapes as :func:`polyval`."""
+    """``(p(x), p'(x))`` in one Horner pass; shapes as `polyval`."""
     p = jnp.broadcast_to(c[..., -1:], jnp.broadcast_shapes(c[..., -1:].shape, jnp.shape(x)))
     dp = jnp.zeros_like(p)
     for i in range(c.shape[-1] - 2, -1, -1):

@@ -8,7 +8,7 @@ elementwise expressions — one pass over the points instead of one per sum (sep
 problems, see ``benchmarks/gradients.py``). But JAX's generic ``lax.reduce`` has no
 transpose rule, so a custom JVP built on it cannot be differentiated in reverse mode.
 
-:data:`multi_sum_p` is the sum over the last axis of several arrays of one shape, as
+`multi_sum_p` is the sum over the last axis of several arrays of one shape, as
 a primitive that JAX knows to be *linear*: its JVP is itself applied to the tangents (so
 forward mode keeps the single pass) and its transpose broadcasts each cotangent back
 over the points (so reverse mode writes each point's cotangent in one elementwise

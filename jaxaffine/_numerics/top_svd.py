@@ -1,5 +1,5 @@
 """Truncated SVD without LAPACK: subspace iteration, then a small Jacobi SVD (used by
-the affine factorization of planar SfM; public as :func:`jaxaffine.linalg.top_svd`)."""
+the affine factorization of planar SfM; public as [`jaxaffine.linalg.top_svd`][])."""
 
 import jax
 import jax.numpy as jnp

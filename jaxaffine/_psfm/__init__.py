@@ -1,21 +1,21 @@
 """Planar structure-from-motion with affine camera models (Collins & Bartoli, TPAMI), one
 module per procedure:
 
-* :mod:`.factorization` — the affine factorization with missing data (Algorithm 6) and
-  :class:`AffineFactorization`;
-* :mod:`.affine_refine` — its missing-data refinement: Levenberg–Marquardt on the
+* `.factorization` — the affine factorization with missing data (Algorithm 6) and
+  [`AffineFactorization`][jaxaffine.AffineFactorization];
+* `.affine_refine` — its missing-data refinement: Levenberg–Marquardt on the
   affine cameras with the points eliminated by a Schur complement;
-* :mod:`.constraint` — the metric-upgrade constraint ``B (w, s) = 1`` (§III-B, eqs. 11, 15–16);
-* :mod:`.exact` — Exact PSfM-O (§III-C, Algorithms 1–2, M = 3);
-* :mod:`.approximate` — Approximate PSfM-O (§III-D, Algorithms 3–4, M ≥ 3);
-* :mod:`.result` — :class:`PSfMResult` and the resection of every view for each structure
+* `.constraint` — the metric-upgrade constraint ``B (w, s) = 1`` (§III-B, eqs. 11, 15–16);
+* `.exact` — Exact PSfM-O (§III-C, Algorithms 1–2, M = 3);
+* `.approximate` — Approximate PSfM-O (§III-D, Algorithms 3–4, M ≥ 3);
+* `.result` — [`PSfMResult`][jaxaffine.PSfMResult] and the resection of every view for each structure
   slot, shared by every method;
-* :mod:`.orthographic` — :func:`psfm_orthographic`, the PSfM-O pipeline;
-* :mod:`.baselines` — MOVA (Appendix E) and TK-Factor (§IV-A);
-* :mod:`.extensions` — weak-perspective / paraperspective with known intrinsics (§III-E);
-* :mod:`.degeneracy` — the predicates of Theorems 1–2;
-* :mod:`.bundle` — bundle adjustment of structure and cameras ("Best+OBA/PBA", §IV);
-* :mod:`.refine` — the optional bundle adjustment of every structure slot.
+* `.orthographic` — [`psfm_orthographic`][jaxaffine.psfm_orthographic], the PSfM-O pipeline;
+* `.baselines` — MOVA (Appendix E) and TK-Factor (§IV-A);
+* `.extensions` — weak-perspective / paraperspective with known intrinsics (§III-E);
+* `.degeneracy` — the predicates of Theorems 1–2;
+* `.bundle` — bundle adjustment of structure and cameras ("Best+OBA/PBA", §IV);
+* `.refine` — the optional bundle adjustment of every structure slot.
 """
 
 from .approximate import approximate_upgrade as approximate_upgrade

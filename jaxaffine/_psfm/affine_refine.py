@@ -124,7 +124,7 @@ def _schur_solve(C, P, W, gF, gS, mu, floor, fixed, w):
 
 
 def _solve_gn(F, S, w, gF, gS, mu, floor, fixed):
-    """:func:`_schur_solve` for the Gauss–Newton blocks, using their Kronecker structure
+    """`_schur_solve` for the Gauss–Newton blocks, using their Kronecker structure
     ``W_ij = w_ij² h_j ⊗ A_i`` (half the work of the generic form):
     ``(W P⁻¹ Wᵀ)_(i,a,p),(k,b,q) = Σ_j w_ij² w_kj² h_jp h_jq (A_i P_j⁻¹ A_kᵀ)_ab``."""
     M = F.shape[0]
@@ -167,7 +167,7 @@ def fixed_cameras(F, w):
 
 
 class _LMState(eqx.Module):
-    """The state of the Levenberg–Marquardt loop of :func:`_lm`.
+    """The state of the Levenberg–Marquardt loop of `_lm`.
 
     **Fields:**
 

@@ -175,14 +175,14 @@ def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     """Approximate PSfM-O upgrade (Algorithm 3): the positive-definite local minima of
     ``C(w) = Σ_i (b_i · (w, w1 w3 - w2²) - 1)²`` (eq. 17), M ≥ 3.
 
-    Candidates (see :func:`lagrange_polynomial` and ``_candidates``) are polished by
+    Candidates (see `lagrange_polynomial` and ``_candidates``) are polished by
     Newton's method on ``∇C = 0``; a candidate is a local minimum iff ``∇²C ≻ 0``;
     duplicates are merged. Derivatives by the implicit function theorem on ``∇C = 0``.
 
     **Arguments:**
 
     - `MA`: the affine cameras ``M^A`` ``(M, 2, 2)`` (e.g.
-        :attr:`AffineFactorization.MA`).
+        [`AffineFactorization.MA`][jaxaffine.AffineFactorization]).
     - `used`: ``(M,)`` bool, masks padding views (default: all used).
     - `slots`: the number of minima returned (static).
 

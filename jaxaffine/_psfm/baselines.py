@@ -41,18 +41,18 @@ def mova_upgrade(MA, used=None):
 def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
     """The MOVA baseline (Collins & Bartoli, TPAMI, Appendix E): the most
     fronto-parallel-looking view (largest ``det²(M^A_i)``) is taken as exactly metric.
-    Resection as in :func:`psfm_orthographic`.
+    Resection as in [`psfm_orthographic`][jaxaffine.psfm_orthographic].
 
     **Arguments:**
 
     - `Y`: image points ``(M, N, 2)`` (view i, point j).
     - `visible`: ``(M, N)`` bool or None (complete data), as
-        :func:`psfm_orthographic`.
+        [`psfm_orthographic`][jaxaffine.psfm_orthographic].
     - `max_steps`: LM steps of the missing-data affine refinement (static). Keyword only.
 
     **Returns:**
 
-    A one-slot :class:`PSfMResult`, always valid unless every ``det M^A_i = 0``.
+    A one-slot [`PSfMResult`][jaxaffine.PSfMResult], always valid unless every ``det M^A_i = 0``.
     """
     fac = affine_factorization(Y, visible, max_steps=max_steps)
     Y = jnp.where(fac.visible[..., None], jnp.asarray(Y, fac.SA.dtype), 0)
@@ -80,7 +80,7 @@ def psfm_tk_factor(Y) -> PSfMResult:
 
     **Returns:**
 
-    A one-slot :class:`PSfMResult`. It fails (``no_solution``) when ``Z`` is not positive
+    A one-slot [`PSfMResult`][jaxaffine.PSfMResult]. It fails (``no_solution``) when ``Z`` is not positive
     definite — always for N = 3, where the measurement matrix has rank 2.
     """
     fac = affine_factorization(Y)

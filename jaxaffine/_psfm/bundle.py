@@ -1,7 +1,7 @@
 """Bundle adjustment of planar structure and cameras (Collins & Bartoli, TPAMI, §IV:
 "Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
 
-The cameras use the local parameterization of :func:`jaxaffine.refine_resection`
+The cameras use the local parameterization of [`jaxaffine.refine_resection`][]
 (rotation ``R = R₀ cay(ω)``, increments of translation and log-scale); derivatives with
 respect to the data by optimistix's implicit adjoint.
 """
@@ -19,7 +19,7 @@ from .._core.results import RESULTS
 
 
 class BundleResult(eqx.Module):
-    """Result of :func:`bundle_adjust`.
+    """Result of [`bundle_adjust`][jaxaffine.bundle_adjust].
 
     **Fields:**
 
@@ -98,7 +98,7 @@ def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=No
 
     **Returns:**
 
-    A :class:`BundleResult`.
+    A [`BundleResult`][jaxaffine.BundleResult].
     """
     if not isinstance(cameras, CAMERA_TYPES):
         raise TypeError(f"`cameras` must be a batched camera module, got {type(cameras).__name__}")

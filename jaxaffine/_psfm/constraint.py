@@ -49,7 +49,7 @@ def upgrade_cost(w, B):
     **Arguments:**
 
     - `w`: the upgrade ``(3,)``, ``W = f(w) = [[w1, w2], [w2, w3]]``.
-    - `B`: the constraint matrix ``(M, 4)`` (:func:`constraint_rows`).
+    - `B`: the constraint matrix ``(M, 4)`` ([`constraint_rows`][jaxaffine.constraint_rows]).
 
     **Returns:**
 
@@ -72,14 +72,14 @@ def grad_hess(w, B):
 
 
 def gram(B):
-    """``(BᵀB (4, 4), Bᵀ1 (4,))``: :func:`grad_hess` in O(1) per evaluation."""
+    """``(BᵀB (4, 4), Bᵀ1 (4,))``: `grad_hess` in O(1) per evaluation."""
     return B.T @ B, B.T @ jnp.ones(B.shape[:1], B.dtype)
 
 
 def grad_hess_gram(w, G, b):
     """``(∇C, ∇²C)`` from ``gram(B)``: with ``x = (w, w1 w3 - w2²)`` and ``J = ∂x/∂w``,
     ``∇C = 2 Jᵀ (G x - b)``, ``∇²C = 2 (Jᵀ G J + (G x - b)₄ ∂²x₄)`` — the same as
-    :func:`grad_hess` to rounding (``G x - b`` cancels to ``~eps ||G|| ||x||``)."""
+    `grad_hess` to rounding (``G x - b`` cancels to ``~eps ||G|| ||x||``)."""
     x = _lift_w(w)
     gphi = jnp.stack([w[2], -2 * w[1], w[0]])
     J = jnp.concatenate([jnp.eye(3, dtype=w.dtype), gphi[None, :]], axis=0)  # (4, 3)

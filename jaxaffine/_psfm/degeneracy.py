@@ -53,7 +53,7 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
 
     **Returns:**
 
-    An :class:`SfMDegeneracy`.
+    An [`SfMDegeneracy`][jaxaffine.SfMDegeneracy].
     """
     S = jnp.asarray(S)
     R = jnp.asarray(R, S.dtype)

@@ -51,13 +51,13 @@ def psfm_weak_perspective(
 
     - `Y`: image points ``(M, N, 2)`` in pixels.
     - `K`: the perspective intrinsics ``(3, 3)``.
-    - `visible`, `method`, `fallback`, `max_steps`: as :func:`psfm_orthographic`.
+    - `visible`, `method`, `fallback`, `max_steps`: as [`psfm_orthographic`][jaxaffine.psfm_orthographic].
     - `refine`: polish every valid slot by weak-perspective bundle adjustment in
-        normalized coordinates (see :func:`psfm_orthographic`). Keyword only.
+        normalized coordinates (see [`psfm_orthographic`][jaxaffine.psfm_orthographic]). Keyword only.
 
     **Returns:**
 
-    A :class:`PSfMResult`: ``scale[k, i]`` is view i's magnification relative to the
+    A [`PSfMResult`][jaxaffine.PSfMResult]: ``scale[k, i]`` is view i's magnification relative to the
     common one; structure in normalized-image units (the absolute scale is
     unrecoverable); cameras map the plane to normalized coordinates.
     """
@@ -86,7 +86,7 @@ def psfm_paraperspective(
     Assumed: known ``K`` and views far from the plane at about the same distance. Per
     view, with ``v_i`` the normalized centroid of its visible points, the camera is
     ``k_i Â_i R̂_i`` with ``Â_i Â_iᵀ = I + v_i v_iᵀ`` (the projection direction through
-    the centroid, :func:`paraperspective_direction` ``d_i = -v_i``); the points are
+    the centroid, [`paraperspective_direction`][jaxaffine.paraperspective_direction] ``d_i = -v_i``); the points are
     mapped by ``Â_i⁻¹`` (symmetric square root; any other root only re-rotates the
     image), PSfM-O runs on them, and every view is resected with the paraperspective
     solver and ``d_i``.
@@ -95,13 +95,14 @@ def psfm_paraperspective(
 
     - `Y`: image points ``(M, N, 2)`` in pixels.
     - `K`: the perspective intrinsics ``(3, 3)``.
-    - `visible`, `method`, `fallback`, `max_steps`: as :func:`psfm_orthographic`.
+    - `visible`, `method`, `fallback`, `max_steps`: as [`psfm_orthographic`][jaxaffine.psfm_orthographic].
     - `refine`: polish every valid slot by paraperspective bundle adjustment (``d_i``
         fixed). Keyword only.
 
     **Returns:**
 
-    A :class:`PSfMResult`, units and outputs as :func:`psfm_weak_perspective`.
+    A [`PSfMResult`][jaxaffine.PSfMResult], units and outputs as
+    [`psfm_weak_perspective`][jaxaffine.psfm_weak_perspective].
     """
     Yn = _normalized(jnp.asarray(Y, jnp.result_type(Y, float)), K)
     M, N = Yn.shape[:2]

@@ -8,7 +8,7 @@ approximation ``Q̂ ≈ M^A S^A`` is the optimal affine reconstruction (min of e
 affine cameras), defined up to an invertible 2×2 ``T``: ``M^A → M^A T``,
 ``S^A → T⁻¹ S^A``.
 
-* Complete data: a truncated SVD without LAPACK (:func:`top_svd`: subspace iteration
+* Complete data: a truncated SVD without LAPACK ([`top_svd`][jaxaffine.linalg.top_svd]: subspace iteration
   and a small Jacobi SVD, with a custom JVP that is finite when the discarded singular
   values are repeated — they are all 0 without noise).
 * Missing data: Algorithm 6 (Appendix F), entirely jit / vmap clean: the view graph
@@ -17,7 +17,7 @@ affine cameras), defined up to an invertible 2×2 ``T``: ``M^A → M^A T``,
   shortest-path lengths, chained transfers along shortest paths (Bellman–Ford with a
   fixed number of sweeps), coordinate-wise medians of the transferred points, per-view
   least-squares affine fits and a joint Levenberg–Marquardt refinement of the masked
-  affine reprojection error (:mod:`jaxaffine._psfm.affine_refine`: block-sparse, the points
+  affine reprojection error (`jaxaffine._psfm.affine_refine`: block-sparse, the points
   eliminated by a Schur complement, one camera held to fix the affine gauge).
 
 No LAPACK kernel runs, forward or derivative: jaxlib 0.10.x's batched LAPACK kernels can
@@ -231,7 +231,7 @@ def _root_view(Wt, view_obs, dtype):
 
     **Arguments:**
 
-    - `Wt`: (M, M) the edge weights (:func:`_view_graph`).
+    - `Wt`: (M, M) the edge weights (`_view_graph`).
     - `view_obs`: (M,) bool, the views with a visible point (the others are padding).
     - `dtype`: the floating dtype.
 
@@ -263,8 +263,8 @@ def _transfers_to_root(T, Wt, root, dtype):
     **Arguments:**
 
     - `T`: (M, M, 2, 3) the pairwise transfers and `Wt` (M, M) the edge weights
-      (:func:`_view_graph`).
-    - `root`: () int, the root view (:func:`_root_view`).
+      (`_view_graph`).
+    - `root`: () int, the root view (`_root_view`).
     - `dtype`: the floating dtype.
 
     **Returns:**
@@ -298,7 +298,7 @@ def _median_structure(Fi, Yn, Vu, dtype):
 
     **Arguments:**
 
-    - `Fi`: (M, 2, 3) the transfers to the root view (:func:`_transfers_to_root`).
+    - `Fi`: (M, 2, 3) the transfers to the root view (`_transfers_to_root`).
     - `Yn`: (M, N, 2) the normalized image points.
     - `Vu`: (M, N) bool, the visibility restricted to the used views.
     - `dtype`: the floating dtype.
@@ -324,7 +324,7 @@ def _view_fits(S0, Y, Vu, view_used, dtype):
 
     **Arguments:**
 
-    - `S0`: (N, 2) the initial structure (:func:`_median_structure`).
+    - `S0`: (N, 2) the initial structure (`_median_structure`).
     - `Y`: (M, N, 2) the image points.
     - `Vu`: (M, N) bool, the visibility restricted to the used views.
     - `view_used`: (M,) bool, the views in the reconstruction.
@@ -342,12 +342,12 @@ def _view_fits(S0, Y, Vu, view_used, dtype):
 def _joint_refinement(F0, S0, Y, Vu, dtype, max_steps):
     """Collins & Bartoli (TPAMI) Algorithm 6, line 9: the joint Levenberg–Marquardt
     refinement of the maps and the structure (Schur complement on the points,
-    :func:`~jaxaffine._psfm.affine_refine.refine_affine`).
+    `refine_affine`).
 
     **Arguments:**
 
-    - `F0`: (M, 2, 3) the initial maps (:func:`_view_fits`).
-    - `S0`: (N, 2) the initial structure (:func:`_median_structure`).
+    - `F0`: (M, 2, 3) the initial maps (`_view_fits`).
+    - `S0`: (N, 2) the initial structure (`_median_structure`).
     - `Y`: (M, N, 2) the image points.
     - `Vu`: (M, N) bool, the visibility restricted to the used views.
     - `dtype`: the floating dtype.
@@ -372,8 +372,8 @@ def _affine_output(F, SA, wpt, view_used):
     **Arguments:**
 
     - `F`: (M, 2, 3) the refined maps and `SA` (N, 2) the structure
-      (:func:`_joint_refinement`).
-    - `wpt`: (N,) the used points as weights (:func:`_median_structure`).
+      (`_joint_refinement`).
+    - `wpt`: (N,) the used points as weights (`_median_structure`).
     - `view_used`: (M,) bool, the views in the reconstruction.
 
     **Returns:**
@@ -399,14 +399,14 @@ def _missing(Y, V, finite, dtype, max_steps):
     **Arguments:**
 
     - `Y`: (M, N, 2) the image points (0 where missing) and `V` (M, N) bool the
-      visibility (:func:`_inputs`).
+      visibility (`_inputs`).
     - `finite`: () bool, every visible point is finite.
     - `dtype`: the floating dtype.
     - `max_steps`: the Levenberg–Marquardt steps (static).
 
     **Returns:**
 
-    The :class:`AffineFactorization`.
+    The [`AffineFactorization`][jaxaffine.AffineFactorization].
     """
     view_obs = jnp.any(V, axis=1)
     point_obs = jnp.any(V, axis=0)
@@ -442,8 +442,9 @@ def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFact
     Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free
     data, exact when the two leading singular values are distinct and the second
     exceeds the third); missing data — the implicit-function tangent of the refinement's
-    minimum (exact for gauge-invariant outputs such as :meth:`AffineFactorization.predict`
-    and everything planar SfM computes from it).
+    minimum (exact for gauge-invariant outputs such as
+    [`AffineFactorization.predict`][jaxaffine.AffineFactorization.predict] and everything planar SfM computes
+    from it).
 
     **Arguments:**
 
@@ -457,7 +458,7 @@ def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFact
 
     **Returns:**
 
-    An :class:`AffineFactorization` minimizing (complete data) or locally minimizing
+    An [`AffineFactorization`][jaxaffine.AffineFactorization] minimizing (complete data) or locally minimizing
     (missing data; Algorithm 6 is not globally optimal) the affine reprojection error
     ``Σ_ij V_ij ||M^A_i s^A_j + t_i - y_ij||²``.
     """

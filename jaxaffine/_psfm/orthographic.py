@@ -56,7 +56,7 @@ def psfm_orthographic(
 
     - `Y`: image points ``(M, N, 2)`` (view i, point j).
     - `visible`: ``(M, N)`` bool or None (complete data). With missing data the affine
-        reconstruction is Algorithm 6 (:func:`affine_factorization`).
+        reconstruction is Algorithm 6 ([`affine_factorization`][jaxaffine.affine_factorization]).
     - `method`: ``"approximate"`` (Algorithms 3–4, M ≥ 3, up to 4 structure slots) or
         ``"exact"`` (Algorithms 1–2, M = 3, 2 slots; a returned solution reaches the
         affine residual — Theorem 6 — so it is a global optimum of eq. 6). Keyword only.
@@ -73,9 +73,9 @@ def psfm_orthographic(
 
     **Returns:**
 
-    A :class:`PSfMResult`; slots sorted by reprojection error, so slot 0 is the paper's
-    "Approximate PSfM-O (LRE)" choice (see :func:`select_lowest_reprojection`). Each slot
-    carries both poses of every view (the per-view two-fold ambiguity, §II-C).
+    A [`PSfMResult`][jaxaffine.PSfMResult]; slots sorted by reprojection error, so slot 0 is the paper's
+    "Approximate PSfM-O (LRE)" choice (see [`select_lowest_reprojection`][jaxaffine.select_lowest_reprojection]).
+    Each slot carries both poses of every view (the per-view two-fold ambiguity, §II-C).
     """
     if method not in ("approximate", "exact"):
         raise ValueError(f"`method` must be 'approximate' or 'exact', got {method!r}")
@@ -107,11 +107,11 @@ def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
 
     **Arguments:**
 
-    - `res`: a :class:`PSfMResult`, e.g. from :func:`psfm_orthographic`.
+    - `res`: a [`PSfMResult`][jaxaffine.PSfMResult], e.g. from [`psfm_orthographic`][jaxaffine.psfm_orthographic].
 
     **Returns:**
 
-    A one-slot :class:`PSfMResult`; its method name gets ``"_lre"``.
+    A one-slot [`PSfMResult`][jaxaffine.PSfMResult]; its method name gets ``"_lre"``.
     """
     one = lambda a: a[:1]  # noqa: E731
     return PSfMResult(

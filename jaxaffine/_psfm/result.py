@@ -2,8 +2,8 @@
 
 The result type, and the steps after an upgrade that every method shares: each structure
 ``Ŝ = X⁻¹ S^A`` is followed by the optimal orthographic resection of each view
-(:func:`~jaxaffine.resect_orthographic`, Bartoli & Collins, JMIV 2018; both poses per view), slots sorted by
-reprojection error (eq. 6).
+([`resect_orthographic`][jaxaffine.resect_orthographic], Bartoli & Collins, JMIV 2018; both poses per view),
+slots sorted by reprojection error (eq. 6).
 """
 
 import equinox as eqx
@@ -35,7 +35,7 @@ class PSfMResult(eqx.Module):
     - `upgrade_cost`: (K,) ``C(w)`` of eq. (17) (0 for exact solutions).
     - `valid`: (K,) bool.
     - `fallback`: () bool, the MOVA fall-back filled slot 0 because nothing else was found.
-    - `affine`: the :class:`AffineFactorization` used.
+    - `affine`: the [`AffineFactorization`][jaxaffine.AffineFactorization] used.
     - `result`: ``successful``; ``no_solution`` (no admissible upgrade; see ``fallback``);
         ``degenerate_motion`` (Theorem 1 (ii)/(iii): ``rank B ≤ 2``);
         or the affine factorization's code.
@@ -69,7 +69,7 @@ class PSfMResult(eqx.Module):
 
 
 class PSfMSolution(eqx.Module):
-    """One planar SfM solution, as :meth:`PSfMResult.best` returns it.
+    """One planar SfM solution, as [`PSfMResult.best`][jaxaffine.PSfMResult.best] returns it.
 
     **Fields:**
 
@@ -96,7 +96,7 @@ class PSfMSolution(eqx.Module):
 
 def resect_all(S_slots, Y, V, scale_model="orthographic", Ainv=None, d=None):
     """Resect every view for every structure slot: S_slots (K, N, 2), Y (M, N, 2),
-    ``d`` (M, 2) for paraperspective (:func:`jaxaffine.resect`, vmapped over views and slots)."""
+    ``d`` (M, 2) for paraperspective ([`jaxaffine.resect`][], vmapped over views and slots)."""
     Vf = V.astype(Y.dtype)
     d_axis = None if d is None else 0
 

@@ -1,16 +1,16 @@
 """Plane-based resection for metric affine cameras (Bartoli & Collins, JMIV 2018), one
 module per procedure:
 
-* :mod:`.core` — :class:`ResectionResult`, PrepareData (Table 1) as weighted moments and
+* `.core` — [`ResectionResult`][jaxaffine.ResectionResult], PrepareData (Table 1) as weighted moments and
   the plane frame, the degeneracy test, the translation (eq. 3), the costs;
-* :mod:`.implicit` — the implicit-function tangents of the closed forms (§3, the
+* `.implicit` — the implicit-function tangents of the closed forms (§3, the
   optimality conditions differentiated);
-* :mod:`.weak_para` — weak-perspective and paraperspective resection (§5, Table 8);
-* :mod:`.orthographic` — orthographic resection with known scale (§4, the sextic);
-* :mod:`.dispatch` — :func:`resect`, the three models behind one signature;
-* :mod:`.refine` — Levenberg–Marquardt refinement of a pose ("REF*", §6.2);
-* :mod:`.covariance` — first-order pose covariance through the closed forms;
-* :mod:`.loss` — a training loss over the two-fold ambiguity (§3.4).
+* `.weak_para` — weak-perspective and paraperspective resection (§5, Table 8);
+* `.orthographic` — orthographic resection with known scale (§4, the sextic);
+* `.dispatch` — [`resect`][jaxaffine.resect], the three models behind one signature;
+* `.refine` — Levenberg–Marquardt refinement of a pose ("REF*", §6.2);
+* `.covariance` — first-order pose covariance through the closed forms;
+* `.loss` — a training loss over the two-fold ambiguity (§3.4).
 """
 
 from .core import ResectionResult as ResectionResult

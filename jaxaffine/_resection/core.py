@@ -12,7 +12,7 @@ always return two solutions (they coincide for fronto-parallel planes).
 
 This module holds what the solvers share: the result type, PrepareData (Table 1) as
 weighted moments and the plane frame, the degeneracy test, the implicit-tangent wrapper
-(:func:`implicit_pose`), input checks, the translation (eq. 3), the costs and the
+(`implicit_pose`), input checks, the translation (eq. 3), the costs and the
 fallback for degenerate problems. The weak-perspective and paraperspective solvers (§5)
 are in ``weak_para.py``, the orthographic one (§4) in ``orthographic.py``.
 """
@@ -85,9 +85,9 @@ class ResectionResult(eqx.Module):
 
         **Returns:**
 
-        An :class:`~jaxaffine.OrthographicCamera`,
-        :class:`~jaxaffine.WeakPerspectiveCamera` or
-        :class:`~jaxaffine.ParaperspectiveCamera` (batched results keep their leading
+        An [`OrthographicCamera`][jaxaffine.OrthographicCamera],
+        [`WeakPerspectiveCamera`][jaxaffine.WeakPerspectiveCamera] or
+        [`ParaperspectiveCamera`][jaxaffine.ParaperspectiveCamera] (batched results keep their leading
         axes).
         """
         R, t, s = self.R[..., i, :, :], self.t[..., i, :], self.scale[..., i]
@@ -150,7 +150,7 @@ class PlaneFrame(eqx.Module):
     (m, 2) input); ``detU``; ``sigma`` [σ₁, σ₂]; ``Zraw = K U[:, :2]`` (2×2 nested lists),
     so that the paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw
     diag(σ)⁻²``; ``degenerate``: fewer than 3 effective points, or colinear / coincident
-    ones to working precision (:func:`degeneracy_floor`: ``λ₂ ≤ 100 eps λ₁ + floor`` or
+    ones to working precision (`degeneracy_floor`: ``λ₂ ≤ 100 eps λ₁ + floor`` or
     ``λ₁ ≤ floor``).
     """
 
@@ -164,7 +164,7 @@ class PlaneFrame(eqx.Module):
 
 def _weighted_sums(w, cols):
     """``Σ_j w_j c_j`` for a list of (m,) columns in one pass over the points
-    (:func:`~jaxaffine._numerics.sums.multi_sum`, a linear primitive: one variadic reduction in
+    (`multi_sum`, a linear primitive: one variadic reduction in
     the forward pass and in forward mode, one elementwise pass in reverse mode)."""
     return multi_sum([w * c for c in cols])
 
@@ -224,7 +224,7 @@ def degeneracy_floor(mo: Moments):
 
     Two sources of rounding bound what a computed eigenvalue ``λ₂`` of the centered
     scatter can resolve: the eigen-decomposition's own, about ``eps λ₁`` (compared in
-    :func:`plane_frame` as ``λ₂ ≤ 100 eps λ₁``; comparing square roots ``σ₂ ≤ 100 eps σ₁``
+    `plane_frame` as ``λ₂ ≤ 100 eps λ₁``; comparing square roots ``σ₂ ≤ 100 eps σ₁``
     instead, as the first wave did, misses exactly colinear points whose computed ``σ₂``
     is ``≈ √eps σ₁``), and the coordinates' (a point at distance ``|x̄|`` from the origin
     is known to ``eps |x̄|``, so an off-line spread under ``10 eps |x̄|`` is not
@@ -238,7 +238,7 @@ def degeneracy_floor(mo: Moments):
 
 def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
     """PlaneFrame from the centered moments (``Cu`` the upper triangle of ``C``, ``Ku`` the
-    entries of ``K``, as in :class:`Moments`); ``floor``: :func:`degeneracy_floor`;
+    entries of ``K``, as in `Moments`); ``floor``: `degeneracy_floor`;
     ``finite``: the data are finite."""
     k = 3 if len(Cu) == 6 else 2
     dtype = Cu[0].dtype
@@ -285,11 +285,11 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
     """Wrap ``solve(Cu, Ku, d, s, floor, finite) -> (R, gamma, frame)`` — a solver
     that depends on the data only through the centered moments — with the closed-form
     implicit tangents of each branch's optimality conditions
-    (:mod:`jaxaffine._resection.implicit`).
+    (`jaxaffine._resection.implicit`).
 
     Everything is scalars: ``Cu`` the upper triangle of ``C`` and ``Ku`` the entries of
-    ``K`` (tuples of batch arrays, as in :class:`Moments`), ``d`` a pair; ``R`` two nested
-    3×3 lists, ``gamma`` a pair, ``frame`` a :class:`PlaneFrame` (no derivative). The
+    ``K`` (tuples of batch arrays, as in `Moments`), ``d`` a pair; ``R`` two nested
+    3×3 lists, ``gamma`` a pair, ``frame`` a `PlaneFrame` (no derivative). The
     scale is free (its tangent solved for) unless ``known_scale`` (orthographic:
     ``gamma = s``); ``has_d=False``: the model has ``d = 0`` (its structure is folded at
     trace time)."""
@@ -360,7 +360,7 @@ def resection_inputs(X, Y, weights, d, scale, need_d):
 
 
 def as_pair(d):
-    """``(d₁, d₂)`` of a (2,) array, by ``jnp.split`` (see :func:`_columns`)."""
+    """``(d₁, d₂)`` of a (2,) array, by ``jnp.split`` (see `_columns`)."""
     return tuple(c[0] for c in jnp.split(d, 2))
 
 
@@ -392,7 +392,7 @@ def _costs(X, Y, w, P, t, C, K, Syy):
     """``Σ_j w_j ||P_k x_j + t_k - y_j||²`` for both solutions in one pass over the points
     (``P``, ``t``: nested lists per solution, ``t`` from eq. 3). The value is summed per
     point (accurate to rounding of the residuals, also for exact fits); its derivative is
-    that of :func:`_cost_formula` on the moments ``C``, ``K``, ``Syy`` (equal, since the
+    that of `_cost_formula` on the moments ``C``, ``K``, ``Syy`` (equal, since the
     translation is optimal; no pass over the points)."""
     xs = [jnp.where(w > 0, jnp.where(jnp.isfinite(x), x, 0), 0) for x in _columns(X)]
     ys = [jnp.where(w > 0, jnp.where(jnp.isfinite(y), y, 0), 0) for y in _columns(Y)]

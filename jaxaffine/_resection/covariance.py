@@ -4,7 +4,7 @@ Isotropic image noise ``δy_j ~ N(0, σ²/w_j I₂)`` (weights read as inverse v
 ``weights=None``: ``σ² I₂``) propagated through the implicit Jacobian of each solution:
 ``Σ = J Λ Jᵀ``. The resections depend on the image only through the centered
 cross-moment ``K = Σ_j w_j (y_j - ȳ)(x_j - x̄)ᵀ`` and the centroid ``ȳ``
-(:mod:`jaxaffine._resection.core`), whose noise is exactly
+(`jaxaffine._resection.core`), whose noise is exactly
 
     ``Cov(vec K) = σ² I₂ ⊗ C``,  ``Cov(ȳ) = σ²/W I₂``,  ``Cov(K, ȳ) = 0``
 
@@ -13,8 +13,8 @@ cross-moment ``K = Σ_j w_j (y_j - ȳ)(x_j - x̄)ᵀ`` and the centroid ``ȳ``
     ``Σ = σ² (J_K (I₂ ⊗ C) J_Kᵀ + J_ȳ J_ȳᵀ / W)``,
 
 with ``J_K``, ``J_ȳ`` the derivatives of the solver with respect to ``K`` and ``ȳ``:
-the solvers' own implicit map (:class:`~jaxaffine._resection.implicit.PoseMap`), contracted in
-closed form on scalars (:func:`_covariance_lists`), independent of m. The tests compare
+the solvers' own implicit map (`PoseMap`), contracted in
+closed form on scalars (`_covariance_lists`), independent of m. The tests compare
 every entry with ``jax.jacfwd`` of the public solver and with Monte Carlo.
 """
 
@@ -67,7 +67,7 @@ class PoseCovariance(eqx.Module):
     - `translation`: (2, 2, 2) ``Cov(t)`` in image units².
     - `scale`: (2,) ``Var(γ)`` (0 for orthographic).
     - `full`: (2, k, k) the whole covariance of ``θ``.
-    - `solutions`: the :class:`ResectionResult` the covariance is evaluated at.
+    - `solutions`: the [`ResectionResult`][jaxaffine.ResectionResult] the covariance is evaluated at.
     - `result`: that of the resection. Where a slot is not valid its covariance is 0.
     """
 
@@ -85,7 +85,7 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
 
     ``Σ = σ² J diag(1/w) Jᵀ`` per solution, ``J = ∂θ/∂Y`` the implicit Jacobian of the
     solver (see the module docstring for the exact reduction to the moments, and
-    :class:`PoseCovariance` for ``θ``): point ``j`` has noise ``N(0, σ²/w_j I₂)``.
+    [`PoseCovariance`][jaxaffine.PoseCovariance] for ``θ``): point ``j`` has noise ``N(0, σ²/w_j I₂)``.
 
     **Arguments:**
 
@@ -100,7 +100,7 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
 
     **Returns:**
 
-    A :class:`PoseCovariance` evaluated at the solutions of the matching
+    A [`PoseCovariance`][jaxaffine.PoseCovariance] evaluated at the solutions of the matching
     ``resect_*`` call (its ``solutions``).
 
     Fronto-parallel views: there the two branches meet and the tilt is the norm of a
@@ -144,7 +144,7 @@ def pose_covariance(X, Y, *, model: str, sigma, weights=None, d=None, scale=None
 def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     """``Σ/σ²`` (2, kp, kp) from the moments and the solutions, on scalars.
 
-    The solvers' implicit tangent map (:class:`~jaxaffine._resection.implicit.PoseMap`) is
+    The solvers' implicit tangent map (`PoseMap`) is
     ``(dφ, dγ) = A b`` with ``b = ∂_data ∇F`` the mixed derivative and ``A = -H⁺`` (its
     Schur-complement form); image noise moves only ``K̃ = K Π``, and
     ``b(dK̃) = -2 (γ ax(Dᵀ dK̃ Rᵀ), tr(Dᵀ dK̃ Rᵀ))`` is linear with
@@ -219,8 +219,8 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
 
 
 def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
-    """``Cov(φ[, γ]) / σ² = A F Aᵀ`` of one solution (see :func:`_covariance_lists`);
-    ``sl`` its :class:`~jaxaffine._resection.implicit.PoseMap` slot."""
+    """``Cov(φ[, γ]) / σ² = A F Aᵀ`` of one solution (see `_covariance_lists`);
+    ``sl`` its `PoseMap` slot."""
     # L_ai (4 entries, or 3 with the known scale), a = 0, 1; i = 0..2
     L = {}
     for a in range(2):

@@ -1,11 +1,11 @@
-"""One entry point for the three affine models: :func:`resect`.
+"""One entry point for the three affine models: [`resect`][jaxaffine.resect].
 
-The per-model solvers (:func:`~jaxaffine.resect_orthographic`,
-:func:`~jaxaffine.resect_weak_perspective`, :func:`~jaxaffine.resect_paraperspective`)
-are the primary API; :func:`resect` puts them behind one signature for callers that
-choose the model at run time (a configuration, a command line), and is the one place
-where a model name selects a resection: RANSAC, patches, planar SfM and the command line
-all go through it.
+The per-model solvers ([`resect_orthographic`][jaxaffine.resect_orthographic],
+[`resect_weak_perspective`][jaxaffine.resect_weak_perspective],
+[`resect_paraperspective`][jaxaffine.resect_paraperspective]) are the primary API;
+[`resect`][jaxaffine.resect] puts them behind one signature for callers that choose the model at run time
+(a configuration, a command line), and is the one place where a model name selects a resection:
+RANSAC, patches, planar SfM and the command line all go through it.
 """
 
 from .._core.cameras import AffineModel
@@ -19,7 +19,7 @@ from .weak_para import _solve_pp, _solve_wp, resect_paraperspective, resect_weak
 # their implicit tangents: what pose_covariance differentiates
 SOLVE_MOMENTS = {"orthographic": _solve_or_jvp, "weak_perspective": _solve_wp, "paraperspective": _solve_pp}
 
-# the solvers' bodies (``__wrapped__``: without their own ``jit``; :func:`resect` has one)
+# the solvers' bodies (``__wrapped__``: without their own ``jit``; `resect` has one)
 _SOLVE = {
     "orthographic": lambda X, Y, w, d, s: resect_orthographic.__wrapped__(X, Y, w, 1.0 if s is None else s),
     "weak_perspective": lambda X, Y, w, d, s: resect_weak_perspective.__wrapped__(X, Y, w),
@@ -56,7 +56,7 @@ def resect(
 
     **Returns:**
 
-    A :class:`ResectionResult`, identical to that of the model's own solver.
+    A [`ResectionResult`][jaxaffine.ResectionResult], identical to that of the model's own solver.
     A wrong model name, or ``d`` / ``scale`` given to a model they do not belong to,
     raises ``ValueError`` at trace time.
     """

@@ -26,7 +26,7 @@ formula evaluated on the data tangents (it is linear in ``C'``, ``K'`` and bilin
 
 The 4×4 system is reduced to 3×3 by the Schur complement on ``γ`` (``∂²_γγ F > 0``), and
 the symmetric positive semi-definite 3×3 system through its adjugate, or where it is
-singular to working precision through a damped pseudo-inverse (:func:`pinv_psd3`): a
+singular to working precision through a damped pseudo-inverse (`pinv_psd3`): a
 null direction contributes zero. At fronto-parallel views the tilt enters the
 cost only at fourth order, two solution branches meet and the true derivative does not
 exist; this gives a finite, conventional one there (and the exact one for the in-plane
@@ -45,7 +45,7 @@ into a few elementwise loops; Python zeros and ones (the structure of ``D`` for
 ``d = 0``, of the lifted moments for points on ``z = 0``) are folded at trace time.
 
 This module imports only the closed-form linear algebra and the scalar-list algebra
-(:mod:`jaxaffine._numerics.lists`).
+(`jaxaffine._numerics.lists`).
 """
 
 import jax

@@ -37,7 +37,7 @@ def ambiguity_loss(solutions, R_true, t_true=None, *, temperature=0.0, translati
 
     **Arguments:**
 
-    - `solutions`: a :class:`ResectionResult` (its ``R``, ``t`` and ``valid`` are used),
+    - `solutions`: a [`ResectionResult`][jaxaffine.ResectionResult] (its ``R``, ``t`` and ``valid`` are used),
         or an array ``(..., 2, 3, 3)`` of the two rotations.
     - `R_true`: the target rotation ``(..., 3, 3)``.
     - `t_true`: optional target translation ``(..., 2)`` (image units); then the error

@@ -423,7 +423,7 @@ def resect_orthographic(
 
     **Returns:**
 
-    A :class:`ResectionResult` (two solutions); its ``scale`` holds ``s``.
+    A [`ResectionResult`][jaxaffine.ResectionResult] (two solutions); its ``scale`` holds ``s``.
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, scale, False)
     mo = moments(X, Y, w)

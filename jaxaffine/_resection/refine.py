@@ -3,8 +3,8 @@
 Bartoli & Collins (JMIV 2018) judge their closed forms against iterative refinement
 ("REF*", §6.2.2–6.2.4). This is the JAX equivalent, built on
 ``optimistix.least_squares`` with ``optimistix.LevenbergMarquardt``; planar SfM's bundle
-adjustment (:mod:`jaxaffine._psfm.bundle`) uses the same camera parameterization
-(:func:`~jaxaffine._core.cameras.camera_from_increments`):
+adjustment (`jaxaffine._psfm.bundle`) uses the same camera parameterization
+(`camera_from_increments`):
 
 * rotations are updated on SO(3) through a local parameterization around the initial
   rotation, ``R = R₀ cay(ω)`` (the Cayley map, equal to ``exp([ω]×)`` to second order
@@ -38,7 +38,7 @@ from .._core.results import RESULTS
 
 
 class RefineResult(eqx.Module):
-    """Result of :func:`refine_resection`.
+    """Result of [`refine_resection`][jaxaffine.refine_resection].
 
     **Fields:**
 
@@ -73,9 +73,10 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
 
     **Arguments:**
 
-    - `camera`: the initial camera: an :class:`OrthographicCamera` (known scale),
-        :class:`WeakPerspectiveCamera`, :class:`ParaperspectiveCamera` (known ``d``) or
-        :class:`PerspectiveCamera` (known ``K``, ``t ∈ R³``).
+    - `camera`: the initial camera: an [`OrthographicCamera`][jaxaffine.OrthographicCamera] (known scale),
+        [`WeakPerspectiveCamera`][jaxaffine.WeakPerspectiveCamera],
+        [`ParaperspectiveCamera`][jaxaffine.ParaperspectiveCamera] (known ``d``) or
+        [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] (known ``K``, ``t ∈ R³``).
     - `X`: model points ``(m, 3)`` or ``(m, 2)``.
     - `Y`: image points ``(m, 2)``.
     - `weights`: optional ``(m,)`` ≥ 0.
@@ -85,7 +86,7 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
 
     **Returns:**
 
-    A :class:`RefineResult`.
+    A [`RefineResult`][jaxaffine.RefineResult].
     """
     if not isinstance(camera, CAMERA_TYPES):
         raise TypeError(f"`camera` must be one of {[c.__name__ for c in CAMERA_TYPES]}, got {type(camera).__name__}")

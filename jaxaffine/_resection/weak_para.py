@@ -2,7 +2,7 @@
 §5, Tables 4, 8, 9.
 
 ``min_{γ>0, R, t} Σ_j w_j ||γ [I d] R x_j + t - y_j||²`` (``d = 0``: weak-perspective) in
-closed form from the plane frame of PrepareData (:mod:`jaxaffine._resection.core`): the
+closed form from the plane frame of PrepareData (`jaxaffine._resection.core`): the
 2×2 block ``B`` of the normalized problem, its SVD (Table 4), and for paraperspective the
 transformation ``R_d`` of Table 8 that maps the problem to a weak-perspective one. Both
 solutions of the two-fold ambiguity (§3.4) are returned.
@@ -124,7 +124,7 @@ def resect_weak_perspective(X: ModelPoints, Y: ImagePoints, weights: PointWeight
 
     **Returns:**
 
-    A :class:`ResectionResult` (two solutions).
+    A [`ResectionResult`][jaxaffine.ResectionResult] (two solutions).
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, None, 1.0, False)
     mo = moments(X, Y, w)
@@ -146,7 +146,7 @@ def resect_paraperspective(
     direction ``d``: as the weak-perspective solver after the change of basis ``H⁻¹`` of
     Table 8 (``H Hᵀ = I + d dᵀ``, ``[I d] R_d = [H 0]``): ``B̃ = H⁻¹ B``,
     ``γ = μ₊(B̃)``, ``R± = det(U) R_d [B̃/γ, ±ũ; ·] Uᵀ``. Derivatives as
-    :func:`resect_weak_perspective` (also with respect to ``d``).
+    [`resect_weak_perspective`][jaxaffine.resect_weak_perspective] (also with respect to ``d``).
 
     **Arguments:**
 
@@ -154,12 +154,12 @@ def resect_paraperspective(
         ``z = 0``.
     - `Y`: image points ``(m, 2)``.
     - `d`: the known paraperspective direction ``(2,)`` (see
-        :func:`jaxaffine.paraperspective_direction`).
+        [`jaxaffine.paraperspective_direction`][]).
     - `weights`: optional ``(m,)`` ≥ 0; zero-weight points are ignored (padding).
 
     **Returns:**
 
-    A :class:`ResectionResult` (two solutions).
+    A [`ResectionResult`][jaxaffine.ResectionResult] (two solutions).
     """
     X, Y, w, d, s, finite = resection_inputs(X, Y, weights, d, 1.0, True)
     mo = moments(X, Y, w)
