@@ -1,12 +1,18 @@
 """The documentation site: every public name in the API reference, a strict build (broken
-links and unresolved references fail), and pages about the user's problem only."""
+links and unresolved references fail), docstrings that link the names they mention in
+Markdown (no Sphinx roles, which the site shows as literal text), and pages about the
+user's problem only."""
 
+import inspect
 import os
 import pathlib
 import re
 import subprocess
 import sys
 import types
+import zlib
+
+import pytest
 
 import jaxaffine as ja
 
@@ -49,10 +55,13 @@ def test_pages_speak_of_the_users_problem_only():
     assert not hits, hits
 
 
-def test_strict_site_build(tmp_path):
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """The site built once, in strict mode (a warning, e.g. a broken cross-reference, fails)."""
+    out = tmp_path_factory.mktemp("site")
     env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
     proc = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "--site-dir", str(tmp_path / "site")],
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "--site-dir", str(out)],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -60,4 +69,96 @@ def test_strict_site_build(tmp_path):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert (tmp_path / "site" / "api" / "resection" / "index.html").exists()
+    return out
+
+
+def test_strict_site_build(site):
+    assert (site / "api" / "resection" / "index.html").exists()
+
+
+_ROLE = re.compile(r":(class|func|meth|data|attr|mod|obj):`")
+_NAMESPACES = (ja, ja.linalg, ja.metrics, ja.synth)
+
+
+def _runtime_docstrings():
+    """``(name, __doc__)`` of every public object of the four namespaces, their classes'
+    public methods and properties (what ``help()`` shows)."""
+    for module in _NAMESPACES:
+        yield module.__name__, module.__doc__
+        for name in sorted(_public(module)):
+            obj = getattr(module, name)
+            yield f"{module.__name__}.{name}", getattr(obj, "__doc__", None)
+            if inspect.isclass(obj):
+                for attr, member in vars(obj).items():
+                    if not attr.startswith("_"):
+                        yield f"{module.__name__}.{name}.{attr}", getattr(member, "__doc__", None)
+
+
+def _rendered_docstrings():
+    """``(path, docstring)`` of every object the API pages render, as mkdocstrings reads
+    them (griffe, from the source): also the fields' and module attributes' docstrings."""
+    import griffe
+
+    package = griffe.load("jaxaffine", search_paths=[str(ROOT)], resolve_aliases=True, resolve_external=False)
+
+    def walk(obj, path):
+        yield path, obj.docstring.value if obj.docstring else None
+        if obj.is_class:
+            for name, member in obj.members.items():
+                if not name.startswith("_"):
+                    yield from walk(member, f"{path}.{name}")
+
+    for module in _NAMESPACES:
+        node = package if module is ja else package[module.__name__.split(".", 1)[1]]
+        yield module.__name__, node.docstring.value if node.docstring else None
+        for name in sorted(_public(module)):
+            yield from walk(node[name], f"{module.__name__}.{name}")
+
+
+def test_docstrings_have_no_sphinx_roles():
+    # mkdocstrings renders the docstrings as Markdown, where :class:`X` stays literal
+    # text: names are linked as [`X`][jaxaffine.X]
+    seen = dict(_runtime_docstrings())
+    seen.update({f"{k} (rendered)": v for k, v in _rendered_docstrings()})
+    assert len(seen) > 300  # the walk reached the members
+    hits = sorted(k for k, doc in seen.items() if doc and _ROLE.search(doc))
+    assert not hits, hits
+
+
+def _inventory(site):
+    """The paths the API pages document (the site's objects.inv, primary entries: not
+    the private modules' paths that autorefs also knows)."""
+    data = (site / "objects.inv").read_bytes().split(b"\n", 4)[4]
+    rows = (line.split() for line in zlib.decompress(data).decode().splitlines())
+    return {row[0] for row in rows if row[2] == "1"}
+
+
+_XREF = re.compile(r"\[`([^`]+)`\]\[([\w.]*)\]")
+
+
+def test_every_cross_reference_in_the_source_resolves(site):
+    # the strict build checks the docstrings the pages render; private modules'
+    # docstrings link public names too, and are checked here against the inventory
+    known = _inventory(site)
+    assert "jaxaffine.ResectionResult" in known and "jaxaffine.linalg.cholesky" in known
+    assert "jaxaffine._resection.core.ResectionResult" not in known
+    bad = []
+    for path in sorted((ROOT / "jaxaffine").rglob("*.py")):
+        for m in _XREF.finditer(path.read_text()):
+            identifier = m[2] or m[1]
+            if identifier not in known:
+                bad.append(f"{path.relative_to(ROOT)}: {m[0]}")
+    assert not bad, bad
+
+
+def test_api_pages_link_the_names_they_mention(site):
+    page = (site / "api" / "resection" / "index.html").read_text()
+    # resect_weak_perspective returns "A [`ResectionResult`][jaxaffine.ResectionResult]"
+    assert re.search(r'<a [^>]*href="#jaxaffine\.ResectionResult"[^>]*><code>ResectionResult</code></a>', page)
+    page = (site / "api" / "metrics" / "index.html").read_text()  # to another page
+    link = r'<a [^>]*href="\.\./cameras/#jaxaffine\.rotation_angle"[^>]*><code>jaxaffine\.rotation_angle</code></a>'
+    assert re.search(link, page)
+    for html in (site / "api").rglob("*.html"):
+        text = html.read_text()
+        assert not re.search(r":(class|func|meth|data|attr|mod|obj):<code>", text), html
+        assert "][jaxaffine." not in text, html  # an unconverted link stays literal
