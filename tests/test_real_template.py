@@ -1,5 +1,6 @@
 """The five real planar-template photos, on stored ASIFT matches
-(tests/data/make_template_matches.py): jaxaffine's perspective RANSAC, vmapped over the
+(notebooks/data/ippe-planar-template/matches.npz, written by
+tests/data/make_template_matches.py): jaxaffine's perspective RANSAC, vmapped over the
 photos with padding, finds the homography-RANSAC inliers (Jaccard ≥ 0.9) and a rotation
 within 0.5° of OpenCV's findHomography + IPPE + LM pose."""
 
@@ -11,7 +12,7 @@ import numpy as np
 
 import jaxaffine as ja
 
-DATA = np.load(pathlib.Path(__file__).with_name("data") / "template_matches.npz")
+DATA = np.load(pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "data" / "ippe-planar-template" / "matches.npz")
 
 
 def _padded(name_fmt):

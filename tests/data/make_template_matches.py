@@ -1,7 +1,7 @@
 """ASIFT matches and OpenCV reference poses of the five planar-template photos, for
-tests/test_real_template.py.
+tests/test_real_template.py and notebooks/real_template.ipynb.
 
-    python tests/data/make_template_matches.py     # writes template_matches.npz
+    python tests/data/make_template_matches.py     # writes notebooks/data/ippe-planar-template/matches.npz
 
 For each photo of notebooks/data/ippe-planar-template: ASIFT matches (benchmarks/_template.py:
 `cv2.AffineFeature` around SIFT on the photo, SIFT on the template, Lowe's ratio 0.75),
@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "benchmarks"))
 import _template as T  # noqa: E402
 
-OUT = pathlib.Path(__file__).with_name("template_matches.npz")
+OUT = T.DATA / "matches.npz"
 
 
 def main():
