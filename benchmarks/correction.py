@@ -1,6 +1,7 @@
 """Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015): throughput and the paper's §6 comparison.
 
     python benchmarks/correction.py [--quick]
+    python benchmarks/correction.py --plot-only   # redraw the figure from results/correction.json
 
 (a) Throughput of ``correct_orthographic / _weak_perspective / _paraperspective`` under
     ``jit(vmap)``, float64 and float32, batch 10³ … 10⁶, against a straightforward
@@ -217,20 +218,26 @@ def section6(levels, trials, starts):
 
 
 def plot(rows6, path):
+    """The §6 residual of ALG and of the multi-start LM against the noise level (linear
+    axes). Their rotation and scale discrepancies are at the LM's tolerance or at rounding
+    level, which a log axis would only show as noise: they are in the JSON."""
     plt = pyplot()
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig, ax = plt.subplots(figsize=(6, 4))
     for model in MODELS:
         rs = [r for r in rows6 if r["model"] == model]
         x = [100 * r["noise"] for r in rs]
-        axes[0].plot(x, [r["residual_alg"] for r in rs], "o-", label=f"{model} ALG")
-        axes[0].plot(x, [r["residual_lm"] for r in rs], "x--", label=f"{model} multi-start LM")
-        axes[1].semilogy(x, [max(r["rot_disc_mean"], 1e-16) for r in rs], "o-", label=model)
-        axes[2].semilogy(x, [max(r["scale_disc_mean"], 1e-17) for r in rs], "o-", label=model)
-    axes[0].set(xlabel="noise (% of ||P||)", ylabel="mean sqrt(cost)", title="correction residual")
-    axes[1].set(xlabel="noise (% of ||P||)", ylabel="deg", title="rotation: ALG vs multi-start LM")
-    axes[2].set(xlabel="noise (% of ||P||)", ylabel="|Δscale|", title="scale: ALG vs multi-start LM")
-    save_figure(fig, axes, path, legend_size=7)
+        (line,) = ax.plot(x, [r["residual_alg"] for r in rs], "o-", label=f"{model}, ALG (closed form)")
+        ax.plot(
+            x, [r["residual_lm"] for r in rs], "x--", color=line.get_color(), label=f"{model}, multi-start LM"
+        )
+    trials = rows6[0]["trials"] if rows6 else 0
+    ax.set(
+        xlabel="noise (% of ‖P‖)",
+        ylabel="mean √cost (units of P)",
+        title=f"residual of the closest metric camera ({trials} trials per level)",
+    )
+    save_figure(fig, [ax], path, legend_size=7)
 
 
 def main():
@@ -239,7 +246,13 @@ def main():
     ap.add_argument("--trials", type=int, default=1000, help="§6 trials per noise level (paper: 10,000)")
     ap.add_argument("--starts", type=int, default=8, help="LM starts per problem")
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="redraw results/correction.png from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        import json
+
+        plot(json.loads((RESULTS / "correction.json").read_text())["section6"], RESULTS / "correction.png")
+        return
     batches = (1000, 10_000) if args.quick else (1000, 10_000, 100_000, 1_000_000)
     levels = (0.0, 0.5, 1.0) if args.quick else tuple(np.round(np.linspace(0, 1, 11), 2))
     trials = 50 if args.quick else args.trials
