@@ -14,7 +14,7 @@ from _timing import block, machine_info, time_jitted, time_pair  # noqa: F401
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 # figures the documentation site shows: mkdocs builds from docs/, so a copy lives there
 DOCS_FIGURES = pathlib.Path(__file__).resolve().parents[1] / "docs" / "figures"
-SHOWN_IN_DOCS = ("correction.png", "patches.png", "refine.png", "resection_or.png")
+SHOWN_IN_DOCS = ("correction.png", "patches.png", "refine.png", "resection_or.png", "resection_wp_pp.png")
 
 
 def save_json(name: str, payload: dict) -> pathlib.Path:

@@ -2,6 +2,7 @@
 the paper's Figure 1 experiment, flop count.
 
     python benchmarks/resection_or.py [--quick] [--trials 5000]
+    python benchmarks/resection_or.py --plot-only   # redraw the figure from results/resection_or.json
 
 (a) Throughput of ``resect_orthographic`` under ``jit(vmap)``, float64 / float32, batch
     10³ … 10⁵ (10⁶ for m = 10, float64, (m, 2) points only: ~10 s per call on 2 CPU
@@ -134,8 +135,8 @@ def plot(rows, path):
         ax.plot(x, [r["wp_mean"] for r in rs], "x--", color=line.get_color(), label=f"ALGWP m={m}")
     ax.set(
         xlabel="noise σ (px)",
-        ylabel="mean rotation error (deg)",
-        title="Bartoli & Collins (JMIV 2018) Figure 1 (reproduction)",
+        ylabel="mean rotation error, closer pose (deg)",
+        title="Bartoli & Collins (JMIV 2018), Figure 1: orthographic data",
     )
     save_figure(fig, [ax], path)
 
@@ -145,7 +146,13 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--trials", type=int, default=5000)
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="redraw results/resection_or.png from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        import json
+
+        plot(json.loads((RESULTS / "resection_or.json").read_text())["figure1"], RESULTS / "resection_or.png")
+        return
     batches = (1000, 10_000) if args.quick else (1000, 10_000, 100_000, 1_000_000)
     ms = (4, 10) if args.quick else (3, 4, 10, 100)
     rows = [] if args.skip_throughput else throughput(batches, ms, args.quick)

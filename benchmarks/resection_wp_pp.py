@@ -2,6 +2,7 @@
 against OpenCV's IPPE, accuracy on perspective scenes (§6.2.3), peak memory.
 
     python benchmarks/resection_wp_pp.py [--quick]
+    python benchmarks/resection_wp_pp.py --plot-only   # redraw the figure from results/resection_wp_pp.json
 
 (a) Throughput of ``resect_weak_perspective`` / ``resect_paraperspective`` under
     ``jit(vmap)``, float64 and float32, batch 10³ … 10⁶, m ∈ {3, 4, 10, 100}, model points
@@ -225,7 +226,12 @@ def plot(acc, path):
             ("lm_mean", "perspective LM"),
         ]:
             ax.plot(x, [r[key] for r in rs], "o-", label=label)
-        ax.set(title=f"perspective scenes, m = {m}", xlabel="noise σ (px)", ylabel="mean rotation error (deg)")
+        ax.set(
+            title=f"perspective camera, m = {m}, {rs[0]['trials']} trials per level",
+            xlabel="noise σ (px)",
+            ylabel="mean rotation error, closer pose (deg)",
+        )
+        ax.title.set_fontsize(10)
     save_figure(fig, axes[0], path)
 
 
@@ -233,7 +239,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--plot-only", action="store_true", help="redraw results/resection_wp_pp.png from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        saved = json.loads((RESULTS / "resection_wp_pp.json").read_text())
+        plot(saved["perspective_accuracy"], RESULTS / "resection_wp_pp.png")
+        return
     batches = (1000, 10_000) if args.quick else (1000, 10_000, 100_000, 1_000_000)
     ms = (4, 10) if args.quick else (3, 4, 10, 100)
     rows = throughput(batches, ms, args.quick)
