@@ -2,6 +2,7 @@
 scipy vs the closed form, and the Bartoli & Collins (JMIV 2018) Table 5 analog.
 
     python benchmarks/refine.py [--quick] [--n 2000] [--trials 1000]
+    python benchmarks/refine.py --plot-only   # redraw the figure from results/refine.json
 
 (a) Speed and accuracy, one run, the same problems (m = 10, noise 1 px, tilt 5–80°,
     orthographic with known scale 1) and the same residual
@@ -191,21 +192,26 @@ def table5(trials, ms=(3, 4, 5, 10, 20)):
 
 
 def plot(sp, t5, path):
+    """Problems per second of the closed form and of the LM refiners (log axis: they span
+    three orders of magnitude). The Table 5 differences are at rounding level (1e-16 px),
+    which a plot would only show as noise: they are in the JSON and the documentation."""
+    del t5
     plt = pyplot()
 
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    names = [k for k in ("closed_form", "optimistix_lm", "jaxopt_lm", "scipy_lm") if sp.get(k)]
-    ax[0].bar(names, [sp[k]["per_s"] for k in names])
-    ax[0].set_yscale("log")
-    ax[0].set_ylabel("problems / s")
-    ax[0].set_title(f"orthographic resection, m={sp['m']}, batch {sp['n']}")
-    ms = [r["m"] for r in t5]
-    ax[1].semilogy(ms, [max(r["diff_alg"], 1e-17) for r in t5], "o-", label="ALGOR")
-    ax[1].semilogy(ms, [max(r["diff_ref"], 1e-17) for r in t5], "s--", label="REFOR (from ALGOR)")
-    ax[1].set_xlabel("m")
-    ax[1].set_ylabel("mean |reprojection error - best| (px)")
-    ax[1].set_title("Table 5 analog")
-    save_figure(fig, ax[1:], path)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    labels = {
+        "closed_form": "resect_orthographic\n(closed form)",
+        "optimistix_lm": "refine_resection\n(optimistix LM)",
+        "jaxopt_lm": "jaxopt LM",
+        "scipy_lm": "scipy least_squares\n(Python loop)",
+    }
+    names = [k for k in labels if sp.get(k)]
+    ax.bar([labels[k] for k in names], [sp[k]["per_s"] for k in names], label="problems / s")
+    ax.set_yscale("log")
+    ax.set_ylabel("problems / s (log scale)")
+    ax.set_title(f"orthographic resection, m = {sp['m']}, {sp['n']:,} problems, LM from a perturbed start", fontsize=9)
+    ax.tick_params(axis="x", labelsize=8)
+    save_figure(fig, [ax], path)
 
 
 def main():
@@ -213,7 +219,14 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument("--plot-only", action="store_true", help="redraw results/refine.png from the JSON")
     args = ap.parse_args()
+    if args.plot_only:
+        import json
+
+        saved = json.loads((RESULTS / "refine.json").read_text())
+        plot(saved["speed"], saved["table5"], RESULTS / "refine.png")
+        return
     n = 200 if args.quick else args.n
     sp = speed(n, 10)
     t5 = table5(100 if args.quick else args.trials)
