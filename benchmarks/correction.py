@@ -228,9 +228,7 @@ def plot(rows6, path):
         rs = [r for r in rows6 if r["model"] == model]
         x = [100 * r["noise"] for r in rs]
         (line,) = ax.plot(x, [r["residual_alg"] for r in rs], "o-", label=f"{model}, ALG (closed form)")
-        ax.plot(
-            x, [r["residual_lm"] for r in rs], "x--", color=line.get_color(), label=f"{model}, multi-start LM"
-        )
+        ax.plot(x, [r["residual_lm"] for r in rs], "x--", color=line.get_color(), label=f"{model}, multi-start LM")
     trials = rows6[0]["trials"] if rows6 else 0
     ax.set(
         xlabel="noise (% of ‖P‖)",
