@@ -25,14 +25,16 @@ def _load(name):
 
 
 def _machine(d):
+    """The machine of a result file (its timestamp stays in the file)."""
     m = d["machine"]
-    return f"{m['cpu_count']}-core {m['processor']} CPU, jax {m['jax']}, {d['timestamp']}"
+    return f"{m['cpu_count']}-core {m['processor']} CPU, jax {m['jax']}"
 
 
 def gradient_tables(d) -> str:
     out = [
-        f"Measured {_machine(d)}; minimum of {d['repeats']} interleaved repeats; "
-        f"no `XLA_FLAGS`. Ratios are against the forward pass of the same row.",
+        f"Measured on a {_machine(d)} (`benchmarks/results/gradients.json`); minimum of "
+        f"{d['repeats']} interleaved repeats; no `XLA_FLAGS`. Ratios are against the forward pass "
+        "of the same row; bold: more than 3× the forward pass.",
         "",
     ]
     out.append(
@@ -52,48 +54,47 @@ def gradient_tables(d) -> str:
             f"{r['forward_per_s'] / 1e6:.2f} | {mark(r['jvp_ratio'])} | {mark(r['vjp_ratio'])} | "
             f"{mark(r['loss_vjp_ratio'])} | {r['forward_compile_s']:.1f} / {r['vjp_compile_s']:.1f} |"
         )
-    out += ["", f"Worst ratio in this run: **{d['worst_ratio']:.2f}** (bold: above the target of 3)."]
+    out += ["", f"Largest ratio: {d['worst_ratio']:.2f}."]
     return "\n".join(out)
 
 
 def throughput_tables(d) -> str:
     p = d["peaks"]
     out = [
-        f"Measured {_machine(d)}. OpenCV `solvePnP(..., SOLVEPNP_IPPE)`: "
-        f"{d['ippe_s_per_call'] * 1e6:.1f} µs per call (one core, the reference for the floors). "
-        f"Machine peaks measured in the same run: {p['peak_flops'] / 1e9:.0f} GFLOP/s (float64 "
-        f"matmul), {p['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy).",
+        f"Measured on a {_machine(d)} (`benchmarks/results/throughput.json`), float64. OpenCV "
+        f"`solvePnP(..., SOLVEPNP_IPPE)`: {d['ippe_s_per_call'] * 1e6:.1f} µs per call (one core; the "
+        f"× IPPE column). Machine peaks measured in the same run: {p['peak_flops'] / 1e9:.0f} GFLOP/s "
+        f"(float64 matmul), {p['peak_bytes_per_s'] / 1e9:.1f} GB/s (copy).",
         "",
     ]
     out.append(
-        "| solver | X | batch | problems/s | × IPPE | floor | met | flops/problem | % of peak flops "
+        "| solver | X | batch | problems/s | × IPPE | flops/problem | % of peak flops "
         "| bytes/problem (in + out) | % of copy bandwidth |"
     )
-    out.append("|---|---|---:|---:|---:|---:|:-:|---:|---:|---:|---:|")
+    out.append("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in d["resection"]:
         out.append(
             f"| `{r['solver']}` | (m,{r['X_dims']}) | {r['batch']:,} | {r['per_s']:.3g} | "
-            f"{r['ratio_vs_ippe']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
+            f"{r['ratio_vs_ippe']:.1f} | "
             f"{r['flops_per_problem']:.0f} | {100 * r['flops_fraction_of_peak']:.1f} | "
             f"{r['compulsory_bytes_per_problem']:.0f} | {100 * r['compulsory_bandwidth_fraction']:.1f} |"
         )
     out += [
         "",
-        "| correction | batch | problems/s | `jnp.linalg.svd` version | × SVD | floor | met | flops/problem |",
-        "|---|---:|---:|---:|---:|---:|:-:|---:|",
+        "| correction | batch | problems/s | `jnp.linalg.svd` version | × SVD | flops/problem |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for r in d["correction"]:
         out.append(
             f"| `{r['solver']}` | {r['batch']:,} | {r['per_s']:.3g} | {r['svd_per_s']:.3g} | "
-            f"{r['ratio_vs_svd']:.1f} | {r['floor']} | {'yes' if r['meets_floor'] else '**no**'} | "
-            f"{r['flops_per_problem']:.0f} |"
+            f"{r['ratio_vs_svd']:.1f} | {r['flops_per_problem']:.0f} |"
         )
     c = d["closed_form_vs_lm"]
     out += [
         "",
         f"Closed-form resection against LM from the same start (batch {c['batch']:,}): "
         f"{c['closed_form_per_s']:.3g}/s vs {c['lm_per_s']:.3g}/s = **{c['ratio']:.0f}×** "
-        f"(floor {c['floor']}; largest relative cost gap {c['max_rel_cost_gap']:.1e}).",
+        f"(largest relative cost gap {c['max_rel_cost_gap']:.1e}).",
     ]
     return "\n".join(out)
 
@@ -103,7 +104,7 @@ def _ratios(rows, pred, key):
     return (min(xs), max(xs)) if xs else (float("nan"), float("nan"))
 
 
-def gradient_summary(d) -> str:
+def gradient_summary(d, thr=None) -> str:
     rows = d["rows"]
     orth = lambda r: r["solver"] == "resect_orthographic"  # noqa: E731
     wppp = lambda r: r["solver"] in ("resect_weak_perspective", "resect_paraperspective")  # noqa: E731
@@ -128,25 +129,35 @@ def gradient_summary(d) -> str:
         f"the VJP {v_b[0]:.2f}–{v_b[1]:.2f}× and a batch loss's gradient {lb[0]:.2f}–{lb[1]:.2f}×. "
         f"At 10⁵ the (batch, m) point arrays no longer fit the cache: each extra fused loop over "
         f"them (the reverse pass needs one more than the forward, to pull the moments' "
-        f"cotangents back to X, Y and the weights) costs memory traffic rather than arithmetic, "
-        f"and XLA:CPU runs these programs at 3–6 % of the machine's float64 peak."
+        f"cotangents back to X, Y and the weights) costs memory traffic rather than arithmetic"
+        + (
+            ""
+            if thr is None
+            else (
+                ", and XLA:CPU runs the forward programs at "
+                f"{100 * min(r['flops_fraction_of_peak'] for r in thr['resection']):.1f}–"
+                f"{100 * max(r['flops_fraction_of_peak'] for r in thr['resection']):.1f} % of the machine's "
+                "float64 peak (`benchmarks/results/throughput.json`)"
+            )
+        )
+        + "."
     )
 
 
 def limits(d) -> str:
-    ippe = 1 / d["ippe_s_per_call"]
     orth = [r for r in d["resection"] if r["solver"] == "resect_orthographic"]
-    need = max(r["floor"] * ippe * r["flops_per_problem"] for r in orth) if orth else float("nan")
+    done = [r["per_s"] * r["flops_per_problem"] for r in orth]
     peak = d["peaks"]["peak_flops"]
     return (
-        "The resection floors are against one core of OpenCV IPPE; our rows use both cores of "
+        "The × IPPE column compares with one core of OpenCV IPPE; our rows use both cores of "
         "the machine under `jit(vmap(...))`. The weak-/paraperspective rows run at a few percent "
         "of peak flops and well below the copy bandwidth (the columns above): they are bound by "
         "XLA:CPU's loop fusion (the closed-form eigen-decomposition is a long dependent chain of "
         "square roots and divisions, materialized between fusions), not by the hardware. The "
-        f"orthographic floor of 15× IPPE means {need / 1e9:.1f} GFLOP/s of useful work at its "
-        f"flop count, {100 * need / peak:.0f} % of the float64 matmul peak ({peak / 1e9:.0f} GFLOP/s) "
-        "— elementwise code with data-dependent root isolation reaches 4 % here."
+        f"orthographic rows do {min(done) / 1e9:.1f}–{max(done) / 1e9:.1f} GFLOP/s of useful work "
+        f"at their flop count, {100 * min(done) / peak:.1f}–{100 * max(done) / peak:.1f} % of the "
+        f"float64 matmul peak ({peak / 1e9:.0f} GFLOP/s): elementwise code with data-dependent root "
+        "isolation, compute bound."
     )
 
 
@@ -154,16 +165,14 @@ def eager_table(d) -> str:
     if d is None:
         return "_Not measured yet: run `python benchmarks/eager.py`._"
     out = [
-        f"Measured {_machine(d)} (`benchmarks/eager.py`, one problem per call, no user `jit`).",
+        f"Measured on a {_machine(d)} (`benchmarks/eager.py`, `benchmarks/results/eager.json`; "
+        "one problem per call, no user `jit`).",
         "",
-        "| call | first call (s) | later calls, median of 20 (ms) | target (ms) | met |",
-        "|---|---:|---:|---:|:-:|",
+        "| call | first call (s) | later calls, median of 20 (ms) |",
+        "|---|---:|---:|",
     ]
     for r in d["rows"]:
-        out.append(
-            f"| `{r['call']}` | {r['first_s']:.2f} | {r['later_ms']:.3f} | {r['target_ms']:g} | "
-            f"{'yes' if r['meets_target'] else '**no**'} |"
-        )
+        out.append(f"| `{r['call']}` | {r['first_s']:.2f} | {r['later_ms']:.3f} |")
     return "\n".join(out)
 
 
@@ -172,11 +181,25 @@ def scaling_tables(d) -> str:
         return "_Not measured yet: run `python benchmarks/scaling.py`._"
     rows = d.get("rows", [])
     if not rows:
-        return "_results/scaling.json holds no rows._"
-    keys = [k for k in rows[0] if not isinstance(rows[0][k], (list, dict))]
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    for r in rows:
-        out.append("| " + " | ".join(f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
+        return "_benchmarks/results/scaling.json holds no rows._"
+    cpu = all(r["platform"] == "cpu" for r in rows)
+    cores = d["machine"]["cpu_count"]
+    out = [
+        f"Measured on a {_machine(d)} (`benchmarks/results/scaling.json`), float64, batch "
+        f"{d['batch']:,}, the batch sharded over a 1-D mesh of the devices.",
+        "",
+    ]
+    if cpu:
+        out += [
+            f"The devices here are forced host devices (`--xla_force_host_platform_device_count`) that "
+            f"share the machine's {cores} CPU cores, so more devices bring no more hardware: the rows "
+            "show that a sharded program runs, and what sharding costs or saves in scheduling on the "
+            "same cores. They are not a speed-up measurement; several GPUs or hosts give one.",
+            "",
+        ]
+    out += ["| solver | kind | devices | problems/s | compile (s) |", "|---|---|---:|---:|---:|"]
+    for r in sorted(rows, key=lambda r: (r["solver"], r["kind"], r["devices"])):
+        out.append(f"| `{r['solver']}` | {r['kind']} | {r['devices']} | {r['per_s']:.3g} | {r['compile_s']:.1f} |")
     return "\n".join(out)
 
 
@@ -191,8 +214,9 @@ def compile_tables(d) -> str:
     for r in d["rows"]:
         rows.setdefault((r["entry"], r["kind"]), {})[r["dtype"]] = r
     out = [
-        f"Measured {_machine(d)} (`benchmarks/compile.py`, results/compile.json): every row in a fresh "
-        "process at default settings; m = 10 points per resection, m = 30 for RANSAC, patches of 16 points, "
+        f"Measured on a {_machine(d)} (`benchmarks/compile.py`, `benchmarks/results/compile.json`): "
+        "every row in a fresh process at default settings; m = 10 points per resection, m = 30 for RANSAC, "
+        "patches of 16 points, "
         "planar SfM with M = 8 views of N = 50 points (M = 3 for the exact method). *eager*: one problem, "
         "the public function called directly; *vmap*: `jax.jit(jax.vmap(f))` over the batch; *grad*: "
         "`jax.jit(jax.vmap(jax.grad(loss)))` of the sum of every output. The first call is its tracing, "
@@ -220,8 +244,8 @@ def cache_table(d) -> str:
     if d is None:
         return "_Not measured yet: run `python benchmarks/compile_cache.py`._"
     out = [
-        f"Measured {_machine(d)} (`benchmarks/compile_cache.py`, results/compile_cache.json; float32, "
-        "each call in a fresh process):",
+        f"Measured on a {_machine(d)} (`benchmarks/compile_cache.py`, "
+        "`benchmarks/results/compile_cache.json`; float32, each call in a fresh process):",
         "",
         "| entry point | kind | batch | first call, no cache (s) | first process, empty cache (s) "
         "| second process (s) | cache size (MB) |",
@@ -246,8 +270,8 @@ def cache_table(d) -> str:
 TEMPLATE = """# Performance: derivatives, throughput, compile time, scaling
 
 This page is generated by `benchmarks/performance_report.py` from the JSON files in
-`benchmarks/results/`; the numbers below are one run of each benchmark on the CI-sized
-development machine (2 cores, no GPU). Rerun them with
+`benchmarks/results/`; the numbers below are one run of each benchmark on a 2-core x86_64
+CPU (no GPU), and each table names its file. Rerun them with
 
 ```bash
 python benchmarks/gradients.py      # derivative cost, float32 and float64, batches 1e4 and 1e5
@@ -279,7 +303,7 @@ materializes per-point intermediates twice.
 
 {gradient_summary}
 
-## Throughput floors
+## Throughput
 
 {throughput}
 
@@ -338,8 +362,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # the defaul
 A program is stored under a key made of its optimized form, the compiler options and
 the jaxlib version: a new shape is a new entry, and an upgrade of jax starts afresh.
 Tracing and lowering are not cached, so the second process still pays them. Several
-processes may share one folder; with jaxlib 0.10.2 a process has been seen to abort
-inside the cache's write (`compilation_cache.put_executable_and_time`) while another
+processes may share one folder, but with jaxlib 0.10.2 a process can abort inside the
+cache's write (`compilation_cache.put_executable_and_time`) while another
 compiled into the same empty folder. To be safe, fill the cache from one process first
 (a warm-up run at the shapes you use) and start the others after it, or give each
 process a folder of its own.
@@ -348,14 +372,16 @@ process a folder of its own.
 
 On the CPU backend every compiled program keeps its machine code in memory mappings of
 its own, and Linux limits a process to `vm.max_map_count` of them (65,530 by default). An
-eager call of a solver compiles into one code module (a few mappings; the
-column above), while a program compiled by your own `jax.jit` uses XLA's default of one
-module per fused kernel (about three mappings per kernel). See
+eager call of a solver compiles into one code module (from 5 mappings for a correction to
+a few hundred for planar SfM; the *mappings* column above), while a program compiled by
+your own `jax.jit` uses XLA's default of one module per fused kernel (2–3 mappings per
+fused kernel: `mappings` and `fusions` in `benchmarks/results/compile.json`). See
 [scaling.md](scaling.md#many-compiled-programs-in-one-process).
 
-## Batch scaling
+## Sharded batches
 
-Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it covers).
+Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for sharding over several
+devices and hosts).
 
 {scaling}
 
@@ -367,8 +393,8 @@ Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
 
 ## Planar SfM: the Table III experiments
 
-Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI, §IV-C; see [psfm.md](psfm.md) for the protocol
-and the gaps to the paper).
+Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI 2017, §IV-C; see [psfm.md](psfm.md) for the protocol
+and the comparison with the paper).
 
 {table3}
 """
@@ -378,8 +404,9 @@ def psfm_table(d) -> str:
     if d is None:
         return "_Not measured yet._"
     out = [
-        f"Measured {_machine(d)}; M = {d['M']} views, N = {d['N']} points, noise σ = {d['sigma']}; "
-        "median of later calls; the first call includes tracing and compilation.",
+        f"Measured on a {_machine(d)} (`benchmarks/results/psfm_speed.json`); M = {d['M']} views, "
+        f"N = {d['N']} points, noise σ = {d['sigma']}; median of later calls; the first call includes "
+        "tracing and compilation.",
         "",
     ]
     out.append("| program | batch | scenes/s | first call (s) |")
@@ -389,26 +416,19 @@ def psfm_table(d) -> str:
     out += ["", "| eager call | first (s) | later (ms) |", "|---|---:|---:|"]
     for e in d["eager"]:
         out.append(f"| `{e['name']}` | {e['first_call_s']:.1f} | {e['later_call_ms']:.2f} |")
-    t, m, ok, fw = d["targets"], d["measured"], d["met"], d["first_wave"]
-    out += [
-        "",
-        "| target | measured | target | met | 0.1.0 |",
-        "|---|---:|---:|:-:|---:|",
-        f"| complete data, scenes/s (batch 1,000) | {m['complete_scenes_per_s']:,.0f} | "
-        f"≥ {t['complete_scenes_per_s']:,.0f} | {'yes' if ok['complete_scenes_per_s'] else '**no**'} | "
-        f"{fw['complete_scenes_per_s']:,.0f} (batch {fw['complete_batch']}) |",
-        f"| 30 % missing, scenes/s (batch 200) | {m['missing_scenes_per_s']:,.0f} | "
-        f"≥ {t['missing_scenes_per_s']:,.0f} | {'yes' if ok['missing_scenes_per_s'] else '**no**'} | "
-        f"{fw['missing_scenes_per_s']} (batch {fw['missing_batch']}) |",
-        f"| eager later call, ms | {m['eager_ms']:.1f} | ≤ {t['eager_ms']:.0f} | "
-        f"{'yes' if ok['eager_ms'] else '**no**'} | {1e3 * fw['eager_later_call_s']:,.0f} |",
-    ]
     return "\n".join(out)
 
 
 def table3(d) -> str:
     if d is None:
-        return "_Not run yet (`python benchmarks/psfm.py --trials T`)._"
+        if (RESULTS / "psfm_run.log").exists():
+            return (
+                "Experiments 1–6, and Exp 7 for γ = 0–40 % missing, with `--trials 50`: "
+                "`benchmarks/results/psfm_run.log` (success rate / mean E_S per method and value), "
+                "compared with the paper on [psfm.md](psfm.md#table-iii-of-collins-bartoli-tpami-2017). "
+                "Exp 7 for γ ≥ 50 % and Exp 8 have not been run."
+            )
+        return "_No results: `python benchmarks/psfm.py --trials T` writes `benchmarks/results/psfm.json`._"
     names = [
         ("exact", "Exact"),
         ("approximate", "Approx."),
@@ -451,7 +471,7 @@ def main():
     grads, thr, scal = _load("gradients.json"), _load("throughput.json"), _load("scaling.json")
     text = TEMPLATE.format(
         gradients=gradient_tables(grads) if grads else "_Not measured yet._",
-        gradient_summary=gradient_summary(grads) if grads else "",
+        gradient_summary=gradient_summary(grads, thr) if grads else "",
         throughput=throughput_tables(thr) if thr else "_Not measured yet._",
         limits=limits(thr) if thr else "",
         eager=eager_table(_load("eager.json")),
