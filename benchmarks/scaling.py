@@ -13,7 +13,9 @@ this measures the cost of sharding, not a speed-up (the 2-core CI machine has tw
 cores whatever the device count); several GPUs, or several hosts
 (``jax.distributed.initialize``), give the speed-up.
 
-Writes results/scaling.json and results/scaling.png.
+Writes results/scaling.json, and results/scaling.png where the devices are real (GPUs):
+forced host devices sharing the CPU's cores are no scaling, and a plot against their
+count would read as one.
 """
 
 from __future__ import annotations
@@ -77,15 +79,25 @@ def run(ndev, n, repeats):
 
 
 def plot(rows, path):
+    """Throughput against the number of real devices; nothing on forced host devices."""
     from _common import pyplot, save_figure
 
+    if all(r["platform"] == "cpu" for r in rows):
+        print("forced host devices share the CPU's cores: no scaling figure (the JSON has the rows)")
+        return
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, kind in zip(axes, ("forward", "gradient")):
         for solver in sorted({r["solver"] for r in rows}):
             rs = sorted((r for r in rows if r["solver"] == solver and r["kind"] == kind), key=lambda r: r["devices"])
             ax.plot([r["devices"] for r in rs], [r["per_s"] for r in rs], "o-", label=solver)
-        ax.set(title=f"{kind}, sharded over the batch", xlabel="devices", ylabel="problems / s", yscale="log")
+        platform = rs[0]["platform"] if rs else ""
+        ax.set(
+            title=f"{kind}, batch sharded over {platform} devices",
+            xlabel=f"{platform} devices",
+            ylabel="problems / s (log scale)",
+            yscale="log",
+        )
     save_figure(fig, axes, path)
 
 
