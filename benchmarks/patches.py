@@ -176,9 +176,9 @@ def plot(thr, acc, path):
         r = [x for x in thr if x["m"] == m]
         ax.loglog([x["P"] for x in r], [x["patches_per_s"] for x in r], "o-", label=f"resect_patches m={m}")
         ax.loglog([x["P"] for x in r], [1 / x["ippe_s_per_patch"] for x in r], "x--", label=f"IPPE loop m={m}")
-    ax.set_xlabel("patches P")
-    ax.set_ylabel("patches / s")
-    ax.set_title("throughput (float32, CPU)")
+    ax.set_xlabel("patches P (log scale)")
+    ax.set_ylabel("patches / s (log scale)")
+    ax.set_title("throughput, weak perspective, float32, CPU")
     for ax, (name, sweep) in zip(axes[1:], acc.items()):
         xs = [r["value"] for r in sweep["rows"]]
         ax.plot(xs, [r["weak_perspective"]["chosen"] for r in sweep["rows"]], "o-", label="WP, joint choice")
@@ -190,8 +190,8 @@ def plot(thr, acc, path):
             ax.set_xscale("log")
         ax.set_yscale("log")  # IPPE's own choice (a coin flip per patch) is far above
         ax.set_xlabel(sweep["label"])
-        ax.set_ylabel("median normal error (deg)")
-        ax.set_title(f"normal error vs {name}")
+        ax.set_ylabel("median normal error (deg, log scale)")
+        ax.set_title(f"normal error against {sweep['label'].split(' (')[0]}")
     save_figure(fig, axes, path, legend_size=7)
 
 
