@@ -35,7 +35,11 @@ def test_every_public_name_is_in_the_api_reference():
             assert hasattr(module, name), (sub, name)
 
 
-_PROCESS = re.compile(r"issue [0-9]|stop note|session|first wave|second wave|not lent", re.I)
+_PROCESS = re.compile(
+    r"issue [0-9]|the issue's|stop note|the note\b|study note|session|\bwaves?\b|not lent|target of|\bmet\b"
+    r"|known gap|so far|during development|not run yet|development (vm|machine)|ci-sized|paper 00[0-9]",
+    re.I,
+)
 
 
 def test_pages_speak_of_the_users_problem_only():
