@@ -221,7 +221,7 @@ def plot(results, path):
             axes[1, j].plot(xs_plot, es, "o-", color=colors[name], label=name)
         axes[0, j].set_title(f"Exp. {exp}: M={spec['M']}" + (f", N={spec['N']}" if "N" in spec else ""))
         axes[0, j].set_ylabel("success rate (%)")
-        axes[1, j].set_ylabel("mean E_S")
+        axes[1, j].set_ylabel("mean E_S (structure units, log scale)")
         axes[1, j].set_yscale("log")
         lab = {"N": "N (points)", "sigma_k": "σ_k (%)", "missing": "missing γ (%)"}[spec["vary"]]
         axes[1, j].set_xlabel(lab)
