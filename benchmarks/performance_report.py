@@ -393,7 +393,7 @@ Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
 
 ## Planar SfM: the Table III experiments
 
-Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI 2017, §IV-C; see [psfm.md](psfm.md) for the protocol
+Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI 2017 2017, §IV-C; see [psfm.md](psfm.md) for the protocol
 and the comparison with the paper).
 
 {table3}

@@ -1,4 +1,4 @@
-"""Planar SfM (Collins & Bartoli, TPAMI): the eight simulation experiments of Table III and throughput.
+"""Planar SfM (Collins & Bartoli, TPAMI 2017): the eight simulation experiments of Table III and throughput.
 
     python benchmarks/psfm.py [--trials 100] [--quick]
 

@@ -1,4 +1,4 @@
-"""Planar SfM speed at the sizes users call it (Collins & Bartoli, TPAMI, PSfM-O, Approximate), float64.
+"""Planar SfM speed at the sizes users call it (Collins & Bartoli, TPAMI 2017, PSfM-O, Approximate), float64.
 
     python benchmarks/psfm_speed.py      # ~3 min on 2 cores; writes results/psfm_speed.json
 

@@ -2,7 +2,7 @@
 
 Orthographic, weak-perspective and paraperspective cameras: metric affine correction
 (Bartoli, Collins & Pizarro, CVIU 2015), plane-based resection (Bartoli & Collins, JMIV
-2018) and planar structure-from-motion (Collins & Bartoli, TPAMI). Every solver solves
+2018) and planar structure-from-motion (Collins & Bartoli, TPAMI 2017). Every solver solves
 one problem, is jit / vmap clean and differentiable; batch with ``jax.vmap``.
 
 References (cited by authors and venue throughout, with the papers' section, equation,

@@ -1,5 +1,5 @@
 """Error metrics: rotation error, 2D similarity alignment (ABSOR, reflections allowed),
-the planar-SfM errors E_S, E_R, E_T of Collins & Bartoli (TPAMI) eqs. 26–28,
+the planar-SfM errors E_S, E_R, E_T of Collins & Bartoli (TPAMI 2017) eqs. 26–28,
 reprojection errors.
 
 All functions work on single problems and broadcast over leading batch axes where
@@ -80,7 +80,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
     - `S_est`: the points to align ``(N, 2)``.
     - `S_true`: the target points ``(N, 2)``.
     - `weights`: per-point weights ``(N,)`` ≥ 0 (default: all 1).
-    - `reflection`: with ``True`` (the planar SfM gauge, Collins & Bartoli, TPAMI, §I-C)
+    - `reflection`: with ``True`` (the planar SfM gauge, Collins & Bartoli, TPAMI 2017, §I-C)
         ``Q`` ranges over O(2) and is the orthogonal polar factor of the
         cross-covariance; with ``False``, over SO(2).
 
@@ -112,7 +112,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
 @public
 def structure_error(S_est, S_true, valid=None):
-    """E_S of Collins & Bartoli (TPAMI) eq. (26): mean point distance after ABSOR
+    """E_S of Collins & Bartoli (TPAMI 2017) eq. (26): mean point distance after ABSOR
     alignment ([`absor_2d`][jaxaffine.metrics.absor_2d]), minimized over candidate structures.
 
     **Arguments:**
@@ -148,7 +148,7 @@ def structure_error(S_est, S_true, valid=None):
 
 @public
 def pose_errors(R_est, t_est, R_true, t_true, alignment: Similarity2D, k_est=None):
-    """E_R and E_T of Collins & Bartoli (TPAMI) eqs. (27)–(28) for M views.
+    """E_R and E_T of Collins & Bartoli (TPAMI 2017) eqs. (27)–(28) for M views.
 
     Estimated cameras ``y = k R̂[:2] (ŝ, 0) + t̂`` are first expressed in the true frame
     — ``R̂ Lᵀ`` with ``L = alignment.lift`` and
@@ -254,7 +254,7 @@ def rms_reprojection_error(camera, X, Y, weights=None):
 
 @public
 def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
-    """The planar SfM reprojection error of Collins & Bartoli (TPAMI) eq. (6),
+    """The planar SfM reprojection error of Collins & Bartoli (TPAMI 2017) eq. (6),
     ``Σ_ij V_ij ||k_i R_i[:2, :2] s_j + t_i - y_ij||²``.
 
     **Arguments:**
@@ -281,7 +281,7 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
 
 @public
 def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
-    """E_S, E_R, E_T of Collins & Bartoli (TPAMI) §IV-B for a solver's slots.
+    """E_S, E_R, E_T of Collins & Bartoli (TPAMI 2017) §IV-B for a solver's slots.
 
     The structure slot closest to the truth after ABSOR alignment (eq. 26) is selected;
     E_R (eq. 27) and E_T (eq. 28) are then computed for its poses in the aligned frame
@@ -318,7 +318,7 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
 
 @public
 def success_rate(valid):
-    """Percentage of problems with at least one valid solution (Collins & Bartoli, TPAMI,
+    """Percentage of problems with at least one valid solution (Collins & Bartoli, TPAMI 2017,
     §IV-B).
 
     **Arguments:**

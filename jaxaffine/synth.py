@@ -16,7 +16,7 @@ Generators
 [`affine_camera_problem`][jaxaffine.synth.affine_camera_problem]
     General affine cameras near metric ones (Bartoli, Collins & Pizarro, CVIU 2015, §6).
 [`planar_sfm_scene`][jaxaffine.synth.planar_sfm_scene]
-    Planar multi-view scenes (Collins & Bartoli, TPAMI, §IV-C, Table III).
+    Planar multi-view scenes (Collins & Bartoli, TPAMI 2017, §IV-C, Table III).
 [`deformed_sheet`][jaxaffine.synth.deformed_sheet]
     A flat template bent isometrically (cylinder, folds) and cut into local patches, for
     [`jaxaffine.resect_patches`][].
@@ -419,11 +419,11 @@ def affine_camera_problem(
 
 
 # ----------------------------------------------------------------------------------
-# planar structure-from-motion (Collins & Bartoli, TPAMI)
+# planar structure-from-motion (Collins & Bartoli, TPAMI 2017)
 
 
 class SfMScene(eqx.Module):
-    """A planar multi-view scene (Collins & Bartoli, TPAMI, §IV-C).
+    """A planar multi-view scene (Collins & Bartoli, TPAMI 2017, §IV-C).
 
     **Fields:**
 
@@ -458,7 +458,7 @@ def planar_sfm_scene(
     max_angle_deg=80.0,
     dtype=None,
 ) -> SfMScene:
-    """A planar SfM scene as in Collins & Bartoli (TPAMI) §IV-C / Table III.
+    """A planar SfM scene as in Collins & Bartoli (TPAMI 2017) §IV-C / Table III.
 
     ``N`` points uniform in a square centered at the origin, re-centered and scaled so the
     mean distance to the origin is 100; ``M`` rotations ``euler_zyx`` with each angle

@@ -1,4 +1,4 @@
-"""Planar structure-from-motion (Collins & Bartoli, TPAMI): affine factorization with missing data,
+"""Planar structure-from-motion (Collins & Bartoli, TPAMI 2017): affine factorization with missing data,
 Exact / Approximate PSfM-O against brute-force minima and bundle adjustment, noise-free
 recovery, degeneracies, baselines, extensions, jit / vmap / gradients / dtypes.
 

@@ -3,7 +3,7 @@ built-in synthetic problems, with accuracy against ground truth and throughput.
 
 Each section of ``SECTIONS`` is a function ``(key, n, dtype) -> list[Row]``: the
 synthetic generators, the closed-form linear algebra, the corrections (Bartoli, Collins & Pizarro, CVIU 2015), the
-resections (Bartoli & Collins, JMIV 2018), the LM refinement and planar SfM (Collins & Bartoli, TPAMI).
+resections (Bartoli & Collins, JMIV 2018), the LM refinement and planar SfM (Collins & Bartoli, TPAMI 2017).
 """
 
 import dataclasses
@@ -194,7 +194,7 @@ def _refine_rows(key, n, dtype):
 
 
 def _psfm_rows(key, n, dtype):
-    """Planar SfM (Collins & Bartoli, TPAMI) on noise-free scenes: the ground-truth structure is among
+    """Planar SfM (Collins & Bartoli, TPAMI 2017) on noise-free scenes: the ground-truth structure is among
     the returned solutions (E_S, mean point distance after similarity alignment)."""
     from .. import metrics
     from .._psfm import psfm_orthographic

@@ -29,12 +29,12 @@ class RESULTS(eqx.Enumeration):
     no_solution = "The problem has no admissible solution (e.g. no positive-definite upgrade)."
     degenerate_motion = (
         "Critical motion: fewer than three distinct viewing directions, or all projection "
-        "directions in one vertical plane (Collins & Bartoli, TPAMI, Theorem 1); the metric upgrade is "
+        "directions in one vertical plane (Collins & Bartoli, TPAMI 2017, Theorem 1); the metric upgrade is "
         "not determined."
     )
     incomplete_data = (
         "The visibility pattern cannot be completed to one affine reconstruction (a view "
-        "or point is not connected to the rest; Collins & Bartoli, TPAMI, Type 2, Theorem 3)."
+        "or point is not connected to the rest; Collins & Bartoli, TPAMI 2017, Type 2, Theorem 3)."
     )
     invalid_index = (
         "An index argument is out of range (a neighbor index outside [-1, P)); the entry "

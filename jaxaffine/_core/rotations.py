@@ -228,7 +228,7 @@ def complete_rotation_2x2(C):
     The third column's first two entries ``x`` solve ``x xᵀ = I - C Cᵀ``:
     ``x = ±sqrt(λ₁) v₁`` from the top eigenpair (which also tolerates a slightly
     perturbed ``C``); the third row is ``r₁ × r₂``, with ``R₃₃ = det C``: the two-fold
-    planar ambiguity (Bartoli & Collins, JMIV 2018, Table 3; Collins & Bartoli, TPAMI,
+    planar ambiguity (Bartoli & Collins, JMIV 2018, Table 3; Collins & Bartoli, TPAMI 2017,
     Appendix D).
 
     **Arguments:**
@@ -278,7 +278,7 @@ def rot_z(a):
 
 def euler_zyx(yaw, pitch, roll):
     """``R = Rz(yaw) Ry(pitch) Rx(roll)``: the Euler convention used for Collins & Bartoli
-    (TPAMI) §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order).
+    (TPAMI 2017) §IV-C (which follows EPnP, Lepetit et al. 2009, without naming the order).
 
     **Arguments:**
 

@@ -1,4 +1,4 @@
-"""Planar structure-from-motion with affine camera models (Collins & Bartoli, TPAMI), one
+"""Planar structure-from-motion with affine camera models (Collins & Bartoli, TPAMI 2017), one
 module per procedure:
 
 * `.factorization` — the affine factorization with missing data (Algorithm 6) and

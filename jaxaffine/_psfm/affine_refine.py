@@ -1,4 +1,4 @@
-"""Joint refinement of a missing-data affine reconstruction — Collins & Bartoli (TPAMI) Algorithm 6, last
+"""Joint refinement of a missing-data affine reconstruction — Collins & Bartoli (TPAMI 2017) Algorithm 6, last
 step (Appendix F).
 
 Minimizes the masked affine reprojection error over the affine cameras ``F_i = [A_i | b_i]``

@@ -1,4 +1,4 @@
-"""Approximate PSfM-O — Collins & Bartoli (TPAMI) §III-D, Algorithms 3–4 (M ≥ 3).
+"""Approximate PSfM-O — Collins & Bartoli (TPAMI 2017) §III-D, Algorithms 3–4 (M ≥ 3).
 
 All local minima of ``C(w) = ||B (w, s(w)) - 1||²`` from the real roots of a degree-7
 polynomial in the Lagrange multiplier (eq. 25), plus the zero-cost points of Algorithm 1

@@ -1,4 +1,4 @@
-"""Planar SfM baselines — Collins & Bartoli (TPAMI) Appendix E (MOVA) and §IV-A (TK-Factor:
+"""Planar SfM baselines — Collins & Bartoli (TPAMI 2017) Appendix E (MOVA) and §IV-A (TK-Factor:
 Tomasi–Kanade factorization, metric upgrade, Cholesky, planarization onto the two
 principal directions, then resection)."""
 
@@ -14,7 +14,7 @@ from .result import PSfMResult, assemble, resect_all, upgrade_result
 
 @public
 def mova_upgrade(MA, used=None):
-    """MOVA (Collins & Bartoli, TPAMI, Appendix E): the view with the largest
+    """MOVA (Collins & Bartoli, TPAMI 2017, Appendix E): the view with the largest
     ``det²(M^A_i)`` is taken as exactly metric, ``W = (M^A_i)⁻¹ (M^A_i)⁻ᵀ``.
 
     **Arguments:**
@@ -39,7 +39,7 @@ def mova_upgrade(MA, used=None):
 
 @public
 def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
-    """The MOVA baseline (Collins & Bartoli, TPAMI, Appendix E): the most
+    """The MOVA baseline (Collins & Bartoli, TPAMI 2017, Appendix E): the most
     fronto-parallel-looking view (largest ``det²(M^A_i)``) is taken as exactly metric.
     Resection as in [`psfm_orthographic`][jaxaffine.psfm_orthographic].
 
@@ -68,7 +68,7 @@ def psfm_mova(Y, visible=None, *, max_steps: int = 100) -> PSfMResult:
 
 @public
 def psfm_tk_factor(Y) -> PSfMResult:
-    """The TK-Factor baseline (Collins & Bartoli, TPAMI, §IV-A, Appendix A): Tomasi–Kanade
+    """The TK-Factor baseline (Collins & Bartoli, TPAMI 2017, §IV-A, Appendix A): Tomasi–Kanade
     orthographic factorization (rank-3 SVD of the centered measurements, metric upgrade
     ``Z = YYᵀ`` by linear least squares on ``m_a Z m_bᵀ = δ_ab`` per view,
     ``Y = chol(Z)``), the 3D structure made planar by projecting it on its two principal

@@ -1,4 +1,4 @@
-"""Bundle adjustment of planar structure and cameras (Collins & Bartoli, TPAMI, §IV:
+"""Bundle adjustment of planar structure and cameras (Collins & Bartoli, TPAMI 2017, §IV:
 "Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
 
 The cameras use the local parameterization of [`jaxaffine.refine_resection`][]
@@ -70,9 +70,9 @@ def _ba_residuals(params, args):
 @public(arrays=("rtol", "atol"))
 def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
     """Joint refinement of planar structure and per-view cameras — Collins & Bartoli
-    (TPAMI) OBA / PBA.
+    (TPAMI 2017) OBA / PBA.
 
-    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI, eq. 6 for
+    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI 2017, eq. 6 for
     orthographic cameras) over the structure ``S`` on the plane ``z = 0`` and every
     camera's pose (and scale for weak-perspective / paraperspective; ``K`` fixed for
     perspective).

@@ -1,4 +1,4 @@
-"""The metric-upgrade constraint of planar SfM — Collins & Bartoli (TPAMI) §III-B, eqs. 11, 15–16, 34.
+"""The metric-upgrade constraint of planar SfM — Collins & Bartoli (TPAMI 2017) §III-B, eqs. 11, 15–16, 34.
 
 Given the affine reconstruction ``Q̂ ≈ M^A S^A``, the upgrade is a 2×2 ``X`` with
 ``M^A_i X ∈ SS(2,2)`` (top-left blocks of 2×3 Stiefel matrices) for every view. With
@@ -23,7 +23,7 @@ from .._numerics.linalg import det2, eps, safe_sqrt
 def constraint_rows(MA):
     """The constraint matrix ``B`` of the metric upgrade: rows
     ``b_i = [E_11, 2 E_12, E_22, -det E_i]``, ``E_i = M^A_iᵀ M^A_i`` (Collins & Bartoli,
-    TPAMI, eqs. 15–16, 34).
+    TPAMI 2017, eqs. 15–16, 34).
 
     **Arguments:**
 

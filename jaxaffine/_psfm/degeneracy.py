@@ -1,4 +1,4 @@
-"""Degeneracy and ambiguity predicates of planar SfM — Collins & Bartoli (TPAMI) Theorems 1–2
+"""Degeneracy and ambiguity predicates of planar SfM — Collins & Bartoli (TPAMI 2017) Theorems 1–2
 (§II-D–E, Appendices H–J), on ground-truth or estimated cameras."""
 
 import equinox as eqx
@@ -14,7 +14,7 @@ from .constraint import constraint_rows
 
 
 class SfMDegeneracy(eqx.Module):
-    """Theorem 1–2 predicates of a planar scene (Collins & Bartoli, TPAMI, §II-D–E,
+    """Theorem 1–2 predicates of a planar scene (Collins & Bartoli, TPAMI 2017, §II-D–E,
     Appendices H–J).
 
     **Fields:**

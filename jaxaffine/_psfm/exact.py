@@ -1,4 +1,4 @@
-"""Exact PSfM-O — Collins & Bartoli (TPAMI) §III-C, Algorithms 1–2 (M = 3).
+"""Exact PSfM-O — Collins & Bartoli (TPAMI 2017) §III-C, Algorithms 1–2 (M = 3).
 
 The 3×4 system ``B (w, s) = 1``'s one-parameter solution family meets the quadric
 ``s = w1 w3 - w2²`` in 0, 1 or 2 points; a returned solution reaches the affine residual

@@ -1,5 +1,5 @@
 """Planar SfM with weak-perspective and paraperspective cameras and known intrinsics —
-Collins & Bartoli (TPAMI) §III-E (the image normalized by ``K⁻¹``, then the orthographic
+Collins & Bartoli (TPAMI 2017) §III-E (the image normalized by ``K⁻¹``, then the orthographic
 upgrade and a weak-/paraperspective resection of every view)."""
 
 import jax
@@ -37,7 +37,7 @@ def psfm_weak_perspective(
     max_steps: int = 100,
     refine: bool = False,
 ) -> PSfMResult:
-    """Weak-perspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E,
+    """Weak-perspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI 2017, §III-E,
     Theorem 7 case 1 via Theorem 8).
 
     Weak-perspective planar SfM has 6 unknowns per view against 6 constraints and is
@@ -80,7 +80,7 @@ def psfm_paraperspective(
     max_steps: int = 100,
     refine: bool = False,
 ) -> PSfMResult:
-    """Paraperspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI, §III-E,
+    """Paraperspective planar SfM with known intrinsics (Collins & Bartoli, TPAMI 2017, §III-E,
     Theorem 8, Table IV).
 
     Assumed: known ``K`` and views far from the plane at about the same distance. Per

@@ -1,4 +1,4 @@
-"""Affine factorization of planar multi-view measurements (Collins & Bartoli, TPAMI, §III-A,
+"""Affine factorization of planar multi-view measurements (Collins & Bartoli, TPAMI 2017, §III-A,
 Appendix F).
 
 The image of a planar point ``s_j`` (on ``z = 0``) in an affine camera is
@@ -201,7 +201,7 @@ def _rank2_singular_values(MA, SA):
 
 
 def _view_graph(Yn, V, dtype):
-    """Collins & Bartoli (TPAMI) Algorithm 6, line 2: the view graph.
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, line 2: the view graph.
 
     **Arguments:**
 
@@ -225,7 +225,7 @@ def _view_graph(Yn, V, dtype):
 
 
 def _root_view(Wt, view_obs, dtype):
-    """Collins & Bartoli (TPAMI) Algorithm 6, lines 3–4: the largest connected component
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, lines 3–4: the largest connected component
     of the view graph and its root view, the one with the smallest sum of shortest-path
     lengths (all-pairs shortest paths by Floyd–Warshall in a fixed loop).
 
@@ -256,7 +256,7 @@ def _root_view(Wt, view_obs, dtype):
 
 
 def _transfers_to_root(T, Wt, root, dtype):
-    """Collins & Bartoli (TPAMI) Algorithm 6, line 5: the affine transfers ``F_i`` from
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, line 5: the affine transfers ``F_i`` from
     each view to the root view, chained along shortest paths (Bellman–Ford on the
     distances to the root, ``M - 1`` sweeps in a fixed loop).
 
@@ -292,7 +292,7 @@ def _transfers_to_root(T, Wt, root, dtype):
 
 
 def _median_structure(Fi, Yn, Vu, dtype):
-    """Collins & Bartoli (TPAMI) Algorithm 6, lines 6–7: the initial affine structure,
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, lines 6–7: the initial affine structure,
     each point the coordinate-wise median of its measurements transferred to the root
     view, centered on the used points.
 
@@ -319,7 +319,7 @@ def _median_structure(Fi, Yn, Vu, dtype):
 
 
 def _view_fits(S0, Y, Vu, view_used, dtype):
-    """Collins & Bartoli (TPAMI) Algorithm 6, line 8: per view, the least-squares affine
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, line 8: per view, the least-squares affine
     map ``F'_i`` from the structure to the measured points.
 
     **Arguments:**
@@ -340,7 +340,7 @@ def _view_fits(S0, Y, Vu, view_used, dtype):
 
 
 def _joint_refinement(F0, S0, Y, Vu, dtype, max_steps):
-    """Collins & Bartoli (TPAMI) Algorithm 6, line 9: the joint Levenberg–Marquardt
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, line 9: the joint Levenberg–Marquardt
     refinement of the maps and the structure (Schur complement on the points,
     `refine_affine`).
 
@@ -365,7 +365,7 @@ def _joint_refinement(F0, S0, Y, Vu, dtype, max_steps):
 
 
 def _affine_output(F, SA, wpt, view_used):
-    """Collins & Bartoli (TPAMI) Algorithm 6, line 10: ``M^A`` (the maps' 2×2 blocks),
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6, line 10: ``M^A`` (the maps' 2×2 blocks),
     ``S^A`` and the translations, re-centered on the used points and in the gauge
     ``mean_i ||MA_i||_F² = 1``.
 
@@ -393,7 +393,7 @@ def _affine_output(F, SA, wpt, view_used):
 
 
 def _missing(Y, V, finite, dtype, max_steps):
-    """Collins & Bartoli (TPAMI) Algorithm 6 (Appendix F): the affine factorization with
+    """Collins & Bartoli (TPAMI 2017) Algorithm 6 (Appendix F): the affine factorization with
     missing data, and its result code.
 
     **Arguments:**
@@ -436,7 +436,7 @@ def _missing(Y, V, finite, dtype, max_steps):
 
 @public
 def affine_factorization(Y, visible=None, *, max_steps: int = 100) -> AffineFactorization:
-    """Affine reconstruction of N planar points in M views — Collins & Bartoli (TPAMI)
+    """Affine reconstruction of N planar points in M views — Collins & Bartoli (TPAMI 2017)
     §III-A (complete data, eqs. 8–9) and Algorithm 6 / Appendix F (missing data).
 
     Derivatives: complete data — through the truncated SVD's JVP (finite for noise-free

@@ -1,4 +1,4 @@
-"""Planar SfM with orthographic cameras — Collins & Bartoli (TPAMI) §III (PSfM-O): the affine
+"""Planar SfM with orthographic cameras — Collins & Bartoli (TPAMI 2017) §III (PSfM-O): the affine
 factorization, the Exact or Approximate metric upgrade, then one orthographic resection per
 view and structure slot, slots sorted by reprojection error (eq. 6).
 """
@@ -39,7 +39,7 @@ def _with_fallback(W, valid, Cw, fac, use_fallback):
 def psfm_orthographic(
     Y, visible=None, *, method: str = "approximate", fallback: bool = False, max_steps: int = 100, refine: bool = False
 ) -> PSfMResult:
-    """Planar structure-from-motion with orthographic cameras — Collins & Bartoli (TPAMI)
+    """Planar structure-from-motion with orthographic cameras — Collins & Bartoli (TPAMI 2017)
     PSfM-O.
 
     Model: ``y_ij = R_i[:2, :2] s_j + t_i + noise`` (eq. 4 with ``A_i = I``, ``k_i = k``;
@@ -66,7 +66,7 @@ def psfm_orthographic(
     - `max_steps`: LM steps of the missing-data affine refinement (and of the bundle
         adjustment with ``refine=True``). Keyword only.
     - `refine`: polish every valid slot by orthographic bundle adjustment (OBA, Collins &
-        Bartoli, TPAMI, §IV) from its structure and poses, resect every view again and
+        Bartoli, TPAMI 2017, §IV) from its structure and poses, resect every view again and
         re-sort the slots (a slot keeps its algebraic solution where BA does not lower
         eq. 6). Not the paper's method, which is the default; the method name gets
         ``"_refined"``. Keyword only.
@@ -102,7 +102,7 @@ def psfm_orthographic(
 
 @public
 def select_lowest_reprojection(res: PSfMResult) -> PSfMResult:
-    """Approximate PSfM-O (LRE) (Collins & Bartoli, TPAMI, §IV-A): keep only the solution
+    """Approximate PSfM-O (LRE) (Collins & Bartoli, TPAMI 2017, §IV-A): keep only the solution
     with the lowest reprojection error (slot 0 of the sorted result).
 
     **Arguments:**

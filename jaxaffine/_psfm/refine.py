@@ -1,5 +1,5 @@
 """Refined planar SfM solutions (``refine=True``): every valid slot polished by bundle
-adjustment — the OBA of Collins & Bartoli (TPAMI) (orthographic) or its weak-/paraperspective
+adjustment — the OBA of Collins & Bartoli (TPAMI 2017) (orthographic) or its weak-/paraperspective
 counterparts —
 then every view resected again and the slots re-sorted. Not the paper's method (the paper
 evaluates its algebraic solutions as they are and BA separately): an option for users who

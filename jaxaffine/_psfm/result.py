@@ -1,4 +1,4 @@
-"""Planar SfM results, and the steps after an upgrade that every method shares — Collins & Bartoli (TPAMI) §III.
+"""Planar SfM results, and the steps after an upgrade that every method shares — Collins & Bartoli (TPAMI 2017) §III.
 
 The result type, and the steps after an upgrade that every method shares: each structure
 ``Ŝ = X⁻¹ S^A`` is followed by the optimal orthographic resection of each view
@@ -19,7 +19,7 @@ from .factorization import AffineFactorization
 
 
 class PSfMResult(eqx.Module):
-    """Solutions of a planar SfM problem (Collins & Bartoli, TPAMI), ``K`` fixed slots sorted by
+    """Solutions of a planar SfM problem (Collins & Bartoli, TPAMI 2017), ``K`` fixed slots sorted by
     reprojection error (best first; invalid slots last).
 
     **Fields:**

@@ -1,4 +1,4 @@
-"""Conditioning of the stored bundle adjustments of psfm_reference.npz (Collins & Bartoli, TPAMI, OBA).
+"""Conditioning of the stored bundle adjustments of psfm_reference.npz (Collins & Bartoli, TPAMI 2017, OBA).
 
     python tests/data/make_psfm_ba_conditioning.py   # writes psfm_ba_conditioning.npz (~1 min)
 

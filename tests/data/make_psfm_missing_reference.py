@@ -1,10 +1,10 @@
 """Reference optima of the missing-data affine factorization (the last step of
-Collins & Bartoli, TPAMI, Algorithm 6) for the planar SfM tests.
+Collins & Bartoli, TPAMI 2017, Algorithm 6) for the planar SfM tests.
 
     python tests/data/make_psfm_missing_reference.py   # writes psfm_missing_reference.npz (~10 s)
 
 Independent of jaxaffine (numpy + scipy only). Scenes as in make_psfm_reference.py
-(Collins & Bartoli, TPAMI, §IV-C: N points uniform in a square, mean distance 100 to the origin, ZYX Euler
+(Collins & Bartoli, TPAMI 2017, §IV-C: N points uniform in a square, mean distance 100 to the origin, ZYX Euler
 angles uniform in [-80°, 80°], orthographic views, Gaussian noise σ = 2), with 30 % of the
 image points hidden at random (resampled until every view keeps ≥ 4 points and every
 point is seen in ≥ 2 views). For each scene: the minimum of the masked affine

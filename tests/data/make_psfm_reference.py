@@ -1,8 +1,8 @@
-"""Brute-force references for the planar SfM tests (Collins & Bartoli, TPAMI).
+"""Brute-force references for the planar SfM tests (Collins & Bartoli, TPAMI 2017).
 
     python tests/data/make_psfm_reference.py      # writes psfm_reference.npz (~5 min, 2 cores)
 
-Independent of jaxaffine (numpy + scipy only). Scenes follow Collins & Bartoli (TPAMI) §IV-C: N points
+Independent of jaxaffine (numpy + scipy only). Scenes follow Collins & Bartoli (TPAMI 2017) §IV-C: N points
 uniform in a square, centered, scaled to a mean distance of 100 to the origin; M
 rotations from ZYX Euler angles uniform in [-80°, 80°]; t = 0; orthographic projection;
 i.i.d. Gaussian noise.
