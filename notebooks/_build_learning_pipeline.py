@@ -1,10 +1,8 @@
-"""Regenerate notebooks/learning_pipeline.ipynb from the cells below (outputs are not
-stored; the test suite executes the notebook at a small size, docs/learning.md shows the
-full run's figures and numbers).
+"""Regenerate notebooks/learning_pipeline.ipynb from the cells below.
 
-    python notebooks/_build_learning_pipeline.py
-    JAXAFFINE_NB_FIGURES=docs/figures jupyter nbconvert --execute --to notebook \\
-        --output /tmp/learning_full.ipynb notebooks/learning_pipeline.ipynb   # the full run
+    python notebooks/_build_learning_pipeline.py             # cells only
+    python notebooks/_build_learning_pipeline.py --execute   # + the outputs of a full run, stored in the notebook
+The full run also saves the figures of docs/learning.md into docs/figures/.
 """
 
 from _nbwrite import Cells, write_notebook
@@ -39,13 +37,9 @@ import cv2
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 import optax
-
-if "JAXAFFINE_NB_FIGURES" in os.environ:
-    matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 
 import jaxaffine as ja
 from jaxaffine import metrics, synth

@@ -1,8 +1,8 @@
-"""Regenerate notebooks/nonrigid_patches.ipynb from the cells below (outputs are not
-stored; the test suite executes the notebook at a small size, docs/nonrigid.md shows the
-full run's figures and numbers).
+"""Regenerate notebooks/nonrigid_patches.ipynb from the cells below.
 
-    python notebooks/_build_nonrigid_patches.py
+    python notebooks/_build_nonrigid_patches.py             # cells only
+    python notebooks/_build_nonrigid_patches.py --execute   # + the outputs of a full run, stored in the notebook
+The full run also saves the figures of docs/nonrigid.md into docs/figures/.
 """
 
 from _nbwrite import Cells, write_notebook
@@ -38,14 +38,10 @@ import time
 import cv2
 import jax
 import jax.numpy as jnp
-import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import lsqr
-
-if "JAXAFFINE_NB_FIGURES" in os.environ:
-    matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 
 import jaxaffine as ja
 from jaxaffine import synth

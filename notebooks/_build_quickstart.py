@@ -1,5 +1,9 @@
-"""Regenerate notebooks/quickstart.ipynb from the cells below (outputs are not stored;
-the test suite executes the notebook)."""
+"""Regenerate notebooks/quickstart.ipynb from the cells below.
+
+python notebooks/_build_quickstart.py             # cells only
+python notebooks/_build_quickstart.py --execute   # + the outputs of a full run, stored in the notebook
+
+"""
 
 from _nbwrite import write_notebook
 
@@ -89,7 +93,7 @@ cells = [
     ),
     (
         "md",
-        "## Planar structure-from-motion (Collins & Bartoli, TPAMI)\n\nApproximate PSfM-O on noisy 4-view scenes: "
+        "## Planar structure-from-motion (Collins & Bartoli, TPAMI 2017)\n\nApproximate PSfM-O on noisy 4-view scenes: "
         "up to 4 structure slots sorted by reprojection error (slot 0 is the LRE choice), both poses of "
         "every view, and the E_S / E_R errors of §IV-B.",
     ),

@@ -50,7 +50,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 import scipy.io
 
-
 import jaxaffine as ja
 
 SMALL = int(os.environ.get("JAXAFFINE_NB_BATCH", "1024")) < 500
@@ -306,7 +305,7 @@ box = np.concatenate([np.c_[base, np.zeros(4)], np.c_[base, -side * np.ones(4)]]
 edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
 fig, axs = plt.subplots(1, 2, figsize=(13, 4.6))
 for s, (ax, color) in enumerate(zip(axs, ("tab:orange", "tab:cyan"))):
-    cam = jax.tree.map(lambda a: a[s], cams)
+    cam = jax.tree.map(lambda a, s=s: a[s], cams)
     dR = rotation_difference_deg(np.asarray(cam.R, np.float64), references[n]["R"])
     o = np.asarray(cam.project(jnp.asarray(outline, jnp.float32)))
     b = np.asarray(cam.project(jnp.asarray(box, jnp.float32)))

@@ -66,7 +66,9 @@ def execute(path):
     os.environ["JAXAFFINE_NB_FIGURES"] = str(FIGURES)
     print(f"executing {path.name} at full size …", flush=True)
     t0 = time.perf_counter()
-    NotebookClient(nb, timeout=7200, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
+    NotebookClient(
+        nb, timeout=7200, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    ).execute()
     seconds = time.perf_counter() - t0
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     if errors:
