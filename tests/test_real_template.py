@@ -12,7 +12,8 @@ import numpy as np
 
 import jaxaffine as ja
 
-DATA = np.load(pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "data" / "ippe-planar-template" / "matches.npz")
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DATA = np.load(ROOT / "notebooks" / "data" / "ippe-planar-template" / "matches.npz")
 
 
 def _padded(name_fmt):
