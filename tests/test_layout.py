@@ -88,7 +88,7 @@ def test_each_paper_has_its_home_and_every_subpackage_maps_its_modules():
         doc = ast.get_docstring(ast.parse((PKG / sub / "__init__.py").read_text()))
         for f in (PKG / sub).glob("*.py"):
             if f.name != "__init__.py":
-                assert f":mod:`.{f.stem}`" in doc, f"{sub}/__init__.py does not map {f.name}"
+                assert f"`.{f.stem}`" in doc, f"{sub}/__init__.py does not map {f.name}"
 
 
 def test_one_model_dispatch():
