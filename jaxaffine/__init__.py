@@ -72,6 +72,7 @@ from ._psfm import sfm_degeneracy as sfm_degeneracy
 from ._psfm import upgrade_cost as upgrade_cost
 from ._ransac import RansacResult as RansacResult
 from ._ransac import ransac_resection as ransac_resection
+from ._resection import PerspectiveResult as PerspectiveResult
 from ._resection import PoseCovariance as PoseCovariance
 from ._resection import RefineResult as RefineResult
 from ._resection import ResectionResult as ResectionResult
@@ -81,4 +82,5 @@ from ._resection import refine_resection as refine_resection
 from ._resection import resect as resect
 from ._resection import resect_orthographic as resect_orthographic
 from ._resection import resect_paraperspective as resect_paraperspective
+from ._resection import resect_perspective as resect_perspective
 from ._resection import resect_weak_perspective as resect_weak_perspective

@@ -33,7 +33,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.cameras import MODELS, ModelSpec, PerspectiveCamera, lift_points, paraperspective_direction
+from ._core.cameras import (
+    MODELS,
+    ModelSpec,
+    lift_points,
+    lift_to_perspective,
+    normalized_points,
+    paraperspective_direction,
+)
 from ._core.check import check_model_args, check_points, check_shape, check_weights, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
@@ -91,13 +98,6 @@ class _Problem(eqx.Module):
         return "paraperspective" if self.perspective else self.spec.name
 
 
-def _normalise(Y, K):
-    """``K⁻¹ (y, 1)`` for upper-triangular ``K``, by back-substitution (no LAPACK)."""
-    c2 = (Y[:, 1] - K[1, 2]) / K[1, 1]
-    c1 = (Y[:, 0] - K[0, 1] * c2 - K[0, 2]) / K[0, 0]
-    return jnp.stack([c1, c2], -1) / K[2, 2]
-
-
 def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Problem:
     """Trace-time checks (naming the argument) and the masked arrays."""
     spec = check_model_args(model, d, scale, K=K, models=tuple(MODELS), direction_from_K=True)
@@ -119,7 +119,7 @@ def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Proble
     d = None if d is None else check_shape(d, "d", (2,), dtype)
     if spec.known_scale:
         scale = jnp.ones((), dtype) if scale is None else check_shape(jnp.asarray(scale, dtype), "scale", (), dtype)
-    Yfit = _normalise(Ys, K) if spec.needs_K else Ys
+    Yfit = normalized_points(Ys, K) if spec.needs_K else Ys
     tau2 = jnp.asarray(threshold, dtype) ** 2
     return _Problem(spec, Xs, lift_points(Xs), Ys, Yfit, jnp.where(present, w, 0), present, finite, K, d, scale, tau2)
 
@@ -143,20 +143,9 @@ def _fit(pb: _Problem, wv) -> ResectionResult:
     return resect(pb.Xs, pb.Yfit, wv, model=pb.affine_model, d=_direction(pb, wv), scale=pb.scale)
 
 
-def _lift(sol, X3, Yn, w, K):
-    """Both paraperspective slots (normalized coordinates) as perspective cameras."""
-    W = jnp.maximum(jnp.sum(w), jnp.finfo(X3.dtype).tiny)
-    xbar = jnp.sum(w[:, None] * X3, 0) / W
-    cbar = jnp.sum(w[:, None] * Yn, 0) / W
-    Z0 = 1 / jnp.maximum(sol.scale, jnp.finfo(X3.dtype).tiny)  # (2,)
-    ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
-    t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", sol.R, xbar)
-    return PerspectiveCamera(sol.R, t, jnp.broadcast_to(K, (2, 3, 3)))
-
-
 def _cameras(pb: _Problem, sol, wv):
     """Both slots as one batched camera whose ``project`` gives pixels."""
-    return _lift(sol, pb.X3, pb.Yfit, wv, pb.K) if pb.perspective else sol.cameras()
+    return lift_to_perspective(sol.R, sol.scale, pb.X3, pb.Yfit, wv, pb.K) if pb.perspective else sol.cameras()
 
 
 def _residual2(camera, X3, Y):

@@ -43,6 +43,7 @@ AREAS = {
         "test_resection.py",
         "test_resection_or.py",
         "test_refine.py",
+        "test_perspective.py",
         "test_covariance.py",
         "test_cameras.py",
     ),

@@ -114,8 +114,19 @@ def _patches_case(_):
     return f, (sh.X, sh.Y)
 
 
+def _perspective_case(_):
+    pb = synth.batch(synth.perspective_resection_problem, jax.random.key(6), B, m=M, sigma=0.5)
+
+    def f(X, Y, K):
+        r = ja.resect_perspective(X, Y, K)
+        return r.R, r.t, r.cost
+
+    return f, (pb.X, pb.Y, pb.camera.K)
+
+
 CASES = {
     "resect_patches": _patches_case,
+    "resect_perspective": _perspective_case,
     **{n: _resection_case for n in ("resect_weak_perspective", "resect_paraperspective", "resect_orthographic")},
     **{n: _correction_case for n in ("correct_orthographic", "correct_weak_perspective", "correct_paraperspective")},
     "refine_resection": _refine_case,

@@ -39,6 +39,7 @@ CASES = {
     "resect_weak_perspective": (lambda: ja.resect_weak_perspective(_COLINEAR, _Y, throw=True), "colinear"),
     "resect_paraperspective": (lambda: ja.resect_paraperspective(_COLINEAR, _Y, np.zeros(2), throw=True), "colinear"),
     "resect": (lambda: ja.resect(_COLINEAR, _Y, model="weak_perspective", throw=True), "colinear"),
+    "resect_perspective": (lambda: ja.resect_perspective(_COLINEAR, _Y, _K, throw=True), "colinear"),
     "pose_covariance": (
         lambda: ja.pose_covariance(_COLINEAR, _Y, model="weak_perspective", sigma=1.0, throw=True),
         "colinear",

@@ -190,6 +190,46 @@ def paraperspective_direction(y_centroid, K):
     return -jnp.stack([c1, c2], axis=-1) / c3[..., None]
 
 
+def normalized_points(Y, K):
+    """``K⁻¹ (y, 1)`` normalized to a last coordinate of 1, ``(m, 2)``, for image points
+    ``Y`` ``(m, 2)`` (pixels) and upper-triangular intrinsics ``K`` ``(3, 3)``, by
+    back-substitution (no LAPACK): the coordinates of the sightlines on the plane
+    ``z = 1`` of the camera frame."""
+    c2 = (Y[..., 1] - K[..., 1, 2, None]) / K[..., 1, 1, None]
+    c1 = (Y[..., 0] - K[..., 0, 1, None] * c2 - K[..., 0, 2, None]) / K[..., 0, 0, None]
+    return jnp.stack([c1, c2], -1) / K[..., 2, 2, None, None]
+
+
+def lift_to_perspective(R, scale, X3, Yn, w, K):
+    """Paraperspective poses fitted in normalized coordinates (`normalized_points`), with
+    the direction of the weighted image centroid, as perspective cameras.
+
+    The depth of the centroid is ``Z₀ = 1 / γ`` and ``t = Z₀ (ĉ, 1) - R x̄`` (``ĉ`` the
+    weighted normalized image centroid, ``x̄`` the weighted model centroid), so that the
+    model centroid is seen exactly on the centroid's sightline (Horaud et al. 1997, the
+    first-order expansion of perspective about the centroid).
+
+    **Arguments:**
+
+    - `R`: ``(s, 3, 3)`` rotations of ``s`` solutions (model to camera).
+    - `scale`: ``(s,)`` their scales γ (per unit of normalized coordinates).
+    - `X3`: ``(m, 3)`` model points; `Yn`: ``(m, 2)`` normalized image points;
+      `w`: ``(m,)`` weights; `K`: ``(3, 3)`` intrinsics.
+
+    **Returns:**
+
+    A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] with a leading slot axis ``s``.
+    """
+    tiny = jnp.finfo(X3.dtype).tiny
+    W = jnp.maximum(jnp.sum(w), tiny)
+    xbar = jnp.sum(w[:, None] * X3, 0) / W
+    cbar = jnp.sum(w[:, None] * Yn, 0) / W
+    Z0 = 1 / jnp.maximum(scale, tiny)
+    ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
+    t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", R, xbar)
+    return PerspectiveCamera(R, t, jnp.broadcast_to(K, R.shape[:-2] + (3, 3)))
+
+
 # ----------------------------------------------------------------------------------
 # one model table: the camera of each model and what the model needs
 
