@@ -28,7 +28,9 @@ from ._core.cameras import ParaperspectiveCamera as ParaperspectiveCamera
 from ._core.cameras import PerspectiveCamera as PerspectiveCamera
 from ._core.cameras import WeakPerspectiveCamera as WeakPerspectiveCamera
 from ._core.cameras import camera_for as camera_for
+from ._core.cameras import from_opencv as from_opencv
 from ._core.cameras import paraperspective_direction as paraperspective_direction
+from ._core.cameras import to_opencv as to_opencv
 from ._core.results import RESULTS as RESULTS
 from ._core.results import error_if_failed as error_if_failed
 from ._core.results import result_name as result_name

@@ -269,3 +269,36 @@ def test_float32(solved):
     ok = np.asarray(res32.valid[:, 0])
     assert ok.all()
     assert np.median(ang) < 0.01 and np.quantile(ang, 0.95) < 0.2, np.sort(ang)[-5:]
+
+
+# ----------------------------------------------------------------------------------
+# OpenCV interop
+
+
+def test_opencv_round_trip_and_projection():
+    rng = np.random.default_rng(5)
+    X = np.c_[rng.uniform(-1, 1, (8, 2)), np.zeros(8)]
+    K = np.array([[700.0, 0.0, 300.0], [0.0, 710.0, 250.0], [0.0, 0.0, 1.0]])  # OpenCV has no skew
+    for angle in (0.0, 1e-9, 0.3, 2.0, np.pi - 1e-7):
+        axis = rng.normal(size=3)
+        rvec = angle * axis / np.linalg.norm(axis)
+        tvec = np.array([0.2, -0.1, 6.0])
+        cam = ja.from_opencv(rvec.reshape(3, 1), tvec.reshape(3, 1), K)
+        np.testing.assert_allclose(np.asarray(cam.R), cv2.Rodrigues(rvec)[0], atol=1e-12)
+        proj, _ = cv2.projectPoints(X, rvec, tvec, K, None)
+        np.testing.assert_allclose(np.asarray(cam.project(X)), proj[:, 0], atol=1e-9)
+        r2, t2 = ja.to_opencv(cam)
+        np.testing.assert_allclose(cv2.Rodrigues(np.asarray(r2))[0], np.asarray(cam.R), atol=1e-9)
+        np.testing.assert_allclose(np.asarray(t2), tvec)
+        if angle < 3:
+            np.testing.assert_allclose(np.asarray(r2), rvec, atol=1e-9)
+    # batched, and a solver's result straight to OpenCV
+    res = ja.resect_perspective(X[:, :2], np.asarray(cam.project(X)), K)
+    rv, tv = ja.to_opencv(res.cameras())
+    assert rv.shape == (2, 3) and tv.shape == (2, 3)
+    proj, _ = cv2.projectPoints(X, np.asarray(rv[0]), np.asarray(tv[0]), K, None)
+    np.testing.assert_allclose(proj[:, 0], np.asarray(cam.project(X)), atol=1e-6)
+    with pytest.raises(ValueError, match="rvec"):
+        ja.from_opencv(np.zeros(4), np.zeros(3), K)
+    with pytest.raises(TypeError, match="camera"):
+        ja.to_opencv(res)

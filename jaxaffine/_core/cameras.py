@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .._numerics.linalg import safe_div
-from .rotations import so3_cayley
+from .rotations import so3_cayley, so3_exp, so3_log
 
 
 def para_rows(R, d):
@@ -228,6 +228,58 @@ def lift_to_perspective(R, scale, X3, Yn, w, K):
     ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
     t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", R, xbar)
     return PerspectiveCamera(R, t, jnp.broadcast_to(K, R.shape[:-2] + (3, 3)))
+
+
+def to_opencv(camera: PerspectiveCamera):
+    """The pose of a [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] as OpenCV's
+    ``(rvec, tvec)`` (``cv2.solvePnP``, ``cv2.projectPoints``).
+
+    Both libraries map a model point to the camera frame by ``x_c = R x + t`` and to
+    pixels by ``K x_c`` with the same pixel origin, so ``tvec = t`` and ``rvec`` is the
+    Rodrigues vector of ``R`` (``cv2.Rodrigues(rvec)[0] == R``, the axis times the angle
+    in ``[0, π]``, [`so3_log`][jaxaffine.so3_log]). ``K`` is unchanged (OpenCV's
+    ``cameraMatrix``; OpenCV's projection ignores the skew ``K[0, 1]``, which must be 0 for
+    the two to agree); lens distortion is not modelled (undistort the points first).
+
+    **Arguments:**
+
+    - `camera`: a [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] (leading batch axes
+        allowed, e.g. the ``cameras()`` of a result).
+
+    **Returns:**
+
+    ``(rvec, tvec)``, each of shape ``(…, 3)`` (OpenCV accepts ``(3,)`` or ``(3, 1)``).
+    """
+    if not isinstance(camera, PerspectiveCamera):
+        raise TypeError(f"`camera` must be a PerspectiveCamera, got {type(camera).__name__}")
+    return so3_log(camera.R), camera.t
+
+
+def from_opencv(rvec, tvec, K) -> PerspectiveCamera:
+    """A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] from OpenCV's pose
+    ``(rvec, tvec)`` and ``cameraMatrix`` ``K`` (the inverse of
+    [`to_opencv`][jaxaffine.to_opencv]): ``R = exp([rvec]×)`` (Rodrigues,
+    [`so3_exp`][jaxaffine.so3_exp]), ``t = tvec``.
+
+    **Arguments:**
+
+    - `rvec`: ``(…, 3)`` or OpenCV's ``(3, 1)`` Rodrigues vector (radians).
+    - `tvec`: ``(…, 3)`` or ``(3, 1)`` translation (model units, camera frame).
+    - `K`: ``(…, 3, 3)`` intrinsics (pixels; OpenCV's ``cameraMatrix``).
+
+    **Returns:**
+
+    A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera].
+    """
+    rvec, tvec, K = jnp.asarray(rvec), jnp.asarray(tvec), jnp.asarray(K)
+    if rvec.shape == (3, 1):
+        rvec = rvec[:, 0]
+    if tvec.shape == (3, 1):
+        tvec = tvec[:, 0]
+    for name, a, tail in (("rvec", rvec, (3,)), ("tvec", tvec, (3,)), ("K", K, (3, 3))):
+        if a.shape[-len(tail) :] != tail:
+            raise ValueError(f"`{name}` must have shape (..., {', '.join(map(str, tail))}), got {tuple(a.shape)}")
+    return PerspectiveCamera(so3_exp(rvec), tvec, K)
 
 
 # ----------------------------------------------------------------------------------
