@@ -21,9 +21,11 @@ Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
    inliers (``r < τ``): both slots, returned as ``solutions``; the slot with the lower
    MSAC score becomes the camera. For the affine models this refit is already the global
    optimum on the inliers (closed form), so ``refine`` changes nothing there.
-5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined by
-   [`jaxaffine.refine_resection`][] (perspective Levenberg–Marquardt) on the inliers;
-   the lower MSAC score wins. Perspective resolves the planar two-fold ambiguity that the
+5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined on
+   the inliers by the fixed-step Levenberg–Marquardt of
+   [`jaxaffine.resect_perspective`][] (``max_steps`` steps, closed-form 6 × 6 normal
+   equations, implicit derivatives); the lower MSAC score wins. Perspective resolves the
+   planar two-fold ambiguity that the
    affine models leave.
 6. **Inliers.** ``r < τ`` under the final camera.
 """
@@ -36,6 +38,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._core.cameras import (
     MODELS,
     ModelSpec,
+    PerspectiveCamera,
     lift_points,
     lift_to_perspective,
     normalized_points,
@@ -44,7 +47,8 @@ from ._core.cameras import (
 from ._core.check import check_model_args, check_points, check_shape, check_weights, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
-from ._resection import ResectionResult, refine_resection, resect
+from ._resection import ResectionResult, resect
+from ._resection.perspective import MAX_STEPS, refine_perspective
 
 
 class RansacResult(eqx.Module):
@@ -197,7 +201,7 @@ def ransac_resection(
     scale=None,
     hypotheses: int = 256,
     refine: bool = True,
-    max_steps: int = 50,
+    max_steps: int = MAX_STEPS,
 ) -> RansacResult:
     """Robust planar resection by RANSAC over minimal 3-point closed forms (module
     docstring: sampling, MSAC scoring, one local-optimization refit, perspective LM).
@@ -218,7 +222,9 @@ def ransac_resection(
     - `hypotheses`: the number of samples H (static).
     - `refine`: run the perspective refinement ("perspective" only; see step 4 for the
       affine models).
-    - `max_steps`: Levenberg–Marquardt steps of the refinement.
+    - `max_steps`: Levenberg–Marquardt steps of the perspective refinement (every
+      problem runs exactly this many; default 10, as
+      [`resect_perspective`][jaxaffine.resect_perspective]).
 
     **Returns:**
 
@@ -233,7 +239,10 @@ def ransac_resection(
     sol = _fit(pb, w_in)
     cams = _cameras(pb, sol, w_in)
     if pb.perspective and refine:  # 5: perspective LM from both lifted slots
-        cams = jax.vmap(lambda c: refine_resection(c, pb.X3, pb.Ys, w_in, max_steps=max_steps).camera)(cams)
+        R, t, _ = jax.vmap(refine_perspective, in_axes=(0, 0, None, None, None, None, None))(
+            cams.R, cams.t, pb.X3, pb.Ys, w_in, pb.K, max_steps
+        )
+        cams = PerspectiveCamera(R, t, cams.K)
     sc_final, r2 = _scores(pb, cams)
     pick = jnp.argmin(jnp.where(jnp.isfinite(sc_final), sc_final, jnp.inf))
     camera = jax.tree.map(lambda a: a[pick], cams)

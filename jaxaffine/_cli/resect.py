@@ -207,7 +207,11 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
     Kj = None if K is None else jnp.asarray(K)
     keys = jax.random.split(jax.random.key(seed), B)
     scale = scale if spec.known_scale else None
-    use_ransac = ransac is not None or spec.needs_K
+    if spec.needs_K and ransac is None:  # all points: the planar perspective solver
+        res = jax.vmap(lambda X, Y, w: ja.resect_perspective(X, Y, Kj, w))(X, Y, w)
+        names = ja.result_names(res.result)
+        return _perspective_records(res, names), names
+    use_ransac = ransac is not None
     if use_ransac:
         thr = float("inf") if ransac is None else ransac
         hyp = 256 if ransac is not None else 1
@@ -235,6 +239,33 @@ def solve(X, Y, w, model, K, d, scale, ransac, seed):
         out = None
     names = ja.result_names(out.result if out is not None else sols.result)
     return _records(sols, out, names, model, ransac), names
+
+
+def _perspective_records(res, names):
+    """One JSON-able dict per problem of [`resect_perspective`][jaxaffine.resect_perspective]:
+    both solutions (best first), the best as ``camera``, the ambiguity flag."""
+    records = []
+    for b in range(len(names)):
+        sol = [
+            {
+                "R": np.asarray(res.R[b, s]).tolist(),
+                "t": np.asarray(res.t[b, s]).tolist(),
+                "cost": float(res.cost[b, s]),
+                "valid": bool(res.valid[b, s]),
+            }
+            for s in range(2)
+        ]
+        camera = {"R": sol[0]["R"], "t": sol[0]["t"], "K": np.asarray(res.K[b]).tolist()}
+        records.append(
+            {
+                "result": names[b],
+                "model": "perspective",
+                "solutions": sol,
+                "camera": camera,
+                "ambiguous": bool(res.ambiguous[b]),
+            }
+        )
+    return records
 
 
 def _records(sols, out, names, model, ransac):
