@@ -45,6 +45,7 @@ plugins:
 nav:
   - Home: index.md
   - Which solver for which problem: choosing.md
+  - Coming from OpenCV: opencv.md
   - Guides:
       - Metric correction: correction.md
       - Planar resection: resection.md
