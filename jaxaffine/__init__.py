@@ -28,7 +28,9 @@ from ._core.cameras import ParaperspectiveCamera as ParaperspectiveCamera
 from ._core.cameras import PerspectiveCamera as PerspectiveCamera
 from ._core.cameras import WeakPerspectiveCamera as WeakPerspectiveCamera
 from ._core.cameras import camera_for as camera_for
+from ._core.cameras import from_opencv as from_opencv
 from ._core.cameras import paraperspective_direction as paraperspective_direction
+from ._core.cameras import to_opencv as to_opencv
 from ._core.results import RESULTS as RESULTS
 from ._core.results import error_if_failed as error_if_failed
 from ._core.results import result_name as result_name
@@ -72,6 +74,7 @@ from ._psfm import sfm_degeneracy as sfm_degeneracy
 from ._psfm import upgrade_cost as upgrade_cost
 from ._ransac import RansacResult as RansacResult
 from ._ransac import ransac_resection as ransac_resection
+from ._resection import PerspectiveResult as PerspectiveResult
 from ._resection import PoseCovariance as PoseCovariance
 from ._resection import RefineResult as RefineResult
 from ._resection import ResectionResult as ResectionResult
@@ -81,4 +84,5 @@ from ._resection import refine_resection as refine_resection
 from ._resection import resect as resect
 from ._resection import resect_orthographic as resect_orthographic
 from ._resection import resect_paraperspective as resect_paraperspective
+from ._resection import resect_perspective as resect_perspective
 from ._resection import resect_weak_perspective as resect_weak_perspective

@@ -21,9 +21,11 @@ Procedure (fixed shapes, jit / vmap clean, deterministic given the key):
    inliers (``r < τ``): both slots, returned as ``solutions``; the slot with the lower
    MSAC score becomes the camera. For the affine models this refit is already the global
    optimum on the inliers (closed form), so ``refine`` changes nothing there.
-5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined by
-   [`jaxaffine.refine_resection`][] (perspective Levenberg–Marquardt) on the inliers;
-   the lower MSAC score wins. Perspective resolves the planar two-fold ambiguity that the
+5. **Refine** (``"perspective"`` with ``refine=True``). Both lifted slots are refined on
+   the inliers by the fixed-step Levenberg–Marquardt of
+   [`jaxaffine.resect_perspective`][] (``max_steps`` steps, closed-form 6 × 6 normal
+   equations, implicit derivatives); the lower MSAC score wins. Perspective resolves the
+   planar two-fold ambiguity that the
    affine models leave.
 6. **Inliers.** ``r < τ`` under the final camera.
 """
@@ -33,11 +35,20 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._core.cameras import MODELS, ModelSpec, PerspectiveCamera, lift_points, paraperspective_direction
+from ._core.cameras import (
+    MODELS,
+    ModelSpec,
+    PerspectiveCamera,
+    lift_points,
+    lift_to_perspective,
+    normalized_points,
+    paraperspective_direction,
+)
 from ._core.check import check_model_args, check_points, check_shape, check_weights, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
-from ._resection import ResectionResult, refine_resection, resect
+from ._resection import ResectionResult, resect
+from ._resection.perspective import MAX_STEPS, refine_perspective
 
 
 class RansacResult(eqx.Module):
@@ -91,13 +102,6 @@ class _Problem(eqx.Module):
         return "paraperspective" if self.perspective else self.spec.name
 
 
-def _normalise(Y, K):
-    """``K⁻¹ (y, 1)`` for upper-triangular ``K``, by back-substitution (no LAPACK)."""
-    c2 = (Y[:, 1] - K[1, 2]) / K[1, 1]
-    c1 = (Y[:, 0] - K[0, 1] * c2 - K[0, 2]) / K[0, 0]
-    return jnp.stack([c1, c2], -1) / K[2, 2]
-
-
 def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Problem:
     """Trace-time checks (naming the argument) and the masked arrays."""
     spec = check_model_args(model, d, scale, K=K, models=tuple(MODELS), direction_from_K=True)
@@ -119,7 +123,7 @@ def _inputs(X, Y, weights, K, d, scale, threshold, model, hypotheses) -> _Proble
     d = None if d is None else check_shape(d, "d", (2,), dtype)
     if spec.known_scale:
         scale = jnp.ones((), dtype) if scale is None else check_shape(jnp.asarray(scale, dtype), "scale", (), dtype)
-    Yfit = _normalise(Ys, K) if spec.needs_K else Ys
+    Yfit = normalized_points(Ys, K) if spec.needs_K else Ys
     tau2 = jnp.asarray(threshold, dtype) ** 2
     return _Problem(spec, Xs, lift_points(Xs), Ys, Yfit, jnp.where(present, w, 0), present, finite, K, d, scale, tau2)
 
@@ -143,20 +147,9 @@ def _fit(pb: _Problem, wv) -> ResectionResult:
     return resect(pb.Xs, pb.Yfit, wv, model=pb.affine_model, d=_direction(pb, wv), scale=pb.scale)
 
 
-def _lift(sol, X3, Yn, w, K):
-    """Both paraperspective slots (normalized coordinates) as perspective cameras."""
-    W = jnp.maximum(jnp.sum(w), jnp.finfo(X3.dtype).tiny)
-    xbar = jnp.sum(w[:, None] * X3, 0) / W
-    cbar = jnp.sum(w[:, None] * Yn, 0) / W
-    Z0 = 1 / jnp.maximum(sol.scale, jnp.finfo(X3.dtype).tiny)  # (2,)
-    ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
-    t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", sol.R, xbar)
-    return PerspectiveCamera(sol.R, t, jnp.broadcast_to(K, (2, 3, 3)))
-
-
 def _cameras(pb: _Problem, sol, wv):
     """Both slots as one batched camera whose ``project`` gives pixels."""
-    return _lift(sol, pb.X3, pb.Yfit, wv, pb.K) if pb.perspective else sol.cameras()
+    return lift_to_perspective(sol.R, sol.scale, pb.X3, pb.Yfit, wv, pb.K) if pb.perspective else sol.cameras()
 
 
 def _residual2(camera, X3, Y):
@@ -208,7 +201,7 @@ def ransac_resection(
     scale=None,
     hypotheses: int = 256,
     refine: bool = True,
-    max_steps: int = 50,
+    max_steps: int = MAX_STEPS,
 ) -> RansacResult:
     """Robust planar resection by RANSAC over minimal 3-point closed forms (module
     docstring: sampling, MSAC scoring, one local-optimization refit, perspective LM).
@@ -229,7 +222,9 @@ def ransac_resection(
     - `hypotheses`: the number of samples H (static).
     - `refine`: run the perspective refinement ("perspective" only; see step 4 for the
       affine models).
-    - `max_steps`: Levenberg–Marquardt steps of the refinement.
+    - `max_steps`: Levenberg–Marquardt steps of the perspective refinement (every
+      problem runs exactly this many; default 10, as
+      [`resect_perspective`][jaxaffine.resect_perspective]).
 
     **Returns:**
 
@@ -244,7 +239,10 @@ def ransac_resection(
     sol = _fit(pb, w_in)
     cams = _cameras(pb, sol, w_in)
     if pb.perspective and refine:  # 5: perspective LM from both lifted slots
-        cams = jax.vmap(lambda c: refine_resection(c, pb.X3, pb.Ys, w_in, max_steps=max_steps).camera)(cams)
+        R, t, _ = jax.vmap(refine_perspective, in_axes=(0, 0, None, None, None, None, None))(
+            cams.R, cams.t, pb.X3, pb.Ys, w_in, pb.K, max_steps
+        )
+        cams = PerspectiveCamera(R, t, cams.K)
     sc_final, r2 = _scores(pb, cams)
     pick = jnp.argmin(jnp.where(jnp.isfinite(sc_final), sc_final, jnp.inf))
     camera = jax.tree.map(lambda a: a[pick], cams)

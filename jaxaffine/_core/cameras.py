@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from .._numerics.linalg import safe_div
-from .rotations import so3_cayley
+from .rotations import so3_cayley, so3_exp, so3_log
 
 
 def para_rows(R, d):
@@ -188,6 +188,98 @@ def paraperspective_direction(y_centroid, K):
     c2 = (y_centroid[..., 1] - K[..., 1, 2] * c3) / K[..., 1, 1]
     c1 = (y_centroid[..., 0] - K[..., 0, 1] * c2 - K[..., 0, 2] * c3) / K[..., 0, 0]
     return -jnp.stack([c1, c2], axis=-1) / c3[..., None]
+
+
+def normalized_points(Y, K):
+    """``K⁻¹ (y, 1)`` normalized to a last coordinate of 1, ``(m, 2)``, for image points
+    ``Y`` ``(m, 2)`` (pixels) and upper-triangular intrinsics ``K`` ``(3, 3)``, by
+    back-substitution (no LAPACK): the coordinates of the sightlines on the plane
+    ``z = 1`` of the camera frame."""
+    c2 = (Y[..., 1] - K[..., 1, 2, None]) / K[..., 1, 1, None]
+    c1 = (Y[..., 0] - K[..., 0, 1, None] * c2 - K[..., 0, 2, None]) / K[..., 0, 0, None]
+    return jnp.stack([c1, c2], -1) / K[..., 2, 2, None, None]
+
+
+def lift_to_perspective(R, scale, X3, Yn, w, K):
+    """Paraperspective poses fitted in normalized coordinates (`normalized_points`), with
+    the direction of the weighted image centroid, as perspective cameras.
+
+    The depth of the centroid is ``Z₀ = 1 / γ`` and ``t = Z₀ (ĉ, 1) - R x̄`` (``ĉ`` the
+    weighted normalized image centroid, ``x̄`` the weighted model centroid), so that the
+    model centroid is seen exactly on the centroid's sightline (Horaud et al. 1997, the
+    first-order expansion of perspective about the centroid).
+
+    **Arguments:**
+
+    - `R`: ``(s, 3, 3)`` rotations of ``s`` solutions (model to camera).
+    - `scale`: ``(s,)`` their scales γ (per unit of normalized coordinates).
+    - `X3`: ``(m, 3)`` model points; `Yn`: ``(m, 2)`` normalized image points;
+      `w`: ``(m,)`` weights; `K`: ``(3, 3)`` intrinsics.
+
+    **Returns:**
+
+    A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] with a leading slot axis ``s``.
+    """
+    tiny = jnp.finfo(X3.dtype).tiny
+    W = jnp.maximum(jnp.sum(w), tiny)
+    xbar = jnp.sum(w[:, None] * X3, 0) / W
+    cbar = jnp.sum(w[:, None] * Yn, 0) / W
+    Z0 = 1 / jnp.maximum(scale, tiny)
+    ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
+    t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", R, xbar)
+    return PerspectiveCamera(R, t, jnp.broadcast_to(K, R.shape[:-2] + (3, 3)))
+
+
+def to_opencv(camera: PerspectiveCamera):
+    """The pose of a [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] as OpenCV's
+    ``(rvec, tvec)`` (``cv2.solvePnP``, ``cv2.projectPoints``).
+
+    Both libraries map a model point to the camera frame by ``x_c = R x + t`` and to
+    pixels by ``K x_c`` with the same pixel origin, so ``tvec = t`` and ``rvec`` is the
+    Rodrigues vector of ``R`` (``cv2.Rodrigues(rvec)[0] == R``, the axis times the angle
+    in ``[0, π]``, [`so3_log`][jaxaffine.so3_log]). ``K`` is unchanged (OpenCV's
+    ``cameraMatrix``; OpenCV's projection ignores the skew ``K[0, 1]``, which must be 0 for
+    the two to agree); lens distortion is not modelled (undistort the points first).
+
+    **Arguments:**
+
+    - `camera`: a [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] (leading batch axes
+        allowed, e.g. the ``cameras()`` of a result).
+
+    **Returns:**
+
+    ``(rvec, tvec)``, each of shape ``(…, 3)`` (OpenCV accepts ``(3,)`` or ``(3, 1)``).
+    """
+    if not isinstance(camera, PerspectiveCamera):
+        raise TypeError(f"`camera` must be a PerspectiveCamera, got {type(camera).__name__}")
+    return so3_log(camera.R), camera.t
+
+
+def from_opencv(rvec, tvec, K) -> PerspectiveCamera:
+    """A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] from OpenCV's pose
+    ``(rvec, tvec)`` and ``cameraMatrix`` ``K`` (the inverse of
+    [`to_opencv`][jaxaffine.to_opencv]): ``R = exp([rvec]×)`` (Rodrigues,
+    [`so3_exp`][jaxaffine.so3_exp]), ``t = tvec``.
+
+    **Arguments:**
+
+    - `rvec`: ``(…, 3)`` or OpenCV's ``(3, 1)`` Rodrigues vector (radians).
+    - `tvec`: ``(…, 3)`` or ``(3, 1)`` translation (model units, camera frame).
+    - `K`: ``(…, 3, 3)`` intrinsics (pixels; OpenCV's ``cameraMatrix``).
+
+    **Returns:**
+
+    A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera].
+    """
+    rvec, tvec, K = jnp.asarray(rvec), jnp.asarray(tvec), jnp.asarray(K)
+    if rvec.shape == (3, 1):
+        rvec = rvec[:, 0]
+    if tvec.shape == (3, 1):
+        tvec = tvec[:, 0]
+    for name, a, tail in (("rvec", rvec, (3,)), ("tvec", tvec, (3,)), ("K", K, (3, 3))):
+        if a.shape[-len(tail) :] != tail:
+            raise ValueError(f"`{name}` must have shape (..., {', '.join(map(str, tail))}), got {tuple(a.shape)}")
+    return PerspectiveCamera(so3_exp(rvec), tvec, K)
 
 
 # ----------------------------------------------------------------------------------
