@@ -66,6 +66,7 @@ AREAS = {
         "test_program_size.py",
         "test_memory_mappings.py",
         "test_scaling.py",
+        "test_multiprocess.py",
     ),
 }
 
