@@ -303,6 +303,26 @@ def spawn(n, args, timeout=900):
     return json.loads(text[0][0].strip().splitlines()[-1])
 
 
+def table(path=None):
+    """The Markdown table of results/multihost.json (docs/scaling.md shows it)."""
+    import pathlib
+
+    path = path or pathlib.Path(__file__).resolve().parent / "results" / "multihost.json"
+    d = json.loads(pathlib.Path(path).read_text())
+    lines = [
+        "| processes | devices | resection batch | problems/s (median) | its first call (s) "
+        "| the job's five first calls (s) | wall, whole launch (s) |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in d["rows"]:
+        job = sum(v["first_call_s"] for v in r["job"].values()) if "job" in r else float("nan")
+        lines.append(
+            f"| {r['processes']} | {r['devices']} | {r['batch']:,} | {r['per_s']:,.0f} | {r['first_call_s']:.1f} "
+            f"| {job:.0f} | {r['wall_s']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--coordinator", help="host:port of process 0 (default: detected by JAX)")
@@ -312,7 +332,10 @@ def main():
     ap.add_argument("--batch", type=int, default=2**16, help="problems in the timed resection batch")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-job", action="store_true", help="only time the resection batch")
+    ap.add_argument("--table", action="store_true", help="print the table of results/multihost.json")
     args = ap.parse_args()
+    if args.table:
+        return print(table())
 
     if args.local:
         from _common import enable_x64, save_json
