@@ -9,7 +9,8 @@ Launch it once per host (one process per host; every process runs the same progr
 
 or on this machine, N processes on the loopback interface (127.0.0.1, a free port):
 
-    python benchmarks/multihost.py --local 1 2 4    # writes results/multihost.json
+    python benchmarks/multihost.py --local 0 1 2 4  # writes results/multihost.json
+                                                    # (0: one process without jax.distributed)
 
 Every process calls ``jax.distributed.initialize`` before any other JAX call, builds one
 1-D mesh over every process's devices (``jax.devices()``), loads only the rows of the
@@ -55,10 +56,18 @@ import jax
 import numpy as np
 
 STEPS = ("resection", "correction", "planar_sfm", "patches", "step")
-# batch sizes that need padding on 2 and 4 devices (the padding is part of what is run);
+# batch sizes that need padding on 4 devices (the patches on 2 as well): padding is part of the job;
 # m points per problem or patch, N per scene
 SIZES = {"resection": 30, "correction": 30, "planar_sfm": 6, "patches": (3, 5), "m": 8, "N": 10}
 LEARNING_RATE = 1e-3
+# per-program XLA options (``jax.jit(..., compiler_options=...)``, nothing process-wide) for
+# a fast first call, those jaxaffine uses for an eager call on the CPU: the job's programs
+# compile several times faster and run slower (--fast-compile; the suite's test uses them)
+FAST_COMPILE = {
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_parallel_codegen_split_count": 1,
+    "xla_backend_optimization_level": 0,
+}
 
 
 def initialize(coordinator=None, num_processes=None, process_id=None, **timeouts):
@@ -235,7 +244,9 @@ def run_job(data, compiler_options=None, after_step=None):
 def time_resection(batch, repeats, m=SIZES["m"]):
     """Per repeat, the time from a common barrier until the slowest process has its
     share of ``jit(vmap(resect_weak_perspective))`` over ``batch`` problems (padded to a
-    multiple of the device count). Returns ``(first_call_s, [seconds per repeat])``."""
+    multiple of the device count). Returns ``(first_call_s, [seconds per repeat], info)``,
+    ``info``: one problem's model points' shape, the dtype, and ``cores_per_process``, the
+    CPU time of a process over its wall time while it computed (the mean over processes)."""
     from jax.experimental import multihost_utils
 
     import jaxaffine as ja
@@ -251,20 +262,23 @@ def time_resection(batch, repeats, m=SIZES["m"]):
         for a in local_inputs(data, "resection", start, stop)
     )
     fn = jax.jit(jax.vmap(ja.resect_weak_perspective))
-    shape = dict(X=list(X.shape[1:]), dtype=str(X.dtype))
+    info = dict(X=list(X.shape[1:]), dtype=str(X.dtype))
     multihost_utils.sync_global_devices("first")
     t0 = time.perf_counter()
     jax.block_until_ready(fn(X, Y, w))
     first = time.perf_counter() - t0
-    times = []
+    times, cpu = [], 0.0
     for i in range(repeats):
         multihost_utils.sync_global_devices(f"repeat {i}")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn(X, Y, w))
         times.append(time.perf_counter() - t0)
-    every = multihost_utils.process_allgather(np.asarray([first, *times]))  # (processes, 1 + repeats)
-    slowest = np.asarray(every).reshape(jax.process_count(), -1).max(axis=0)
-    return float(slowest[0]), [float(t) for t in slowest[1:]], shape
+        cpu += time.process_time() - c0
+    mine = np.asarray([first, cpu / sum(times), *times])
+    every = np.asarray(multihost_utils.process_allgather(mine)).reshape(jax.process_count(), -1)
+    slowest = every.max(axis=0)
+    info["cores_per_process"] = float(every[:, 1].mean())
+    return float(slowest[0]), [float(t) for t in slowest[2:]], info
 
 
 def free_port() -> int:
@@ -275,15 +289,19 @@ def free_port() -> int:
 
 def spawn(n, args, timeout=900):
     """Start this script ``n`` times on 127.0.0.1 with ``args``; return process 0's JSON
-    output. Every process is ended in the end, whatever happens."""
+    output. Every process is ended in the end, whatever happens. ``n = 0``: one process
+    without the distributed runtime."""
     port = free_port()
     procs = []
     with tempfile.TemporaryDirectory() as tmp:
-        logs = [(open(f"{tmp}/out{i}", "w+"), open(f"{tmp}/err{i}", "w+")) for i in range(n)]
+        logs = [(open(f"{tmp}/out{i}", "w+"), open(f"{tmp}/err{i}", "w+")) for i in range(max(n, 1))]
         try:
             for i, (out, err) in enumerate(logs):
-                cmd = [sys.executable, os.path.abspath(__file__), "--coordinator", f"127.0.0.1:{port}"]
-                cmd += ["--num-processes", str(n), "--process-id", str(i), *args]
+                cmd = [sys.executable, os.path.abspath(__file__), *args]
+                if n:
+                    cmd += ["--coordinator", f"127.0.0.1:{port}", "--num-processes", str(n), "--process-id", str(i)]
+                else:
+                    cmd += ["--no-distributed"]
                 procs.append(subprocess.Popen(cmd, stdout=out, stderr=err, text=True))
             for p in procs:
                 p.wait(timeout=timeout)
@@ -309,17 +327,19 @@ def table(path=None):
 
     path = path or pathlib.Path(__file__).resolve().parent / "results" / "multihost.json"
     d = json.loads(pathlib.Path(path).read_text())
-    lines = [
-        "| processes | devices | resection batch | problems/s (median) | its first call (s) "
-        "| the job's five first calls (s) | wall, whole launch (s) |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+    job = all("job" in r for r in d["rows"])
+    head = ["processes", "devices", "resection batch", "problems/s (median)", "its first call (s)"]
+    head += ["the job's five first calls (s)"] * job
+    head += ["cores busy per process", "wall, whole launch (s)", "load average before / after"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for r in d["rows"]:
-        job = sum(v["first_call_s"] for v in r["job"].values()) if "job" in r else float("nan")
-        lines.append(
-            f"| {r['processes']} | {r['devices']} | {r['batch']:,} | {r['per_s']:,.0f} | {r['first_call_s']:.1f} "
-            f"| {job:.0f} | {r['wall_s']:.0f} |"
-        )
+        cells = [r["processes"] if r.get("distributed", True) else "1, without `jax.distributed`", r["devices"]]
+        cells += [f"{r['batch']:,}", f"{r['per_s']:,.0f}", f"{r['first_call_s']:.1f}"]
+        if job:
+            cells.append(f"{sum(v['first_call_s'] for v in r['job'].values()):.0f}")
+        cells += [f"{r.get('cores_per_process', float('nan')):.2f}", f"{r['wall_s']:.0f}"]
+        cells += [" / ".join(f"{x:.1f}" for x in r.get("load_average_1min", ()))]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
     return "\n".join(lines)
 
 
@@ -328,10 +348,18 @@ def main():
     ap.add_argument("--coordinator", help="host:port of process 0 (default: detected by JAX)")
     ap.add_argument("--num-processes", type=int)
     ap.add_argument("--process-id", type=int)
-    ap.add_argument("--local", type=int, nargs="+", metavar="N", help="run N processes on this machine, for each N")
+    ap.add_argument(
+        "--local",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="run N processes on this machine, for each N (0: one process without jax.distributed)",
+    )
+    ap.add_argument("--no-distributed", action="store_true", help="one process, no jax.distributed (a baseline)")
     ap.add_argument("--batch", type=int, default=2**16, help="problems in the timed resection batch")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-job", action="store_true", help="only time the resection batch")
+    ap.add_argument("--fast-compile", action="store_true", help="compile the job's programs with FAST_COMPILE")
     ap.add_argument("--table", action="store_true", help="print the table of results/multihost.json")
     args = ap.parse_args()
     if args.table:
@@ -343,13 +371,16 @@ def main():
         enable_x64()  # recorded in the results' machine description; the processes set their own
         rows = []
         for n in args.local:
-            t0 = time.perf_counter()
-            opts = ["--batch", str(args.batch), "--repeats", str(args.repeats)] + (["--no-job"] if args.no_job else [])
+            t0, load = time.perf_counter(), os.getloadavg()[0]
+            opts = ["--batch", str(args.batch), "--repeats", str(args.repeats)]
+            opts += ["--no-job"] * args.no_job + ["--fast-compile"] * args.fast_compile
             row = spawn(n, opts)
             row["wall_s"] = time.perf_counter() - t0
+            row["load_average_1min"] = [load, os.getloadavg()[0]]  # before, after: other work on the machine
             rows.append(row)
+            label = f"{n} process(es)" if n else "1 process without jax.distributed"
             print(
-                f"{n} process(es): {row['per_s']:.3e} problems/s (median {row['median_s']:.3f} s for "
+                f"{label}: {row['per_s']:.3e} problems/s (median {row['median_s']:.3f} s for "
                 f"{row['batch']}), first call {row['first_call_s']:.1f} s, wall {row['wall_s']:.0f} s",
                 flush=True,
             )
@@ -366,22 +397,24 @@ def main():
 
     from _common import enable_x64
 
-    try:
-        initialize(args.coordinator, args.num_processes, args.process_id)
-    except ValueError as e:  # no cluster detected and no arguments
-        raise SystemExit(
-            f"{e}\nPass --coordinator HOST:PORT --num-processes N --process-id I, or use --local N."
-        ) from e
+    if not args.no_distributed:
+        try:
+            initialize(args.coordinator, args.num_processes, args.process_id)
+        except ValueError as e:  # no cluster detected and no arguments
+            hint = "Pass --coordinator HOST:PORT --num-processes N --process-id I, or use --local N."
+            raise SystemExit(f"{e}\n{hint}") from e
     enable_x64()
     row = dict(processes=jax.process_count(), devices=jax.device_count(), platform=jax.devices()[0].platform)
+    row["distributed"] = not args.no_distributed
     if not args.no_job:
-        results, info = run_job(make_inputs())
+        results, info = run_job(make_inputs(), FAST_COMPILE if args.fast_compile else None)
+        row["fast_compile"] = args.fast_compile
         row["job"] = info
         row["step_loss"] = float(results["step"]["loss"])
         row["ok"] = {k: int(np.sum(v["ok"])) for k, v in results.items() if "ok" in v}
-    first, times, shape = time_resection(args.batch, args.repeats)
+    first, times, info = time_resection(args.batch, args.repeats)
     med = statistics.median(times)
-    row.update(batch=padded(args.batch), **shape, first_call_s=first, median_s=med, min_s=min(times))
+    row.update(batch=padded(args.batch), **info, first_call_s=first, median_s=med, min_s=min(times))
     row["per_s"] = row["batch"] / med
     if jax.process_index() == 0:
         print(json.dumps(row), flush=True)

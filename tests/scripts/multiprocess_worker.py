@@ -25,14 +25,9 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / "benchmarks
 
 import multihost  # noqa: E402
 
-# per-program XLA options (the same for the reference and the job): compiled for a fast
-# first answer, as jaxaffine compiles an eager call (docs/performance.md, "Compile time");
-# they change neither the results beyond rounding nor any process-wide setting
-FAST_COMPILE = {
-    "xla_cpu_use_fusion_emitters": False,
-    "xla_cpu_parallel_codegen_split_count": 1,
-    "xla_backend_optimization_level": 0,
-}
+# the job's programs compiled for a fast first call, the reference's too (per-program
+# options; they change the results by rounding at most)
+FAST_COMPILE = multihost.FAST_COMPILE
 
 
 def flat(results):
