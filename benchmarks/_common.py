@@ -17,13 +17,14 @@ DOCS_FIGURES = pathlib.Path(__file__).resolve().parents[1] / "docs" / "figures"
 SHOWN_IN_DOCS = ("correction.png", "patches.png", "refine.png", "resection_or.png")
 
 
-def save_json(name: str, payload: dict) -> pathlib.Path:
-    """Write ``payload`` with machine info and a timestamp to ``results/<name>.json``."""
-    RESULTS.mkdir(exist_ok=True)
+def save_json(name: str, payload: dict, path=None) -> pathlib.Path:
+    """Write ``payload`` with machine info and a timestamp to ``results/<name>.json`` (or
+    to ``path``)."""
     payload = dict(payload)
     payload["machine"] = machine_info()
     payload["timestamp"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-    path = RESULTS / f"{name}.json"
+    path = pathlib.Path(path) if path else RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2, default=float))
     return path
 

@@ -67,6 +67,7 @@ AREAS = {
         "test_memory_mappings.py",
         "test_scaling.py",
         "test_multiprocess.py",
+        "test_device_benchmark.py",
     ),
 }
 
