@@ -180,6 +180,35 @@ def scaling_tables(d) -> str:
     return "\n".join(out)
 
 
+def device_table(d) -> str:
+    if d is None:
+        return (
+            "_Not measured yet: run `python benchmarks/device.py` on the accelerator (`--smoke` runs the "
+            "same rows at small sizes on the CPU)._"
+        )
+    out = [
+        f"Measured {_machine(d)} on {d['platform']} ({d['device_kind']}), `benchmarks/device.py`, "
+        f"results/device.json; float64, m = {d['m']}, model points (m, 2); {d['total_s']:.0f} s in all.",
+        "",
+        "| section | solver | batch | per second | compile (s) | loss gradient ÷ forward |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in d["rows"]:
+        if "error" in r:
+            out.append(f"| {r['section']} | `{r['solver']}` | {r['batch']:,} | failed: {r['error'][:80]} | | |")
+            continue
+        rate = r.get("per_s", r.get("forward_per_s"))
+        first = r.get("compile_s", r.get("forward_compile_s"))
+        ratio = f"{r['loss_vjp_ratio']:.2f}" if "loss_vjp_ratio" in r else ""
+        out.append(f"| {r['section']} | `{r['solver']}` | {r['batch']:,} | {rate:,.0f} | {_secs(first)} | {ratio} |")
+    if d.get("skipped"):
+        out += [
+            "",
+            "Skipped (the time budget was spent): " + ", ".join(f"{s['solver']} {s['batch']:,}" for s in d["skipped"]),
+        ]
+    return "\n".join(out)
+
+
 def _secs(x):
     return "—" if x is None else (f"{x:.2f}" if x < 10 else f"{x:.1f}")
 
@@ -256,6 +285,7 @@ python benchmarks/scaling.py        # forward and gradient against the device co
 python benchmarks/eager.py          # eager-call latency, first and later calls
 python benchmarks/compile.py        # first-call time of every entry point: trace, lower, compile
 python benchmarks/compile_cache.py  # the same first call with JAX's persistent compilation cache
+python benchmarks/device.py         # one accelerator, in minutes: throughput, derivatives, compile, planar SfM
 python benchmarks/performance_report.py
 ```
 
@@ -359,6 +389,12 @@ Produced by `benchmarks/scaling.py` (see [scaling.md](scaling.md) for what it co
 
 {scaling}
 
+## One accelerator
+
+Produced by `benchmarks/device.py` (batches 10⁵–10⁷).
+
+{device}
+
 ## Planar SfM
 
 Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
@@ -458,6 +494,7 @@ def main():
         compile=compile_tables(_load("compile.json")),
         cache=cache_table(_load("compile_cache.json")),
         scaling=scaling_tables(scal),
+        device=device_table(_load("device.json")),
         psfm=psfm_table(_load("psfm_speed.json")),
         table3=table3(_load("psfm.json")),
     )
