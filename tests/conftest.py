@@ -67,6 +67,8 @@ AREAS = {
         "test_program_size.py",
         "test_memory_mappings.py",
         "test_scaling.py",
+        "test_multiprocess.py",
+        "test_device_benchmark.py",
     ),
 }
 
