@@ -861,6 +861,99 @@ def cho_solve(L, b):
     return jax.lax.fori_loop(0, n, bwd, jnp.zeros_like(b))
 
 
+def spd_inverse_small(A):
+    """Inverse of a small symmetric positive definite matrix ``(..., p, p)`` (p ≤ 8, static)
+    by a Cholesky factorization written out entry by entry (no loop, no LAPACK):
+    ``A = L Lᵀ``, ``A⁻¹ = L⁻ᵀ L⁻¹``. Pivots are floored at the smallest normal number.
+    Leading axes are batch axes."""
+    p = A.shape[-1]
+    tiny = jnp.finfo(A.dtype).tiny
+    a = [[0.5 * (A[..., i, j] + A[..., j, i]) for j in range(p)] for i in range(p)]
+    L = [[None] * p for _ in range(p)]
+    inv_d = [None] * p
+    for j in range(p):
+        s = a[j][j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        d = jnp.sqrt(jnp.maximum(s, tiny))
+        inv_d[j] = 1 / d
+        for i in range(j + 1, p):
+            s = a[i][j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = s * inv_d[j]
+    # Li = L⁻¹ (lower triangular), by forward substitution on the identity
+    Li = [[None] * p for _ in range(p)]
+    for j in range(p):
+        Li[j][j] = inv_d[j]
+        for i in range(j + 1, p):
+            s = L[i][j] * Li[j][j]
+            for k in range(j + 1, i):
+                s = s + L[i][k] * Li[k][j]
+            Li[i][j] = -s * inv_d[i]
+    rows = []
+    for i in range(p):
+        row = []
+        for j in range(p):
+            s = 0
+            for k in range(max(i, j), p):
+                s = s + Li[k][i] * Li[k][j]
+            row.append(s)
+        rows.append(jnp.stack(row, axis=-1))
+    return jnp.stack(rows, axis=-2)
+
+
+def spd_block_solve(A, b, block: int):
+    """Solve ``A x = b`` for a symmetric positive (semi-)definite ``A`` ``(n, n)``,
+    ``n = K · block``, by block Gaussian elimination (the block form of Cholesky's
+    ``L D Lᵀ``) written out over the ``K`` diagonal blocks (static slices, no loop): block
+    ``k``'s pivot is inverted by [`spd_inverse_small`][] (a written-out Cholesky) and
+    eliminated from the trailing blocks by one rank-``block`` update; back substitution
+    follows. ``n³/3`` multiply–adds, against ``n³`` and ``2n`` sequential passes over the
+    matrix for [`cholesky`][jaxaffine.linalg.cholesky] + [`cho_solve`][jaxaffine.linalg.cho_solve]:
+    the solver of the reduced camera systems of bundle adjustment (``block`` = the
+    parameters of one view, ``K`` = the views). The pivots of an SPD matrix are its Schur
+    complements, SPD as well; the relative ridge of
+    [`cholesky`][jaxaffine.linalg.cholesky] keeps semi-definite matrices finite. No LAPACK.
+
+    **Arguments:**
+
+    - `A`: ``(n, n)``, symmetric positive semi-definite; no batch axes (``vmap`` it).
+    - `b`: ``(n,)``.
+    - `block`: the block size (static), dividing ``n``.
+
+    **Returns:**
+
+    ``x`` ``(n,)``.
+    """
+    n = A.shape[-1]
+    p = block
+    K = n // p
+    if K * p != n:
+        raise ValueError(f"block size {p} does not divide the matrix size {n}")
+    dtype = A.dtype
+    ridge = 4 * n * jnp.finfo(dtype).eps * jnp.maximum(jnp.trace(A), jnp.finfo(dtype).tiny) / n
+    A = (0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)).reshape(K, p, K, p)
+    b = b.reshape(K, p)
+    inv, rows, rhs = [], [], []
+    for k in range(K):  # forward elimination on the trailing blocks
+        pivot_inv = spd_inverse_small(A[0, :, 0, :])
+        inv.append(pivot_inv)
+        rows.append(A[0, :, 1:, :])  # (p, K-k-1, p)
+        rhs.append(b[0])
+        if k < K - 1:
+            G = jnp.einsum("ipr,rq->ipq", A[1:, :, 0, :], pivot_inv)  # A_ik A_kk⁻¹
+            A = A[1:, :, 1:, :] - jnp.einsum("ipr,rjs->ipjs", G, A[0, :, 1:, :])
+            b = b[1:] - jnp.einsum("ipr,r->ip", G, b[0])
+    x = []
+    for k in reversed(range(K)):  # back substitution
+        r = rhs[k]
+        if x:
+            r = r - jnp.einsum("pjs,js->p", rows[k], jnp.stack(x[::-1]))
+        x.append(inv[k] @ r)
+    return jnp.concatenate(x[::-1])
+
+
 JACOBI_SWEEPS = 10
 
 

@@ -1,9 +1,14 @@
 """Bundle adjustment of planar structure and cameras (Collins & Bartoli, TPAMI 2017, §IV:
-"Best+OBA" / "Best+PBA"), on ``optimistix.least_squares`` with Levenberg–Marquardt.
+"Best+OBA" / "Best+PBA").
 
-The cameras use the local parameterization of [`jaxaffine.refine_resection`][]
-(rotation ``R = R₀ cay(ω)``, increments of translation and log-scale); derivatives with
-respect to the data by optimistix's implicit adjoint.
+Affine cameras (orthographic, weak-perspective, paraperspective) go through the
+block-sparse Levenberg–Marquardt of `jaxaffine._psfm.sparse_bundle` (points eliminated by
+the Schur complement, a fixed number of steps). Perspective cameras, and the reference
+`dense_bundle_adjust`, use ``optimistix.least_squares`` with Levenberg–Marquardt on the
+dense Jacobian. Both use the local parameterization of [`jaxaffine.refine_resection`][]
+(rotation ``R = R₀ cay(ω)``, increments of translation and log-scale) and the same gauge;
+derivatives with respect to the data by the implicit function theorem (a custom JVP /
+optimistix's implicit adjoint).
 """
 
 import equinox as eqx
@@ -11,11 +16,20 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from .._core.cameras import CAMERA_TYPES, OrthographicCamera, camera_from_increments, zero_increments
+from .._core.cameras import (
+    CAMERA_TYPES,
+    OrthographicCamera,
+    PerspectiveCamera,
+    camera_from_increments,
+    zero_increments,
+)
 from .._core.check import check_shape, float_dtype
 from .._core.jit import public
 from .._core.lm import least_squares, tolerances
 from .._core.results import RESULTS
+from .sparse_bundle import sparse_bundle_adjust
+
+DEFAULT_STEPS = 30
 
 
 class BundleResult(eqx.Module):
@@ -67,39 +81,7 @@ def _ba_residuals(params, args):
     return (sv[..., None] * (proj - Y)).reshape(-1), S, cams
 
 
-@public(arrays=("rtol", "atol"))
-def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
-    """Joint refinement of planar structure and per-view cameras — Collins & Bartoli
-    (TPAMI 2017) OBA / PBA.
-
-    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI 2017, eq. 6 for
-    orthographic cameras) over the structure ``S`` on the plane ``z = 0`` and every
-    camera's pose (and scale for weak-perspective / paraperspective; ``K`` fixed for
-    perspective).
-
-    Gauge: planar reconstruction is defined up to a motion of the plane (and a scale when
-    the cameras' scale is free). It is fixed explicitly: structure updates are projected
-    onto the orthogonal complement of the gauge directions at ``S0`` — in-plane
-    translation (2), rotation about the centroid (1) and, except for orthographic cameras
-    with their known scale, scaling about the centroid (1) — so the returned structure
-    keeps the centroid, orientation (and scale) of ``S0`` to first order, and the
-    remaining parameters are determined.
-
-    **Arguments:**
-
-    - `S0`: the initial structure ``(N, 2)``.
-    - `cameras`: the initial cameras, one batched camera module (leading axis M, all of
-        one type).
-    - `Y`: image points ``(M, N, 2)``.
-    - `visible`: ``(M, N)`` bool (default: all visible).
-    - `max_steps`: the LM step limit (static). Keyword only.
-    - `rtol`, `atol`: the LM tolerances (default 1e-12 in float64, 1e-5 in float32).
-        Keyword only.
-
-    **Returns:**
-
-    A [`BundleResult`][jaxaffine.BundleResult].
-    """
+def _prepare(S0, cameras, Y, visible):
     if not isinstance(cameras, CAMERA_TYPES):
         raise TypeError(f"`cameras` must be a batched camera module, got {type(cameras).__name__}")
     dtype = float_dtype(S0, Y, cameras.R)
@@ -109,7 +91,12 @@ def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=No
     Y = check_shape(Y, "Y", (M, N, 2), dtype)
     V = jnp.ones((M, N), dtype) if visible is None else check_shape(visible, "visible", (M, N)).astype(dtype)
     cams0 = jax.tree.map(lambda a: jax.lax.stop_gradient(jnp.asarray(a, dtype)), cameras)
-    G = _gauge_basis(jax.lax.stop_gradient(S0), not isinstance(cameras, OrthographicCamera))
+    return S0, cams0, Y, V, dtype
+
+
+def _dense(S0, cameras, Y, visible, max_steps, rtol, atol) -> BundleResult:
+    S0, cams0, Y, V, dtype = _prepare(S0, cameras, Y, visible)
+    G = _gauge_basis(jax.lax.stop_gradient(S0), not isinstance(cams0, OrthographicCamera))
     params0 = {"dS": jnp.zeros_like(S0), "cams": jax.vmap(zero_increments)(cams0)}
     fn = lambda p, a: _ba_residuals(p, a)[0]  # noqa: E731
     args = (cams0, jax.lax.stop_gradient(S0), G, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V))
@@ -117,3 +104,75 @@ def bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=No
     y, steps, result = least_squares(fn, params0, args, rtol, atol, max_steps)
     r, S, cams = _ba_residuals(y, args)
     return BundleResult(S, cams, jnp.sum(r * r), steps, result)
+
+
+@public(arrays=("rtol", "atol"))
+def dense_bundle_adjust(S0, cameras, Y, visible=None, *, max_steps: int = 100, rtol=None, atol=None) -> BundleResult:
+    """The dense bundle adjustment (``optimistix.least_squares``, Levenberg–Marquardt on
+    the full ``2MN × (2N + pM)`` Jacobian, optimistix's implicit adjoint): the reference
+    that [`bundle_adjust`][jaxaffine.bundle_adjust] is tested against, and its solver for
+    perspective cameras. Arguments and result as
+    [`bundle_adjust`][jaxaffine.bundle_adjust]; ``max_steps`` is an upper bound (a
+    ``while`` loop). Internal (not exported)."""
+    return _dense(S0, cameras, Y, visible, max_steps, rtol, atol)
+
+
+@public(arrays=("rtol", "atol"))
+def bundle_adjust(
+    S0, cameras, Y, visible=None, *, max_steps: int = DEFAULT_STEPS, rtol=None, atol=None
+) -> BundleResult:
+    """Joint refinement of planar structure and per-view cameras — Collins & Bartoli
+    (TPAMI 2017) OBA / PBA.
+
+    Minimizes ``Σ_ij V_ij ||P_i(s_j, 0) - y_ij||²`` (Collins & Bartoli, TPAMI 2017, eq. 6 for
+    orthographic cameras) over the structure ``S`` on the plane ``z = 0`` and every
+    camera's pose (and scale for weak-perspective / paraperspective; ``K`` fixed for
+    perspective).
+
+    Solver: for the affine cameras (orthographic, weak-perspective, paraperspective) a
+    block-sparse Levenberg–Marquardt (`jaxaffine._psfm.sparse_bundle`): the 2 × 2 point
+    blocks are eliminated by the Schur complement and the reduced camera system (5 or 6
+    parameters per view) is solved by a block elimination without LAPACK; ``max_steps``
+    steps in a fixed loop (every problem of a batch runs them all; a converged problem
+    is left unchanged), then two Gauss–Newton polishing steps. ``O(M² N)`` per step.
+    Perspective cameras use the dense optimistix Levenberg–Marquardt (``max_steps`` an
+    upper bound).
+
+    Gauge: planar reconstruction is defined up to a motion of the plane (and a scale when
+    the cameras' scale is free). The returned solution is in the gauge of the gauge
+    directions at ``S0`` — in-plane translation (2), rotation about the centroid (1) and,
+    except for orthographic cameras with their known scale, scaling about the centroid
+    (1): ``Gᵀ (S - S0) = 0``, so the returned structure keeps the centroid, orientation
+    (and scale) of ``S0`` to first order, and the remaining parameters are determined.
+
+    Derivatives: with respect to ``Y`` (and ``visible`` given as float weights) by the
+    implicit function theorem at the minimum (a custom JVP with the full Hessian, forward
+    and reverse mode); ``S0`` and the initial cameras only start the iteration.
+
+    **Arguments:**
+
+    - `S0`: the initial structure ``(N, 2)``.
+    - `cameras`: the initial cameras, one batched camera module (leading axis M, all of
+        one type).
+    - `Y`: image points ``(M, N, 2)``.
+    - `visible`: ``(M, N)`` bool (default: all visible).
+    - `max_steps`: the number of LM steps (static; default 30). Keyword only.
+    - `rtol`, `atol`: the LM tolerances (default 1e-12 in float64, 1e-5 in float32).
+        Keyword only.
+
+    **Returns:**
+
+    A [`BundleResult`][jaxaffine.BundleResult].
+    """
+    if isinstance(cameras, PerspectiveCamera):
+        return _dense(S0, cameras, Y, visible, max_steps, rtol, atol)
+    S0, cams0, Y, V, dtype = _prepare(S0, cameras, Y, visible)
+    rtol, atol = tolerances(dtype, rtol, atol)
+    finite = jnp.all(jnp.isfinite(S0)) & jnp.all(jnp.isfinite(jnp.where(V[..., None] > 0, Y, 0)))
+    S, cams, cost, steps, converged = sparse_bundle_adjust(
+        S0, cams0, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V), max_steps, rtol, atol
+    )
+    result = RESULTS.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
+    result = RESULTS.where(jnp.isfinite(cost), result, RESULTS.solver_failed)
+    result = RESULTS.where(finite, result, RESULTS.nonfinite_input)
+    return BundleResult(S, cams, cost, steps, result)

@@ -66,7 +66,7 @@ def psfm_weak_perspective(
         Yn = jnp.where(jnp.asarray(visible)[..., None], Yn, 0)
     res = psfm_orthographic(Yn, visible, method=method, fallback=fallback, max_steps=max_steps)
     res = _reresect(res, Yn, "weak_perspective", None, "weak_perspective_" + method)
-    return refine_slots(res, Yn, "weak_perspective", max_steps=max_steps) if refine else res
+    return refine_slots(res, Yn, "weak_perspective") if refine else res
 
 
 @public
@@ -117,7 +117,7 @@ def psfm_paraperspective(
     Yt = jnp.einsum("mab,mnb->mna", Ainv, Yn)
     res = psfm_orthographic(Yt, visible, method=method, fallback=fallback, max_steps=max_steps)
     res = _reresect(res, Yn, "paraperspective", d, "paraperspective_" + method)
-    return refine_slots(res, Yn, "paraperspective", d=d, max_steps=max_steps) if refine else res
+    return refine_slots(res, Yn, "paraperspective", d=d) if refine else res
 
 
 def _reresect(res, Yn, model, d, method):

@@ -63,10 +63,10 @@ def psfm_orthographic(
     - `fallback`: fill slot 0 with MOVA's structure when no admissible upgrade exists
         (the paper's evaluation protocol); ``fallback`` in the result records it.
         Keyword only.
-    - `max_steps`: LM steps of the missing-data affine refinement (and of the bundle
-        adjustment with ``refine=True``). Keyword only.
+    - `max_steps`: LM steps of the missing-data affine refinement. Keyword only.
     - `refine`: polish every valid slot by orthographic bundle adjustment (OBA, Collins &
-        Bartoli, TPAMI 2017, §IV) from its structure and poses, resect every view again and
+        Bartoli, TPAMI 2017, §IV; the block-sparse [`bundle_adjust`][jaxaffine.bundle_adjust]
+        with 12 LM steps) from its structure and poses, resect every view again and
         re-sort the slots (a slot keeps its algebraic solution where BA does not lower
         eq. 6). Not the paper's method, which is the default; the method name gets
         ``"_refined"``. Keyword only.
@@ -97,7 +97,7 @@ def psfm_orthographic(
     result = upgrade_result(fac, full_rank, jnp.any(valid))
     W, valid, Cw, fill = _with_fallback(W, valid, Cw, fac, fallback)
     res = assemble(W, valid, Cw, fac, Y, method, result, fill)
-    return refine_slots(res, Y, "orthographic", max_steps=max_steps) if refine else res
+    return refine_slots(res, Y, "orthographic") if refine else res
 
 
 @public

@@ -14,14 +14,19 @@ from .._core.results import RESULTS
 from .bundle import bundle_adjust
 from .result import PSfMResult, resect_all
 
+REFINE_STEPS = 12
+"""The Levenberg–Marquardt steps of the block-sparse bundle adjustment of ``refine=True``
+(a fixed loop, followed by its two Newton steps): enough for every well-conditioned
+stored M = 4 scene to reach bundle adjustment from the ground truth (tests/test_psfm.py)."""
 
-def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_steps: int = 100) -> PSfMResult:
+
+def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, steps: int = REFINE_STEPS) -> PSfMResult:
     """Bundle-adjust every valid slot of ``res`` from its structure and the first pose of
-    every view (the two poses of a view project the plane identically), re-resect every
-    view on the refined structure (both poses again), keep a refined slot only where its
-    reprojection error (eq. 6) is not higher than before, and sort the slots again.
-    ``Y`` (M, N, 2) in the coordinates the cameras of ``res`` map to; ``d`` (M, 2) for
-    paraperspective."""
+    every view (the two poses of a view project the plane identically) by the block-sparse
+    bundle adjustment (``steps`` LM steps), re-resect every view on the refined structure
+    (both poses again), keep a refined slot only where its reprojection error (eq. 6) is
+    not higher than before, and sort the slots again. ``Y`` (M, N, 2) in the coordinates
+    the cameras of ``res`` map to; ``d`` (M, 2) for paraperspective."""
     fac = res.affine
     V = fac.visible & fac.view_used[:, None]
     dtype = res.S.dtype
@@ -29,17 +34,11 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, max_st
     dd = jnp.zeros((M, 2), dtype) if d is None else d
 
     def one(S, R, t, k, Y, V, dd):
-        ba = bundle_adjust(S, camera_for(model, R[:, 0], t, k, dd), Y, V, max_steps=max_steps)
+        ba = bundle_adjust(S, camera_for(model, R[:, 0], t, k, dd), Y, V, max_steps=steps)
         ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
         return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
 
-    # the data are passed batched over the slots (not closed over): the transpose of
-    # optimistix's implicit adjoint fails on a vmap whose inputs are partly unbatched
-    # ("vmap out_axes ... got axis spec None but output was batched"), which broke every
-    # reverse-mode derivative of refine=True
-    n = res.S.shape[0]
-    rep = lambda a: jnp.broadcast_to(a, (n,) + a.shape)  # noqa: E731
-    S_ba = jax.vmap(one)(res.S, res.R, res.t, res.scale, rep(Y), rep(V), rep(dd))
+    S_ba = jax.vmap(one, (0, 0, 0, 0, None, None, None))(res.S, res.R, res.t, res.scale, Y, V, dd)
     S_ba = jnp.where(fac.point_used[None, :, None], S_ba, 0)
     R, t, k, costs, _ = resect_all(S_ba, Y, V, model, d=d)
     total = jnp.where(res.valid, jnp.sum(jnp.where(fac.view_used[None], costs, 0), axis=1), jnp.inf)
