@@ -20,24 +20,29 @@ fixed-loop Cholesky of `jaxaffine._numerics.linalg` factorizes (no LAPACK); the 
 follow by back-substitution. ``O(M² N)`` per step, every lane of a ``vmap`` running the
 same fixed number of steps (a step after convergence changes nothing).
 
-Gauge. Planar reconstruction is defined up to an in-plane motion of the plane (and a
-scale when the cameras' scale is free), which the cameras compensate exactly. Inside
-the iterations it is held by fixing, in one reference view (the used view with the
-largest ``|det A_i|``), the rotation increment about the plane normal ``ω_z``, the
-translation ``δt`` and the log-scale (and every parameter of padding views): the reduced
-system is then positive definite. The minimum is finally moved, by the exact
+Gauge. Planar reconstruction is defined up to an in-plane motion of the plane for
+orthographic cameras; for weak-/paraperspective cameras, whose planar matrices
+``A_i = γ_i [I d_i] R_i[:, :2]`` are general 2 × 2 matrices, up to an affine map of the
+plane (6 dof, the gauge of the affine factorization). The cameras compensate it exactly.
+Inside the iterations it is held in one reference view (the used view with the largest
+``|det A_i|``): its rotation increment about the plane normal ``ω_z`` and its ``δt``
+(orthographic), or all its parameters (weak-/paraperspective); padding views are held
+entirely. The reduced system is then positive definite. The minimum is finally moved, by the exact
 similarity (rigid for orthographic cameras) of the plane that the cameras compensate,
 into the gauge of the dense bundle adjustment: ``Gᵀ (S - S₀) = 0`` for the gauge
 directions ``G`` at the initial structure ``S₀`` (centroid, in-plane rotation and scale
-about it). With ``c⁰_j, c_j`` the centred initial and refined points, ``a = Σ c⁰·c``,
+about it). For weak-/paraperspective cameras the two remaining (shear) directions of the
+affine gauge are those of the reference view, where the dense bundle adjustment leaves
+them to its damping: the costs agree, the structures up to an affine map.
+With ``c⁰_j, c_j`` the centred initial and refined points, ``a = Σ c⁰·c``,
 ``b = Σ c⁰ × c``, the map ``s ↦ L (s - s̄) + s̄⁰`` with ``L = [[p, -q], [q, p]]`` meets
 the constraints for ``(p, q) ∝ (a, -b)``, scaled to ``|(p, q)| = 1`` (orthographic) or
 by ``Σ|c⁰|² / (a² + b²)``.
 
-After the LM steps, ``POLISH_STEPS`` undamped Gauss–Newton steps (the same loop body with
-``μ = 0``) carry the parameters from LM's stopping test to rounding accuracy, as the
-dense bundle adjustment's polish does; a polished point is kept only if its cost is
-not higher.
+After the LM steps, ``POLISH_STEPS`` undamped Newton steps (the same loop body with
+``μ = 0`` and the residual terms ``Σ r ∂²r`` of the full Hessian switched on) carry the
+parameters from LM's stopping test to rounding accuracy; a polished point is kept only
+if its cost is not higher.
 
 Derivatives (custom JVP, implicit function theorem at the minimum): the tangent of
 ``(c, S)`` solves ``H (δc, δS) = -∂_(Y, w) ∇E · (dY, dw)`` with the full Hessian by the same
@@ -91,11 +96,15 @@ def _view_D2(cam):
 
 
 def _held(cam, ref_mask, used):
-    """(M, p) bool: the parameters held fixed — ``ω_z``, ``δt`` (and the log-scale) of the
-    reference view, everything of the padding views."""
+    """(M, p) bool: the parameters held fixed — for orthographic cameras ``ω_z`` and ``δt``
+    of the reference view (the rigid gauge of the plane); for weak-/paraperspective every
+    parameter of the reference view (their planar matrices ``A_i`` are general 2 × 2
+    matrices, so the gauge is the plane's affine group, 6 dof, as for the affine
+    factorization); everything of the padding views."""
     z = zero_increments(jax.tree.map(lambda a: a[0], cam))
     mark = {k: jnp.ones_like(v) for k, v in z.items()}
-    mark["w"] = jnp.asarray([0, 0, 1], z["w"].dtype)
+    if isinstance(cam, OrthographicCamera):
+        mark["w"] = jnp.asarray([0, 0, 1], z["w"].dtype)
     flat, _ = jfu.ravel_pytree(mark)
     return (ref_mask[:, None] & (flat[None] > 0)) | ~used[:, None]
 
@@ -167,11 +176,16 @@ def _blocks(F, D, S, w):
     return Cc, P, Wc
 
 
-def _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held):
-    """The damped Gauss–Newton step ``(δc (M, p), δS (N, 2))``, the damping diagonals and
-    the floor."""
+def _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature=None):
+    """The damped step ``(δc (M, p), δS (N, 2))``, the damping diagonals and the floor:
+    Gauss–Newton blocks, plus the residual terms of the full Hessian when ``curvature =
+    (gF, D2, r, on)`` (added where the scalar ``on`` is 1)."""
     Cc, P, Wc = _blocks(F, D, S, w)
     floor = floor_fn(Cc, P)
+    if curvature is not None:
+        gF, D2, r, on = curvature
+        Cc = Cc + on * jnp.einsum("maq,maqkl->mkl", gF, D2)
+        Wc = Wc + on * jnp.einsum("mn,mna,mabk->mnkb", w, r, D[:, :, :2, :])
     dc, dS, dCc, dP = _solve(Cc, P, Wc, gc, gS, mu, floor, held, w)
     return dc, dS, dCc, dP, floor
 
@@ -180,11 +194,9 @@ def _newton_solve(F, D, D2, S, w, r, gF, gS, bF, bS, held):
     """Solve ``H (δc, δS) = -(Dᵀ bF, bS)`` with the full Hessian ``H`` at ``(F, S)``: the
     Gauss–Newton blocks plus the residual terms ``Σ_a r_ija ∂²r_ija`` (``∂²F_i/∂c_i²``
     contracted with the F-gradient ``gF``; ``r_ija D_i[a, b]`` in the coupling)."""
-    Cc, P, Wc = _blocks(F, D, S, w)
-    Cc = Cc + jnp.einsum("maq,maqkl->mkl", gF, D2)
-    Wc = Wc + jnp.einsum("mn,mna,mabk->mnkb", w, r, D[:, :, :2, :])
     bc = jnp.einsum("maqk,maq->mk", D, bF)
-    dc, dS, _, _ = _solve(Cc, P, Wc, bc, bS, 0.0, jnp.finfo(F.dtype).tiny, held, w)
+    tiny = jnp.finfo(F.dtype).tiny
+    dc, dS, _, _, _ = _gn_step(F, D, S, w, bc, bS, 0.0, lambda Cc, P: tiny, held, (gF, D2, r, 1.0))
     return dc, dS
 
 
@@ -234,17 +246,21 @@ def _lm(cams, S, Y, w, steps: int, rtol, atol):
         return eps * trace / n_par + tiny
 
     def body(i, state: _LMState) -> _LMState:
-        # steps 0 … steps-1: Levenberg–Marquardt; then POLISH_STEPS undamped Gauss–Newton
-        # steps (μ = 0), kept where the cost is not higher to rounding — one loop body
+        # steps 0 … steps-1: Levenberg–Marquardt (Gauss–Newton blocks); then POLISH_STEPS
+        # undamped Newton steps (μ = 0, the full Hessian: LM stops with the parameters
+        # ~sqrt(eps) from the optimum and Gauss–Newton converges only linearly with
+        # non-zero residuals), kept where the cost is not higher to rounding — one body
         polishing = i >= steps
         cams, S, c, nu = state.cams, state.S, state.cost, state.nu
         done = state.converged & ~polishing
         mu = jnp.where(polishing, 0, state.mu)
         F = _affine(cams)
         D = jax.vmap(_view_D)(cams)
-        gF, gS, _ = _gradient(F, S, Y, w)
+        gF, gS, r = _gradient(F, S, Y, w)
         gc = jnp.einsum("maqk,maq->mk", D, gF)
-        dc, dS, dCc, dP, floor = _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held)
+        on = polishing.astype(dtype)
+        curvature = (gF, jax.vmap(_view_D2)(cams), r, on)
+        dc, dS, dCc, dP, floor = _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature)
         cams_n, S_n = _update(cams, dc), S + dS
         cn = _cost(cams_n, S_n, Y, w)
         # predicted decrease of E by the Gauss–Newton model: δᵀ (μ D δ - g)
@@ -327,7 +343,7 @@ def _to_dense_gauge(cams, S, S0, with_scale: bool):
 def sparse_bundle_adjust(S0, cams0, Y, w, steps: int, rtol, atol):
     """The block-sparse bundle adjustment of affine cameras from ``(S0 (N, 2), cams0)``
     on ``Y`` (M, N, 2) with weights ``w`` (M, N): ``steps`` LM steps (a fixed loop) and
-    ``POLISH_STEPS`` Gauss–Newton steps. Returns ``(S, cams, cost, num_steps, converged)``;
+    ``POLISH_STEPS`` Newton steps. Returns ``(S, cams, cost, num_steps, converged)``;
     differentiable w.r.t. ``Y`` and ``w`` (implicit JVP), the gauge that of the dense
     bundle adjustment at ``S0``."""
     S0 = jax.lax.stop_gradient(S0)
