@@ -9,15 +9,22 @@
 * the first call of each (tracing + compilation) and the median of later calls;
 * eager ``psfm_orthographic(Y)`` / ``psfm_orthographic(Y, V)`` on one scene: the first call
   and the median of 10 later calls (target ≤ 100 ms);
-* ``refine=True`` (bundle adjustment of every slot) at batch 20.
+* ``refine=True`` (the block-sparse bundle adjustment of every slot) at batch 100
+  (target ≥ 200 scenes/s), its first call and the line count of its optimized HLO;
+  ``--refine`` measures this row alone and replaces it in the existing JSON.
 
 No ``XLA_FLAGS`` (the first wave needed a process-wide scheduler flag at these batches).
 First-wave figures, measured on this machine and recorded for comparison: complete 2,308
 scenes/s (batch 100, first call 11 s); missing 4.9 scenes/s (batch 20, first call 20 s);
-eager 34 s first / 5.9 s later calls.
+eager 34 s first / 5.9 s later calls. ``refine=True`` on the dense optimistix bundle
+adjustment (before the block-sparse one): 1.2 scenes/s at batch 20, first call 42 s.
 """
 
 from __future__ import annotations
+
+import json
+import sys
+import time
 
 import jax
 from _common import enable_x64, save_json, time_jitted
@@ -29,6 +36,9 @@ from jaxaffine import synth  # noqa: E402
 
 M, N, SIGMA = 8, 50, 2.0
 TARGETS = {"complete_scenes_per_s": 5000.0, "missing_scenes_per_s": 500.0, "eager_ms": 100.0}
+REFINE_TARGET = 200.0
+REFINE_BATCH = 100
+DENSE_REFINE = {"scenes_per_s": 1.2, "batch": 20, "first_call_s": 42.5}
 FIRST_WAVE = {
     "complete_scenes_per_s": 2308.0,
     "complete_batch": 100,
@@ -59,6 +69,30 @@ def eager(name, fn, *args, repeats=10):
     return {"name": name, "first_call_s": round(first, 3), "later_call_ms": 1e3 * med}
 
 
+def refine_row():
+    few = scenes(3, REFINE_BATCH)
+    fn = jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True)))
+    r = row("psfm_orthographic complete refine=True", fn, (few.Y,), REFINE_BATCH, repeats=5)
+    r["hlo_lines"] = len(fn.lower(few.Y).compile().as_text().splitlines())
+    r["target_scenes_per_s"] = REFINE_TARGET
+    r["met"] = r["scenes_per_s"] >= REFINE_TARGET
+    r["dense_bundle_adjustment"] = DENSE_REFINE
+    r["measured_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    print(f"refine=True: HLO {r['hlo_lines']} lines; target {REFINE_TARGET} -> {'met' if r['met'] else 'NOT met'}")
+    return r
+
+
+def refine_only():
+    """Measure the refine=True row alone and replace it in results/psfm_speed.json."""
+    from _common import RESULTS
+
+    path = RESULTS / "psfm_speed.json"
+    old = json.loads(path.read_text())
+    new = refine_row()
+    old["rows"] = [new if r["name"] == new["name"] else r for r in old["rows"]]
+    save_json("psfm_speed", {k: v for k, v in old.items() if k not in ("machine", "timestamp")})
+
+
 def main():
     rows = []
     full = scenes(1, 1000)
@@ -78,16 +112,7 @@ def main():
     rows.append(
         row("affine_factorization 30% missing", jax.jit(jax.vmap(ja.affine_factorization)), (miss.Y, miss.visible), 200)
     )
-    few = scenes(3, 20)
-    rows.append(
-        row(
-            "psfm_orthographic complete refine=True",
-            jax.jit(jax.vmap(lambda Y: ja.psfm_orthographic(Y, refine=True))),
-            (few.Y,),
-            20,
-            repeats=2,
-        )
-    )
+    rows.append(refine_row())
     eagers = [
         eager("psfm_orthographic(Y)", ja.psfm_orthographic, full.Y[0]),
         eager("psfm_orthographic(Y, V)", ja.psfm_orthographic, miss.Y[0], miss.visible[0]),
@@ -117,4 +142,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    refine_only() if "--refine" in sys.argv[1:] else main()
