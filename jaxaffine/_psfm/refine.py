@@ -38,7 +38,11 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, steps:
         ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
         return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
 
-    S_ba = jax.vmap(one, (0, 0, 0, 0, None, None, None))(res.S, res.R, res.t, res.scale, Y, V, dd)
+    # invalid slots start from slot 0 (valid wherever any slot is): their bundle adjustment
+    # is discarded below, and a degenerate one (S = 0) would put NaNs into the derivatives
+    safe = lambda a: jnp.where(res.valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, a[:1])  # noqa: E731
+    starts = (safe(res.S), safe(res.R), safe(res.t), safe(res.scale))
+    S_ba = jax.vmap(one, (0, 0, 0, 0, None, None, None))(*starts, Y, V, dd)
     S_ba = jnp.where(fac.point_used[None, :, None], S_ba, 0)
     R, t, k, costs, _ = resect_all(S_ba, Y, V, model, d=d)
     total = jnp.where(res.valid, jnp.sum(jnp.where(fac.view_used[None], costs, 0), axis=1), jnp.inf)
