@@ -18,6 +18,8 @@ there the returned gradient is finite but conventional.
 This module imports nothing from the package.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -866,15 +868,23 @@ def spd_inverse_small(A):
     by a Cholesky factorization written out entry by entry (no loop, no LAPACK):
     ``A = L Lᵀ``, ``A⁻¹ = L⁻ᵀ L⁻¹``. Pivots are floored at the smallest normal number.
     Leading axes are batch axes."""
+    return _spd_inverse_small(A)[0]
+
+
+def _spd_inverse_small(A):
+    """`spd_inverse_small` and the smallest Cholesky pivot before its floor (``(...,)``:
+    positive exactly when ``A`` is positive definite, to rounding)."""
     p = A.shape[-1]
     tiny = jnp.finfo(A.dtype).tiny
     a = [[0.5 * (A[..., i, j] + A[..., j, i]) for j in range(p)] for i in range(p)]
     L = [[None] * p for _ in range(p)]
     inv_d = [None] * p
+    pivots = []
     for j in range(p):
         s = a[j][j]
         for k in range(j):
             s = s - L[j][k] * L[j][k]
+        pivots.append(s)
         d = jnp.sqrt(jnp.maximum(s, tiny))
         inv_d[j] = 1 / d
         for i in range(j + 1, p):
@@ -900,10 +910,10 @@ def spd_inverse_small(A):
                 s = s + Li[k][i] * Li[k][j]
             row.append(s)
         rows.append(jnp.stack(row, axis=-1))
-    return jnp.stack(rows, axis=-2)
+    return jnp.stack(rows, axis=-2), functools.reduce(jnp.minimum, pivots)
 
 
-def spd_block_solve(A, b, block: int):
+def spd_block_solve(A, b, block: int, *, with_pivot: bool = False):
     """Solve ``A x = b`` for a symmetric positive (semi-)definite ``A`` ``(n, n)``,
     ``n = K · block``, by block Gaussian elimination (the block form of Cholesky's
     ``L D Lᵀ``) written out over the ``K`` diagonal blocks (static slices, no loop): block
@@ -921,10 +931,12 @@ def spd_block_solve(A, b, block: int):
     - `A`: ``(n, n)``, symmetric positive semi-definite; no batch axes (``vmap`` it).
     - `b`: ``(n,)``.
     - `block`: the block size (static), dividing ``n``.
+    - `with_pivot`: also return the smallest pivot of the elimination (before its floor):
+        positive exactly when ``A`` (with the ridge) is positive definite.
 
     **Returns:**
 
-    ``x`` ``(n,)``.
+    ``x`` ``(n,)``, or ``(x, pivot)`` with `with_pivot`.
     """
     n = A.shape[-1]
     p = block
@@ -935,10 +947,11 @@ def spd_block_solve(A, b, block: int):
     ridge = 4 * n * jnp.finfo(dtype).eps * jnp.maximum(jnp.trace(A), jnp.finfo(dtype).tiny) / n
     A = (0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)).reshape(K, p, K, p)
     b = b.reshape(K, p)
-    inv, rows, rhs = [], [], []
+    inv, rows, rhs, pivots = [], [], [], []
     for k in range(K):  # forward elimination on the trailing blocks
-        pivot_inv = spd_inverse_small(A[0, :, 0, :])
+        pivot_inv, smallest = _spd_inverse_small(A[0, :, 0, :])
         inv.append(pivot_inv)
+        pivots.append(smallest)
         rows.append(A[0, :, 1:, :])  # (p, K-k-1, p)
         rhs.append(b[0])
         if k < K - 1:
@@ -951,7 +964,8 @@ def spd_block_solve(A, b, block: int):
         if x:
             r = r - jnp.einsum("pjs,js->p", rows[k], jnp.stack(x[::-1]))
         x.append(inv[k] @ r)
-    return jnp.concatenate(x[::-1])
+    x = jnp.concatenate(x[::-1])
+    return (x, functools.reduce(jnp.minimum, pivots)) if with_pivot else x
 
 
 JACOBI_SWEEPS = 10

@@ -140,7 +140,9 @@ def _solve(Cc, P, Wc, gc, gS, mu, floor, held, w):
     on the points. ``H`` has the camera blocks ``Cc`` (M, p, p), the point blocks ``P``
     (N, 2, 2) and the coupling ``Wc`` (M, N, p, 2); the ``held`` (M, p) parameters stay
     at 0. The reduced camera system ``U - W P⁻¹ Wᵀ`` is one (pM × 2N) @ (2N × pM)
-    product, solved by `spd_block_solve` with one block per view."""
+    product, solved by `spd_block_solve` with one block per view. Also returns the damping
+    diagonals and the smallest pivot of the reduced system (positive exactly when the
+    system, and so ``H`` with its point blocks, is positive definite)."""
     M, N, p, _ = Wc.shape
     dtype = Cc.dtype
     dCc = jnp.diagonal(Cc, axis1=1, axis2=2)  # (M, p)
@@ -155,9 +157,10 @@ def _solve(Cc, P, Wc, gc, gS, mu, floor, held, w):
     keep = ~held.reshape(-1)
     Sc = jnp.where(keep[:, None] & keep[None, :], Sc, 0) + jnp.diag(jnp.where(keep, 0, 1).astype(dtype))
     rhs = jnp.where(keep, rhs, 0)
-    dc = spd_block_solve(Sc, rhs, p).reshape(M, p)
+    dc, pivot = spd_block_solve(Sc, rhs, p, with_pivot=True)
+    dc = dc.reshape(M, p)
     dS = jnp.einsum("nbc,nc->nb", Pinv, -gS - jnp.einsum("mnkb,mk->nb", Wc, dc))
-    return dc, dS, dCc, dP
+    return dc, dS, dCc, dP, pivot
 
 
 def _blocks(F, D, S, w):
@@ -176,6 +179,15 @@ def _blocks(F, D, S, w):
     return Cc, P, Wc
 
 
+def _with_curvature(Cc, Wc, D, w, gF, D2, r, on):
+    """The Gauss–Newton blocks plus ``on`` × the residual terms of the full Hessian:
+    ``∂²F_i/∂c_i²`` contracted with the F-gradient ``gF`` (camera blocks) and
+    ``r_ija D_i[a, b]`` (coupling); the point blocks have none (bilinear residual)."""
+    Cc = Cc + on * jnp.einsum("maq,maqkl->mkl", gF, D2)
+    Wc = Wc + on * jnp.einsum("mn,mna,mabk->mnkb", w, r, D[:, :, :2, :])
+    return Cc, Wc
+
+
 def _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature=None):
     """The damped step ``(δc (M, p), δS (N, 2))``, the damping diagonals and the floor:
     Gauss–Newton blocks, plus the residual terms of the full Hessian when ``curvature =
@@ -183,20 +195,31 @@ def _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature=None):
     Cc, P, Wc = _blocks(F, D, S, w)
     floor = floor_fn(Cc, P)
     if curvature is not None:
-        gF, D2, r, on = curvature
-        Cc = Cc + on * jnp.einsum("maq,maqkl->mkl", gF, D2)
-        Wc = Wc + on * jnp.einsum("mn,mna,mabk->mnkb", w, r, D[:, :, :2, :])
-    dc, dS, dCc, dP = _solve(Cc, P, Wc, gc, gS, mu, floor, held, w)
+        Cc, Wc = _with_curvature(Cc, Wc, D, w, *curvature)
+    dc, dS, dCc, dP, _ = _solve(Cc, P, Wc, gc, gS, mu, floor, held, w)
     return dc, dS, dCc, dP, floor
 
 
 def _newton_solve(F, D, D2, S, w, r, gF, gS, bF, bS, held):
     """Solve ``H (δc, δS) = -(Dᵀ bF, bS)`` with the full Hessian ``H`` at ``(F, S)``: the
     Gauss–Newton blocks plus the residual terms ``Σ_a r_ija ∂²r_ija`` (``∂²F_i/∂c_i²``
-    contracted with the F-gradient ``gF``; ``r_ija D_i[a, b]`` in the coupling)."""
+    contracted with the F-gradient ``gF``; ``r_ija D_i[a, b]`` in the coupling).
+
+    Where ``H`` is not positive definite — the loop stopped short of a minimum, where the
+    implicit function theorem does not apply — the Gauss–Newton matrix (positive
+    semi-definite) is used instead, so that the tangents, and the reverse-mode
+    derivatives through them, stay finite. The choice is made on the primal values
+    (one extra factorization), before the solve that the tangents go through."""
     bc = jnp.einsum("maqk,maq->mk", D, bF)
     tiny = jnp.finfo(F.dtype).tiny
-    dc, dS, _, _, _ = _gn_step(F, D, S, w, bc, bS, 0.0, lambda Cc, P: tiny, held, (gF, D2, r, 1.0))
+
+    def solve(b_c, b_S, on):
+        Cc, P, Wc = _blocks(F, D, S, w)
+        Cc, Wc = _with_curvature(Cc, Wc, D, w, gF, D2, r, on)
+        return _solve(Cc, P, Wc, b_c, b_S, 0.0, tiny, held, w)
+
+    pivot = jax.lax.stop_gradient(solve(jnp.zeros_like(bc), jnp.zeros_like(bS), 1.0)[-1])
+    dc, dS, _, _, _ = solve(bc, bS, (pivot > 0).astype(F.dtype))
     return dc, dS
 
 
