@@ -16,7 +16,7 @@ the 2 × 2 point blocks ``P_j = Σ_i w_ij² A_iᵀ A_i`` are inverted in closed 
 Schur complement ``U - W P⁻¹ Wᵀ`` is formed on the affine matrices (6M × 6M, the
 Kronecker form ``W_ij = w_ij² h_j ⊗ A_i`` of `jaxaffine._psfm.affine_refine`) and
 projected onto the pose parameters, ``Dᵀ (U - W P⁻¹ Wᵀ) D`` (pM × pM), which the
-fixed-loop Cholesky of `jaxaffine._numerics.linalg` factorizes (no LAPACK); the points
+block elimination `jaxaffine._numerics.linalg.spd_block_solve` solves (no LAPACK); the points
 follow by back-substitution. ``O(M² N)`` per step, every lane of a ``vmap`` running the
 same fixed number of steps (a step after convergence changes nothing).
 
