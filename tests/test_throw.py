@@ -60,7 +60,7 @@ CASES = {
     ),
     "bundle_adjust": (
         lambda: ja.bundle_adjust(_X[:4], jax.vmap(lambda _: _wp_camera())(jnp.arange(3)), _YS + np.nan, throw=True),
-        "diverged|non-finite|maximum",
+        "NaN or infinite",
     ),
     "affine_factorization": (lambda: ja.affine_factorization(np.zeros((3, 4, 2)), throw=True), "rank|colinear"),
     "psfm_orthographic": (lambda: ja.psfm_orthographic(_YS, throw=True), "Critical motion"),
