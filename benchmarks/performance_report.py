@@ -429,7 +429,7 @@ Produced by `benchmarks/psfm_speed.py` (Approximate PSfM-O, float64).
 
 ## Planar SfM: the Table III experiments
 
-Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI 2017 2017, §IV-C; see [psfm.md](psfm.md) for the protocol
+Produced by `benchmarks/psfm.py` (Collins & Bartoli, TPAMI 2017, §IV-C; see [psfm.md](psfm.md) for the protocol
 and the comparison with the paper).
 
 {table3}
@@ -475,8 +475,15 @@ def table3(d) -> str:
     ]
     state = "complete" if d.get("complete") else "**incomplete** (the run was interrupted)"
     out = [
-        f"{d['trials_per_value']} accepted scenes per value (the paper: 1,000), noise σ = {d['sigma_n']} px; "
-        f"run {state}" + (f", {d['total_s'] / 60:.0f} min in all" if "total_s" in d else "") + ".",
+        f"Up to {d['trials_per_value']} accepted scenes per value (column 'kept'; the paper: 1,000), "
+        f"noise σ = {d['sigma_n']} px; "
+        f"run {state}"
+        + (
+            f", the experiments {d['experiments_s'] / 60:.0f} min in all (compile included)"
+            if "experiments_s" in d
+            else (f", {d['total_s'] / 60:.0f} min in all" if "total_s" in d else "")
+        )
+        + ".",
         "Success rate (%) / mean E_S per method; a method without a solution counts MOVA's errors "
         "(§IV-B). The paper's success rates: " + "; ".join(f"{k}: {v}" for k, v in d["paper_success"].items()) + ".",
         "",

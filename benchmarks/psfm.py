@@ -5,11 +5,14 @@
 Protocol (§IV-C): scenes from ``synth.planar_sfm_scene`` (N points, mean distance 100;
 ZYX Euler angles in ±80°; k_i ~ N(1, σ_k/100); noise σ_n = 2 px; γ missing per view).
 Missing patterns are resampled until Algorithm 6 recovers every point and view. A scene
-is kept only if orthographic BA started at the ground truth converges with E_S ≤ 10 (the
-paper's conditioning filter; its Jacobian-condition test is not applied). ``--trials``
+is kept only if orthographic BA started at the ground truth converges with E_S ≤ 10 and
+the residual Jacobian there (in-plane gauge held) has σ_min / σ_max ≥ 1e-7: the paper's
+conditioning policy (§IV-C). ``--trials``
 accepted scenes per parameter value (the paper: 1,000); fewer N values than the paper
 (N ∈ {3, 10, 40}) to bound compile time. Experiments 7–8 use the missing-data path
 (Algorithm 6) at every γ, γ = 0 included, as the paper does; 1–6 the complete-data SVD.
+With missing data a point seen in fewer than two views is not reconstructed: the errors,
+alignments and the conditioning test are over the points Algorithm 6 uses.
 Every method, the filter and Best+OBA run in one jit-compiled, vmapped pipeline per
 scene shape.
 
@@ -39,6 +42,7 @@ enable_x64()
 
 import jaxaffine as ja  # noqa: E402
 from jaxaffine import metrics, synth  # noqa: E402
+from jaxaffine._core.cameras import camera_from_increments  # noqa: E402
 
 EXPERIMENTS = {
     1: dict(vary="N", values=(3, 10, 40), M=3, sigma_k=0.0, missing=0.0),
@@ -56,7 +60,39 @@ PAPER_SUCCESS = {
     "tk_factor": "0 % for N = 3; ≈ 65 % (M = 4) to 95 % (M = 12) for N > 3",
 }
 SIGMA_N = 2.0
+ES_THRESHOLD = 10.0  # BA from the truth must stay within 10 % of the mean distance 100
+RCOND_THRESHOLD = 1e-7  # σ_min / σ_max of the residual Jacobian at that minimum
 METHODS = ("exact", "approximate", "approximate_lre", "tk_factor", "mova", "best_oba")
+
+
+def _normal_matrix(S, cams, Y, V):
+    """``JᵀJ`` of the residuals ``V_ij (A_i s_j + t_i - y_ij)`` at ``(S, cams)`` over the
+    local parameters (rotation increment, ``δt`` per view; the points), the in-plane gauge
+    (view 0's ``ω_z`` and ``δt``) held: the conditioning test of §IV-C."""
+    M, N = V.shape
+
+    def residuals(c, S):
+        cam = jax.vmap(lambda cm, ci: camera_from_increments(cm, {"w": ci[:3], "dt": ci[3:]}))(cams, c)
+        r = jnp.einsum("mab,nb->mna", cam.matrix[:, :, :2], S) + cam.t[:, None, :] - Y
+        return (V[..., None] * r).reshape(-1)
+
+    Jc, JS = jax.jacfwd(residuals, argnums=(0, 1))(jnp.zeros((M, 5), S.dtype), S)
+    J = jnp.concatenate([Jc.reshape(-1, 5 * M), JS.reshape(-1, 2 * N)], axis=1)
+    free = np.delete(np.arange(5 * M + 2 * N), [2, 3, 4])
+    J = J[:, free]
+    return J.T @ J
+
+
+def reciprocal_condition(JtJ, points_used):
+    """``σ_min / σ_max`` of the Jacobian from its normal matrix (host, per scene), over the
+    camera parameters and the reconstructed points (``points_used`` (B, N))."""
+    out = []
+    for H, used in zip(np.asarray(JtJ), np.asarray(points_used)):
+        n_cam = H.shape[0] - 2 * used.size
+        keep = np.concatenate([np.ones(n_cam, bool), np.repeat(used, 2)])
+        ev = np.linalg.eigvalsh(H[np.ix_(keep, keep)])
+        out.append(np.sqrt(max(ev[0], 0.0) / ev[-1]))
+    return np.asarray(out)
 
 
 def _ba(S, R, t, Y, V):
@@ -76,14 +112,16 @@ _FACTOR = jax.jit(jax.vmap(ja.affine_factorization))
 
 
 def make_scenes(seed, n, M, N, sigma_k, missing):
-    """``n`` scenes; missing patterns resampled until Algorithm 6 uses every view/point."""
+    """``n`` scenes; missing patterns resampled until Algorithm 6 uses every view (and at
+    least 3 points: a point seen in fewer than two views is not reconstructed, and the
+    errors leave it out)."""
     gen = functools.partial(_generate, sigma_k=sigma_k, N=N, M=M, missing=missing)
     scs = gen(jax.random.split(jax.random.PRNGKey(seed), n))
     if missing == 0:
         return scs
     for attempt in range(50):
         f = _FACTOR(scs.Y, scs.visible)
-        bad = ~np.asarray((f.result == ja.RESULTS.successful) & f.view_used.all(1) & f.point_used.all(1))
+        bad = ~np.asarray((f.result == ja.RESULTS.successful) & f.view_used.all(1) & (f.point_used.sum(1) >= 3))
         if not bad.any():
             break
         fresh = gen(jax.random.split(jax.random.PRNGKey(seed + 7919 * (attempt + 1)), n))
@@ -104,15 +142,20 @@ def _scene_pipeline(sc, complete):
     vis = None if complete else V
     gt = _ba(sc.S, sc.R, sc.t, Y, V)
     res = {"approximate": ja.psfm_orthographic(Y, vis), "mova": ja.psfm_mova(Y, vis)}
+    # the points Algorithm 6 reconstructs (all of them with complete data): the errors,
+    # the alignments and the conditioning test are over these
+    pw = res["approximate"].affine.point_used.astype(Y.dtype)
     if complete:
         res["tk_factor"] = ja.psfm_tk_factor(Y)
     if M == 3:
         res["exact"] = ja.psfm_orthographic(Y, vis, method="exact")
     res["approximate_lre"] = ja.select_lowest_reprojection(res["approximate"])
-    errors = {name: metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t) for name, r in res.items()}
+    errors = {name: metrics.sfm_errors(r.S, r.valid, r.R, r.t, sc.S, sc.R, sc.t, weights=pw) for name, r in res.items()}
     mova = errors["mova"]
     out = {
-        "es_gt": metrics.structure_error(gt.S, sc.S)[0],
+        "es_gt": metrics.structure_error(gt.S, sc.S, weights=pw)[0],
+        "points_used": pw > 0,
+        "JtJ_gt": _normal_matrix(gt.S, gt.cameras, Y, V.astype(Y.dtype)),
         "n_obs": V.sum(),
         "n_solutions": res["approximate"].valid.sum(),
     }
@@ -131,8 +174,13 @@ def _scene_pipeline(sc, complete):
             best_S, best_es = jnp.where(es < best_es, S_sel, best_S), jnp.minimum(es, best_es)
     fresh = jax.vmap(lambda y, v: ja.resect_orthographic(best_S, y, v))(Y, V.astype(Y.dtype))
     oba = _ba(best_S, fresh.R[:, 0], fresh.t[:, 0], Y, V)
-    R_oba = jnp.stack([oba.cameras.R, oba.cameras.R], axis=1)[None]
-    es, er, et, _ = metrics.sfm_errors(oba.S[None], jnp.ones((1,), bool), R_oba, oba.cameras.t[None], sc.S, sc.R, sc.t)
+    # both poses of every view (they project the plane z = 0 identically: R and D R D,
+    # D = diag(1, 1, -1)), as for the solvers' slots: E_R takes the closer one (eq. 27)
+    D = jnp.diag(jnp.asarray([1.0, 1.0, -1.0], oba.cameras.R.dtype))
+    R_oba = jnp.stack([oba.cameras.R, D @ oba.cameras.R @ D], axis=1)[None]
+    es, er, et, _ = metrics.sfm_errors(
+        oba.S[None], jnp.ones((1,), bool), R_oba, oba.cameras.t[None], sc.S, sc.R, sc.t, weights=pw
+    )
     out.update(
         {
             "best_oba/ok": jnp.bool_(True),
@@ -154,9 +202,17 @@ def run_value(seed, trials, M, N, sigma_k, missing, complete):
     first ``trials`` that pass the BA-from-truth filter are kept."""
     scs = make_scenes(seed, trials + trials // 2 + 4, M, N, sigma_k, missing)
     o = {k: np.asarray(v) for k, v in PIPELINE(scs, complete).items()}
-    passed = np.where(o["es_gt"] <= 10.0)[0]
+    rcond = reciprocal_condition(o.pop("JtJ_gt"), o.pop("points_used"))
+    near = o["es_gt"] <= ES_THRESHOLD
+    conditioned = rcond >= RCOND_THRESHOLD
+    passed = np.where(near & conditioned)[0]
     keep = passed[:trials]
-    out = {"kept": int(len(keep)), "filtered_out": int(len(o["es_gt"]) - len(passed))}
+    out = {
+        "kept": int(len(keep)),
+        "filtered_out": int(len(o["es_gt"]) - len(passed)),
+        "filtered_far_from_truth": int(np.sum(~near)),
+        "filtered_ill_conditioned": int(np.sum(near & ~conditioned)),
+    }
     for name in METHODS:
         if f"{name}/ok" not in o:
             continue
@@ -193,9 +249,22 @@ def throughput(quick):
     return rows
 
 
+ROWS = (
+    ("success_rate", "success rate (%)", False),
+    ("E_S_mean", "mean E_S", True),
+    ("E_S_median", "median E_S", True),
+    ("E_R_mean", "mean E_R (°)", True),
+    ("E_R_median", "median E_R (°)", True),
+    ("reprojection_rms_mean", "mean reprojection RMS (px)", False),
+    ("E_T_mean", "mean E_T", True),
+)
+
+
 def plot(results, path):
+    """Laid out as Collins & Bartoli (TPAMI 2017) Figs. 2–3: one column per experiment,
+    one row per statistic (the translation error only where data are missing, Exps 7–8)."""
     plt = pyplot()
-    fig, axes = plt.subplots(2, 8, figsize=(28, 6.5))
+    fig, axes = plt.subplots(len(ROWS), 8, figsize=(30, 22), squeeze=False)
     colors = {
         "exact": "C0",
         "approximate": "C1",
@@ -211,25 +280,81 @@ def plot(results, path):
             continue
         xs = [v["param"] for v in data["values"]]
         xs_plot = [100 * x if spec["vary"] == "missing" else x for x in xs]
-        for name in METHODS:
-            if name not in data["values"][0]:
+        for i, (key, label, log) in enumerate(ROWS):
+            ax = axes[i, j]
+            if key == "E_T_mean" and spec["vary"] != "missing":
+                ax.set_axis_off()
+                ax.text(0.5, 0.5, "E_T: no missing data\n(same for every method)", ha="center", va="center")
                 continue
-            sr = [v[name]["success_rate"] for v in data["values"]]
-            es = [v[name]["E_S_mean"] for v in data["values"]]
-            if name not in ("mova", "best_oba", "approximate_lre"):
-                axes[0, j].plot(xs_plot, sr, "o-", color=colors[name], label=name)
-            axes[1, j].plot(xs_plot, es, "o-", color=colors[name], label=name)
-        axes[0, j].set_title(f"Exp. {exp}: M={spec['M']}" + (f", N={spec['N']}" if "N" in spec else ""))
-        axes[0, j].set_ylabel("success rate (%)")
-        axes[1, j].set_ylabel("mean E_S (structure units, log scale)")
-        axes[1, j].set_yscale("log")
-        lab = {"N": "N (points)", "sigma_k": "σ_k (%)", "missing": "missing γ (%)"}[spec["vary"]]
-        axes[1, j].set_xlabel(lab)
-        for ax in axes[:, j]:
+            for name in METHODS:
+                if name not in data["values"][0]:
+                    continue
+                if key == "success_rate" and name in ("mova", "best_oba"):
+                    continue
+                ys = [v[name].get(key) for v in data["values"]]
+                if any(y is None for y in ys):  # not measured in this run
+                    continue
+                ax.plot(xs_plot, ys, "o-", ms=3, color=colors[name], label=name)
+            ax.set_ylabel(label)
+            if log:
+                ax.set_yscale("log")
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+        axes[0, j].set_title(f"Exp. {exp}: M={spec['M']}" + (f", N={spec['N']}" if "N" in spec else ""))
+        lab = {"N": "N (points)", "sigma_k": "σ_k (%)", "missing": "missing γ (%)"}[spec["vary"]]
+        axes[len(ROWS) - 1, j].set_xlabel(lab)
+        axes[len(ROWS) - 2, j].set_xlabel(lab)
+    handles, labels = axes[1, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper right", ncol=len(labels), fontsize=11)
+    fig.suptitle(
+        f"Planar SfM, the eight experiments of Table III (up to {results['trials_per_value']} scenes per value, "
+        "σ_n = 2 px); success rate of the methods that can fail",
+        x=0.3,
+        y=0.995,
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.975))
+    fig.savefig(path, dpi=80)
+
+
+def _range(vals, fmt="{:.0f}"):
+    lo, hi = min(vals), max(vals)
+    return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)}–{fmt.format(hi)}"
+
+
+def markdown_table(results):
+    """One row per experiment: the scenes kept / filtered, success rates and mean E_S
+    (range over the experiment's values) per method: the table of docs/psfm.md."""
+    lines = [
+        "| Exp. | varied | kept per value (filtered: far / ill-conditioned) "
+        "| success: Exact / Approximate / TK-Factor (%) "
+        "| mean E_S: Approximate / LRE / Best+OBA | mean E_S: MOVA / TK-Factor |",
+        "|---|---|---|---|---|---|",
+    ]
+    for exp, spec in EXPERIMENTS.items():
+        data = results["experiments"].get(str(exp))
+        if data is None:
+            continue
+        vals = data["values"]
+        xs = [v["param"] for v in vals]
+        unit = {"N": "N", "sigma_k": "σ_k (%)", "missing": "γ"}[spec["vary"]]
+        shown = [f"{100 * x:.0f} %" for x in xs] if spec["vary"] == "missing" else [f"{x:g}" for x in xs]
+        fixed = f"M = {spec['M']}" + (f", N = {spec['N']}" if "N" in spec else "")
+
+        def col(name, key, fmt="{:.0f}", vals=vals):
+            if name not in vals[0]:
+                return "–"
+            return _range([v[name][key] for v in vals], fmt)
+
+        kept = _range([v["kept"] for v in vals])
+        far = sum(v.get("filtered_far_from_truth", 0) for v in vals)
+        ill = sum(v.get("filtered_ill_conditioned", 0) for v in vals)
+        success = " / ".join(col(m, "success_rate") for m in ("exact", "approximate", "tk_factor"))
+        es_ours = " / ".join(col(m, "E_S_mean", "{:.2f}") for m in ("approximate", "approximate_lre", "best_oba"))
+        es_base = " / ".join(col(m, "E_S_mean", "{:.2f}") for m in ("mova", "tk_factor"))
+        lines.append(
+            f"| {exp} | {unit} = {', '.join(shown)} ({fixed}) | {kept} ({far} / {ill}) "
+            f"| {success} | {es_ours} | {es_base} |"
+        )
+    return "\n".join(lines)
 
 
 def main():
@@ -243,10 +368,19 @@ def main():
         help="reuse the values already in results/psfm.json (same --trials); the JSON is "
         "rewritten after every value, so an interrupted run can be resumed",
     )
+    ap.add_argument("--plot", action="store_true", help="only redraw the figure from the JSON")
+    ap.add_argument("--table", action="store_true", help="only print the docs table from the JSON")
     args = ap.parse_args()
     trials = 10 if args.quick else args.trials
     exps = args.only or ([1, 3, 7] if args.quick else list(EXPERIMENTS))
     name = "psfm_quick" if args.quick else "psfm"
+    if args.plot or args.table:
+        stored = json.loads((RESULTS / f"{name}.json").read_text())
+        if args.plot:
+            plot(stored, RESULTS / f"{name}.png")
+        if args.table:
+            print(markdown_table(stored))
+        return
     results = {"trials_per_value": trials, "sigma_n": SIGMA_N, "paper_success": PAPER_SUCCESS, "experiments": {}}
     done = {}
     if args.resume and (RESULTS / f"{name}.json").exists():
@@ -275,6 +409,7 @@ def main():
                 complete=spec["vary"] != "missing",
             )
             r["param"] = x
+            r["seconds"] = time.time() - t1
             vals.append(r)
             summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)
             print(f"Exp {exp} {spec['vary']}={x}: kept {r['kept']} ({time.time() - t1:.0f} s) — success/E_S: {summary}")

@@ -13,7 +13,7 @@ from jaxtyping import Array, Float
 
 from ._core.jit import public
 from ._core.rotations import rotation_angle_deg
-from ._numerics.linalg import cof2, det2, polar2, safe_div
+from ._numerics.linalg import cof2, det2, polar2, safe_div, safe_norm
 
 
 @public
@@ -111,7 +111,7 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
 
 
 @public
-def structure_error(S_est, S_true, valid=None):
+def structure_error(S_est, S_true, valid=None, weights=None):
     """E_S of Collins & Bartoli (TPAMI 2017) eq. (26): mean point distance after ABSOR
     alignment ([`absor_2d`][jaxaffine.metrics.absor_2d]), minimized over candidate structures.
 
@@ -120,6 +120,9 @@ def structure_error(S_est, S_true, valid=None):
     - `S_est`: estimated structure ``(N, 2)``, or ``(K, N, 2)`` for K solution slots.
     - `S_true`: the true structure ``(N, 2)``.
     - `valid`: ``(K,)`` bool, the slots to consider (default: all).
+    - `weights`: ``(N,)`` ≥ 0, per-point weights of the alignment and of the mean
+        (default: all 1); 0 leaves out a point the reconstruction does not determine (seen
+        in fewer than two views).
 
     **Returns:**
 
@@ -136,9 +139,11 @@ def structure_error(S_est, S_true, valid=None):
         S_est = S_est[None]
     valid = jnp.ones(S_est.shape[0], bool) if valid is None else jnp.asarray(valid, bool)
 
+    w = jnp.ones(S_true.shape[:-1], dtype) if weights is None else jnp.asarray(weights, dtype)
+
     def one(S):
-        sim = absor_2d(S, S_true)
-        return jnp.mean(jnp.sqrt(jnp.sum((sim.apply(S) - S_true) ** 2, axis=-1)))
+        sim = absor_2d(S, S_true, w)
+        return safe_div(jnp.sum(w * safe_norm(sim.apply(S) - S_true)), jnp.sum(w))
 
     errs = jnp.stack([one(S_est[k]) for k in range(S_est.shape[0])])
     masked = jnp.where(valid, errs, jnp.inf)
@@ -280,7 +285,7 @@ def sfm_reprojection_error(R, t, S, Y, visible=None, k=None):
 
 
 @public
-def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
+def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None, weights=None):
     """E_S, E_R, E_T of Collins & Bartoli (TPAMI 2017) §IV-B for a solver's slots.
 
     The structure slot closest to the truth after ABSOR alignment (eq. 26) is selected;
@@ -297,6 +302,8 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
     - `R_true`: the true rotations ``(M, 3, 3)``.
     - `t_true`: the true translations ``(M, 2)``.
     - `k_est`: the slots' magnifications ``(K, M)`` (default 1: orthographic).
+    - `weights`: ``(N,)`` per-point weights of E_S and of the alignment (default: all 1;
+        see [`structure_error`][jaxaffine.metrics.structure_error]).
 
     **Returns:**
 
@@ -308,8 +315,8 @@ def sfm_errors(S_est, valid, R_est, t_est, S_true, R_true, t_true, k_est=None):
     - `E_T`: the translation error (eq. 28).
     - `slot`: the selected slot.
     """
-    es, idx, _ = structure_error(S_est, S_true, valid)
-    al = absor_2d(S_est[idx], S_true)
+    es, idx, _ = structure_error(S_est, S_true, valid, weights)
+    al = absor_2d(S_est[idx], S_true, weights)
     k = None if k_est is None else k_est[idx]
     er, et, _ = pose_errors(R_est[idx], t_est[idx], R_true, t_true, al, k)
     ok = jnp.any(jnp.asarray(valid, bool))

@@ -48,6 +48,23 @@ def test_structure_error_picks_best_valid_slot(rng):
     assert np.isinf(float(e))
 
 
+def test_structure_error_weights_leave_out_points(rng):
+    """Zero weights leave points out of the alignment and of the mean: the error equals the
+    error on the other points alone, however wrong the left-out points are."""
+    S = rng.normal(size=(12, 2)) * 100
+    s, Q, t = _similarity(rng, True)
+    est = (S - t) @ Q / s + rng.normal(size=S.shape)
+    w = np.ones(12)
+    w[:3] = 0
+    wrong = est.copy()
+    wrong[:3] = 1e4 * rng.normal(size=(3, 2))
+    e_w, _, _ = metrics.structure_error(jnp.asarray(wrong), jnp.asarray(S), weights=jnp.asarray(w))
+    e_sub, _, _ = metrics.structure_error(jnp.asarray(est[3:]), jnp.asarray(S[3:]))
+    e_all, _, _ = metrics.structure_error(jnp.asarray(wrong), jnp.asarray(S))
+    np.testing.assert_allclose(float(e_w), float(e_sub), rtol=1e-10)
+    assert float(e_all) > 20 * float(e_sub)
+
+
 def test_pose_errors_zero_in_a_transformed_gauge(rng):
     sc = synth.planar_sfm_scene(jax.random.key(3), N=10, M=4, sigma_n=0.0)
     # an estimate in another gauge: S_est = Qᵀ (S - t) / s, cameras adjusted to match
