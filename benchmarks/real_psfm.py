@@ -62,6 +62,8 @@ METHODS = (
     "perspective_ba",
     "oracle_scale_psfm_o",
 )
+PERSPECTIVE_STARTS = ("psfm_o", "weak_perspective", "paraperspective", "mova")
+"""The structures the perspective bundle adjustment starts from (the lowest cost is kept)."""
 LABELS = {
     "psfm_o": "Approximate PSfM-O",
     "psfm_o_lre": "Approximate PSfM-O (LRE)",
@@ -385,17 +387,23 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
         res = timed("psfm_orthographic refine", solvers["psfm_o_refined"], Yj, Vj)
         single("psfm_o_refined", res, "orthographic")
     if "perspective_ba" in methods:
-        # from the paraperspective structure (its lowest-reprojection slot; no ground truth)
+        # from every affine method's structure (their first slots; no ground truth), the
+        # lowest reprojection cost kept: the perspective cost has local minima here
         t0 = time.perf_counter()
         rows = []
         for b in range(B):
-            S0 = np.asarray(inits["paraperspective"][b])
-            S0 = S0 / np.sqrt(np.mean(np.sum(S0[V[b].any(0)] ** 2, -1)))
-            S, cams, cost = solvers["perspective"](jnp.asarray(S0), Yj[b], Vj[b])
+            used = V[b].any(0)
+            tries = []
+            for start in PERSPECTIVE_STARTS:
+                S0 = np.asarray(inits[start][b])
+                S0 = S0 / np.sqrt(np.mean(np.sum(S0[used] ** 2, -1)))
+                S, cams, cost = solvers["perspective"](jnp.asarray(S0), Yj[b], Vj[b])
+                tries.append((float(cost) if np.isfinite(cost) else np.inf, start, S, cams))
+            cost, start, S, cams = min(tries, key=lambda x: x[0])
             proj = np.asarray(cams.project(S[None]))
             e = reprojection(proj, Y[b], V[b])
             Sb = np.asarray(S)
-            es, ea = structure_errors(Sb, X, V[b].any(0))
+            es, ea = structure_errors(Sb, X, used)
             ok = bool(np.isfinite(cost) and np.isfinite(es))
             rows.append(
                 {
@@ -406,9 +414,14 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
                     "reproj_mean": float(e.mean()),
                     "reproj_median": float(np.median(e)),
                     "S": Sb,
+                    "start": start,
+                    "start_costs": {n: (c if np.isfinite(c) else None) for c, n, _, _ in tries},
                 }
             )
-        log(f"  {'perspective resect + BA':28s} {B:2d} subsets  {time.perf_counter() - t0:6.1f} s (compile included)")
+        log(
+            f"  {'perspective resect + BA':28s} {B:2d} subsets x {len(PERSPECTIVE_STARTS)} starts  "
+            f"{time.perf_counter() - t0:6.1f} s (compile included)"
+        )
         finish("perspective_ba", rows)
     if "oracle_scale_psfm_o" in methods:
         # the §III-E prior "known per-view scale ratio", here taken from the reference poses
