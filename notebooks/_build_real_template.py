@@ -4,7 +4,7 @@
     python notebooks/_build_real_template.py --execute   # + the full run's outputs
 
 The full run also draws docs/figures/two_solutions.png (the README's figure) and
-docs/figures/real_template_poses.png.
+docs/figures/real_template_poses.png and docs/figures/real_psfm_notebook.png.
 """
 
 from _nbwrite import Cells, write_notebook
@@ -324,6 +324,93 @@ fig.tight_layout()
 save(fig, "two_solutions.png")
 plt.show()
 print("real template section done")
+""")
+
+md("""
+## Planar structure-from-motion: the plane without the template
+
+The photos all see one plane, so its points and every view's pose can also be found
+from the photos alone, by planar structure-from-motion with affine cameras (Collins &
+Bartoli, TPAMI 2017). The tracks are the template features matched, as RANSAC inliers
+above, in at least two photos; a track missing from a photo is a zero in the visibility
+mask. The template's own coordinates are used only to measure the result: E_S is the
+mean distance, in template pixels, between the reconstructed points and the template
+points after the best similarity alignment (the reconstruction's gauge).
+
+Affine cameras assume one magnification per photo: the orthographic upgrade assumes the
+*same* magnification in every photo. These photos are taken close to the plane, from
+different distances, so that assumption is violated: E_S after a general *affine*
+alignment shows that the affine reconstruction itself is right, and the error is in
+its metric upgrade. When the magnification ratios between photos are known (the prior
+knowledge of §III-E; here taken from the perspective poses above, which use the
+template), dividing each photo's points by its ratio removes the violation.
+`benchmarks/real_psfm.py` runs every method on every subset of 3–5 photos
+(`benchmarks/results/real_psfm.json`).
+""")
+
+code("""
+# tracks: one row per template feature matched (as an inlier) in at least two photos
+inl = [np.asarray(res.inliers[i, : len(matches[n][0])]) for i, n in enumerate(names)]
+X_all, index = np.unique(np.concatenate([matches[n][0][k] for n, k in zip(names, inl)]), axis=0, return_inverse=True)
+index = index.ravel()
+Y_tr, V_tr = np.zeros((len(names), len(X_all), 2)), np.zeros((len(names), len(X_all)), bool)
+start = 0
+for i, (n, k) in enumerate(zip(names, inl)):
+    rows = index[start : start + k.sum()]
+    start += k.sum()
+    Y_tr[i, rows], V_tr[i, rows] = matches[n][1][k], True
+seen = V_tr.sum(0) >= 2
+X_tr, Y_tr, V_tr = X_all[seen], Y_tr[:, seen], V_tr[:, seen]
+print(f"{len(X_tr)} tracks over {len(names)} photos, {V_tr.mean():.0%} of the entries visible, "
+      f"{(V_tr.sum(0) >= 3).sum()} tracks in 3 or more photos")
+
+
+def affine_error(S, X):
+    # E_S after a general affine alignment: the affine reconstruction's own error
+    A = np.c_[S, np.ones(len(S))]
+    return float(np.mean(np.linalg.norm(A @ np.linalg.lstsq(A, X, rcond=None)[0] - X, axis=1)))
+
+
+# the magnification of each photo at the tracks' centroid, from the perspective poses
+centroid = np.append(X_tr.mean(0), 0.0)
+depth = np.array([float((np.asarray(res.camera.R[i]) @ centroid + np.asarray(res.camera.t[i]))[2]) for i in range(len(names))])
+ratio = (K[0, 0] / depth) / np.mean(K[0, 0] / depth)
+print("magnification ratios:", np.array2string(ratio, precision=3))
+
+Yj, Vj = jnp.asarray(Y_tr, jnp.float32), jnp.asarray(V_tr)
+Xj = jnp.asarray(X_tr, jnp.float32)
+solutions = {
+    "Approximate PSfM-O": ja.psfm_orthographic(Yj, Vj),
+    "paraperspective + K": ja.psfm_paraperspective(Yj, Kj, Vj),
+    "MOVA": ja.psfm_mova(Yj, Vj),
+    "PSfM-O refine=True": ja.psfm_orthographic(Yj, Vj, refine=True),
+    "PSfM-O, known ratios": ja.psfm_orthographic(Yj / jnp.asarray(ratio, jnp.float32)[:, None, None], Vj),
+}
+aligned = {}
+for name, r in solutions.items():
+    es, slot, _ = ja.metrics.structure_error(r.S, Xj, r.valid)
+    S = r.S[slot]
+    aligned[name] = np.asarray(ja.metrics.absor_2d(S, Xj).apply(S))
+    print(f"{name:22s} valid slots {int(r.valid.sum())}  E_S {float(es):7.1f} px   "
+          f"after an affine alignment {affine_error(np.asarray(S, np.float64), X_tr):5.1f} px   "
+          f"({ja.result_names(r.result)})")
+print(f"template extent: {np.ptp(X_tr, 0).max():.0f} px")
+""")
+
+code("""
+fig, axs = plt.subplots(1, len(aligned), figsize=(4 * len(aligned), 4.2), sharex=True, sharey=True)
+for ax, (name, S) in zip(axs, aligned.items()):
+    ax.plot(X_tr[:, 0], X_tr[:, 1], "o", mfc="none", color="tab:red", ms=5, label="template")
+    ax.plot(S[:, 0], S[:, 1], ".", color="k", ms=4, label="reconstruction")
+    ax.set_title(name, fontsize=10)
+    ax.set_aspect("equal")
+    ax.invert_yaxis()
+axs[0].legend(fontsize=8)
+fig.suptitle("Planar SfM from the five photos' tracks, similarity-aligned onto the template (template px)", fontsize=11)
+fig.tight_layout()
+save(fig, "real_psfm_notebook.png")
+plt.show()
+print("planar SfM section done")
 """)
 
 write_notebook(cells, "real_template.ipynb")

@@ -15,7 +15,7 @@ MARKERS = {
     "quickstart.ipynb": "max |project(X) - Y_clean| =",
     "learning_pipeline.ipynb": "exactly frontal: first order",
     "nonrigid_patches.ipynb": "crest section done",
-    "real_template.ipynb": "real template section done",
+    "real_template.ipynb": "planar SfM section done",
 }
 RUN_TIME = re.compile(r"from a full run of this notebook: (\d+) s")
 

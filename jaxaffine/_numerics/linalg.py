@@ -917,7 +917,7 @@ def spd_block_solve(A, b, block: int, *, with_pivot: bool = False):
     """Solve ``A x = b`` for a symmetric positive (semi-)definite ``A`` ``(n, n)``,
     ``n = K · block``, by block Gaussian elimination (the block form of Cholesky's
     ``L D Lᵀ``) written out over the ``K`` diagonal blocks (static slices, no loop): block
-    ``k``'s pivot is inverted by [`spd_inverse_small`][] (a written-out Cholesky) and
+    ``k``'s pivot is inverted by `spd_inverse_small` (a written-out Cholesky) and
     eliminated from the trailing blocks by one rank-``block`` update; back substitution
     follows. ``n³/3`` multiply–adds, against ``n³`` and ``2n`` sequential passes over the
     matrix for [`cholesky`][jaxaffine.linalg.cholesky] + [`cho_solve`][jaxaffine.linalg.cho_solve]:

@@ -15,6 +15,8 @@ module per procedure:
 * `.extensions` — weak-perspective / paraperspective with known intrinsics (§III-E);
 * `.degeneracy` — the predicates of Theorems 1–2;
 * `.bundle` — bundle adjustment of structure and cameras ("Best+OBA/PBA", §IV);
+* `.sparse_bundle` — its block-sparse Levenberg–Marquardt for affine cameras (points
+  eliminated by the Schur complement);
 * `.refine` — the optional bundle adjustment of every structure slot.
 """
 
