@@ -389,6 +389,9 @@ def main():
             done = {(e, v["param"]): v for e, d in old["experiments"].items() for v in d["values"]}
     t0 = time.time()
     for exp in exps:
+        # one process compiles ~16 pipelines: drop the previous experiment's programs (XLA:CPU
+        # maps each kernel; a run without this exhausted the process's memory maps in Exp 8)
+        jax.clear_caches()
         spec = EXPERIMENTS[exp]
         vals = []
         results["experiments"][str(exp)] = {"spec": {k: v for k, v in spec.items()}, "values": vals}
@@ -414,6 +417,8 @@ def main():
             summary = ", ".join(f"{m} {r[m]['success_rate']:.0f}%/{r[m]['E_S_mean']:.2f}" for m in METHODS if m in r)
             print(f"Exp {exp} {spec['vary']}={x}: kept {r['kept']} ({time.time() - t1:.0f} s) — success/E_S: {summary}")
             save_json(name, dict(results, complete=False))
+    # the experiments alone (compile included; a value reused by --resume keeps its time)
+    results["experiments_s"] = sum(v.get("seconds", 0.0) for e in results["experiments"].values() for v in e["values"])
     results["throughput"] = throughput(args.quick)
     results["total_s"] = time.time() - t0
     results["complete"] = len(exps) == len(EXPERIMENTS)
