@@ -3,7 +3,7 @@ OpenCV's ``solvePnPGeneric(..., SOLVEPNP_IPPE)`` + ``solvePnPRefineLM`` on both 
 (the better refined one kept), float64.
 
 Throughput at batch 10⁴, m = 10 (tilt uniform in 0–80°, noise uniform in 0–2 px, the plane
-facing either way), and a sweep over m ∈ {4, 10, 50} × facing (tilt and noise uniform):
+facing either way), and a sweep over m ∈ {4, 6, 10, 50} × facing (tilt and noise uniform):
 rotation agreement of the best poses, how often ours has the lower cost, how often each
 returns a non-finite pose or one with a point behind the camera ("wrong side").
 
@@ -122,6 +122,8 @@ def main():
         "m": 10,
         "dtype": "float64",
         "max_steps": ja._resection.perspective.MAX_STEPS,
+        "max_steps_few": ja._resection.perspective.MAX_STEPS_FEW,
+        "few_points": ja._resection.perspective.FEW_POINTS,
         "ours_first_call_s": first,
         "ours_median_s": median,
         "ours_problems_per_s": batch / median,
@@ -138,7 +140,7 @@ def main():
     }
     print({k: v for k, v in out.items() if k not in ("main", "sweep")}, flush=True)
     print("main", out["main"], flush=True)
-    for m in (4, 10, 50):
+    for m in (4, 6, 10, 50):
         f = jax.jit(jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, Kj)))
         for facing in ("front", "back"):
             for tilt in ((0.0, 5.0), (5.0, 40.0), (40.0, 80.0)):

@@ -144,6 +144,22 @@ def test_best_slot_matches_opencv_or_has_lower_cost(solved):
     assert np.all(c[both, 0] <= c[both, 1])
 
 
+def test_four_points_unpadded_match_opencv_or_have_lower_cost(solved):
+    # (n, 4, 2) problems get the few-point defaults (the affine-part starts, 30 steps):
+    # every 4-point case of the batch, none left to more steps
+    cases, _, _ = solved
+    idx = [i for i, c in enumerate(cases) if c[0] == "synthetic" and len(c[1]) == 4]
+    X = jnp.asarray(np.stack([cases[i][1] for i in idx]))
+    Y = jnp.asarray(np.stack([cases[i][2] for i in idx]))
+    res = jax.jit(jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K_SYN))))(X, Y)
+    assert len(idx) == 6 * 3 * 2
+    for j, i in enumerate(idx):
+        c_cv, R_cv, _ = opencv_best(*cases[i][1:])
+        assert bool(res.valid[j, 0])
+        angle = _angle(np.asarray(res.R[j, 0]), R_cv)
+        assert angle <= 0.01 or float(res.cost[j, 0]) <= c_cv * (1 + 1e-9) + 1e-12, (i, angle)
+
+
 def test_photos_match_the_stored_opencv_pose(solved):
     cases, res, _ = solved
     idx = [i for i, c in enumerate(cases) if c[0] == "photo"]
@@ -206,9 +222,10 @@ def test_padding_equals_the_unpadded_problem(solved):
     i = 7  # a synthetic problem (m = 4) inside the padded batch
     _, X, Y, K = cases[i]
     X4 = jnp.asarray(np.tile(X, (2, 1, 1)))
-    one = jax.jit(jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K))))(
-        X4, jnp.asarray(np.tile(Y, (2, 1, 1)))
-    )
+    # at the padded batch's settings (its defaults follow its M_PAD rows)
+    one = jax.jit(
+        jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K), max_steps=10, affine_starts=False))
+    )(X4, jnp.asarray(np.tile(Y, (2, 1, 1))))
     np.testing.assert_allclose(np.asarray(one.R[0]), np.asarray(res.R[i]), atol=1e-10)
     np.testing.assert_allclose(np.asarray(one.t[0]), np.asarray(res.t[i]), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(np.asarray(one.cost[0]), np.asarray(res.cost[i]), rtol=1e-8, atol=1e-12)

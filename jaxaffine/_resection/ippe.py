@@ -38,19 +38,26 @@ from .._numerics.sums import multi_sum
 from .core import _columns
 
 
-def ippe_start(X, Yn, w):
-    """Both IPPE poses of the plane ``X`` seen at the normalized image points ``Yn``.
+def ippe_start(X, Yn, w, affine_too: bool = False):
+    """Both IPPE poses of the plane ``X`` seen at the normalized image points ``Yn``, from
+    the least-squares homography and, if ``affine_too``, also from its affine part.
 
     **Arguments:**
 
     - `X`: ``(m, 3)`` coplanar model points, or ``(m, 2)`` on ``z = 0``.
     - `Yn`: ``(m, 2)`` normalized image points (``K⁻¹ y``).
     - `w`: ``(m,)`` weights ≥ 0 (0: absent; absent rows must be finite).
+    - `affine_too`: static; also decompose the homography's affine part (projective row
+        set to 0). With few noisy points the least-squares homography fits the noise (4
+        points fit any homography exactly) and its poses can be far from the minimum; the
+        affine part's poses are often nearer.
 
     **Returns:**
 
-    ``(R, t, degenerate)``: ``R`` ``(2, 3, 3)`` and ``t`` ``(2, 3)`` (model to camera,
-    both slots; ``R = I``, ``t = (0, 0, 1)`` where degenerate), ``degenerate`` ``()`` bool:
+    ``(R, t, degenerate)``: ``R`` ``(h, 2, 3, 3)`` and ``t`` ``(h, 2, 3)`` (model to
+    camera; ``h`` = 1, or 2 with ``affine_too`` (the least-squares homography first); the
+    two branches of the planar ambiguity; ``R = I``, ``t = (0, 0, 1)`` where degenerate),
+    ``degenerate`` ``()`` bool:
     fewer than 3 effective points, colinear or coincident model points, or non-finite
     present data.
     """
@@ -131,96 +138,108 @@ def ippe_start(X, Yn, w):
     ok4 = (n_eff >= 4) & (dets > tiny)
     idets = jnp.where(ok4, 1 / jnp.where(ok4, dets, 1), 0)  # fewer than 4 points: affine
     p = [(s11 * rhs[0] - s01 * rhs[1]) * idets, (s00 * rhs[1] - s01 * rhs[0]) * idets]
-    alpha = [x + y for x, y in zip(Mbu, l_matvec(MCu, p))]
-    beta = [x + y for x, y in zip(Mbv, l_matvec(MCv, p))]
-    h = alpha + beta + p
 
-    # the image point of the centroid and the Jacobian there, in normalized coordinates
-    v0 = ybar[0] + sy * h[2]
-    v1 = ybar[1] + sy * h[5]
-    f = sy * ix
-    J = [[f * (h[0] - h[6] * h[2]), f * (h[1] - h[7] * h[2])], [f * (h[3] - h[6] * h[5]), f * (h[4] - h[7] * h[5])]]
+    def decompose(p0, p1):
+        """Both IPPE poses (R (2, 3, 3), t (2, 3)) of the homography with projective
+        row (p0, p1)."""
+        p = [p0, p1]
+        alpha = [x + y for x, y in zip(Mbu, l_matvec(MCu, p))]
+        beta = [x + y for x, y in zip(Mbv, l_matvec(MCv, p))]
+        h = alpha + beta + p
 
-    # IPPE: R_v = I + [k]x / s + [k]x² / (s (s + 1)), [k]x = [[0, 0, v0], [0, 0, v1], [-v0, -v1, 0]]
-    c1 = jax.lax.rsqrt(1 + v0 * v0 + v1 * v1)  # 1 / s
-    c2 = c1 * c1 / (1 + c1)  # 1 / (s (s + 1))
-    Rv = [
-        [1 - c2 * v0 * v0, -c2 * v0 * v1, c1 * v0],
-        [-c2 * v0 * v1, 1 - c2 * v1 * v1, c1 * v1],
-        [-c1 * v0, -c1 * v1, c1],
-    ]
-    vv = [v0, v1]
-    B = [[Rv[i][j] - vv[i] * Rv[2][j] for j in range(2)] for i in range(2)]
-    det = B[0][0] * B[1][1] - B[0][1] * B[1][0]
-    idet = 1 / jnp.where(jnp.abs(det) > tiny, det, 1)
-    Binv = [[B[1][1] * idet, -B[0][1] * idet], [-B[1][0] * idet, B[0][0] * idet]]
-    A = l_matmul(Binv, J)
-    p = A[0][0] * A[0][0] + A[0][1] * A[0][1]
-    q = A[0][0] * A[1][0] + A[0][1] * A[1][1]
-    r = A[1][0] * A[1][0] + A[1][1] * A[1][1]
-    # 1 / γ, γ the largest singular value of A
-    ig = jax.lax.rsqrt(jnp.maximum(0.5 * (p + r + safe_sqrt((p - r) ** 2 + 4 * q * q)), tiny))
-    Rt = [[A[i][j] * ig for j in range(2)] for i in range(2)]
-    h00 = 1 - Rt[0][0] * Rt[0][0] - Rt[1][0] * Rt[1][0]
-    h01 = -Rt[0][0] * Rt[0][1] - Rt[1][0] * Rt[1][1]
-    h11 = 1 - Rt[0][1] * Rt[0][1] - Rt[1][1] * Rt[1][1]
-    b0 = safe_sqrt(h00)
-    b1 = jnp.where(h01 < 0, -1, 1) * safe_sqrt(h11)
-    c = l_cross([Rt[0][0], Rt[1][0], b0], [Rt[0][1], Rt[1][1], b1])
-    # model frame: R = R_plane [U₁ U₂ U₁×U₂]ᵀ
-    u1 = [U[i][0] for i in range(3)]
-    u2 = [U[i][1] for i in range(3)]
-    Uf = [u1, u2, l_cross(u1, u2)]  # rows: the transpose of the frame
-    Rs = []
-    for sg in (1, -1):
-        Rp = [[Rt[0][0], Rt[0][1], sg * c[0]], [Rt[1][0], Rt[1][1], sg * c[1]], [sg * b0, sg * b1, c[2]]]
-        Rs.append(l_matmul(l_matmul(Rv, Rp), Uf))
+        # the image point of the centroid and the Jacobian there, in normalized coordinates
+        v0 = ybar[0] + sy * h[2]
+        v1 = ybar[1] + sy * h[5]
+        f = sy * ix
+        J = [[f * (h[0] - h[6] * h[2]), f * (h[1] - h[7] * h[2])], [f * (h[3] - h[6] * h[5]), f * (h[4] - h[7] * h[5])]]
 
-    # translations: the algebraic least squares, one 3x3 system for both slots, with the
-    # model points centered (p = R (x - x̄) + t', t = t' - R x̄); its sums from pass 2
-    # (x - x̄ = U₁ a + U₂ b on the plane; u = ū + u_c, …)
-    ub, vb = ybar
-    sa, sb = S[21], S[22]
-    r2b = ub * ub + vb * vb
-    plane = [
-        (sa, sb),
-        (S[6] + ub * sa, S[7] + ub * sb),  # Σ w u (a, b)
-        (S[11] + vb * sa, S[12] + vb * sb),  # Σ w v (a, b)
-        (
-            S[16] + 2 * ub * S[6] + 2 * vb * S[11] + r2b * sa,
-            S[17] + 2 * ub * S[7] + 2 * vb * S[12] + r2b * sb,
-        ),  # Σ w (u² + v²) (a, b)
-    ]
-    S1, Su, Sv, Suv = ([l_add(l_mul(U[i][0], pa), l_mul(U[i][1], pb)) for i in range(k)] for pa, pb in plane)
-    su = W * ub + S[18]
-    sv = W * vb + S[19]
-    suu = S[20] + 2 * ub * S[18] + 2 * vb * S[19] + W * r2b
-    # the matrix [[W, 0, -su], [0, W, -sv], [-su, -sv, suu]] is an arrowhead: t'₂ from
-    # its Schur complement, then t'₀, t'₁
-    schur = suu - (su * su + sv * sv) * iW
-    ischur = 1 / jnp.maximum(schur, 16 * e * suu + tiny)
-    # the half-turn about the normal: F = I - 2 (U₁U₁ᵀ + U₂U₂ᵀ)
-    P = [[l_add(l_mul(u1[i], u1[j]), l_mul(u2[i], u2[j])) for j in range(3)] for i in range(3)]
-    F = [[(1.0 if i == j else 0.0) - 2 * P[i][j] for j in range(3)] for i in range(3)]
-    ts, Rs_out = [], []
-    for R in Rs:
-        # -Σ w Cᵀ a, a = (q₀ - u q₂, q₁ - v q₂), q = R (x - x̄), C = [[1, 0, -u], [0, 1, -v]]
-        r0 = -l_add(*[R[0][i] * S1[i] - R[2][i] * Su[i] for i in range(k)])
-        r1 = -l_add(*[R[1][i] * S1[i] - R[2][i] * Sv[i] for i in range(k)])
-        r2 = l_add(*[R[0][i] * Su[i] + R[1][i] * Sv[i] - R[2][i] * Suv[i] for i in range(k)])
-        t2 = (r2 + (su * r0 + sv * r1) * iW) * ischur
-        tp = [(r0 + su * t2) * iW, (r1 + sv * t2) * iW, t2]
-        # A pose that sees the plane from behind (centroid depth < 0) and its half-turn
-        # about the plane's normal with t' → -t' give the same image: keep the one in front.
-        behind = tp[2] < 0
-        RF = l_matmul(R, F)
-        R = [[jnp.where(behind, f, g) for f, g in zip(ra, rb)] for ra, rb in zip(RF, R)]
-        tp = [jnp.where(behind, -x, x) for x in tp]
-        Rs_out.append(R)
-        ts.append([tp[i] - l_add(*[l_mul(R[i][j], xbar[j]) for j in range(3)]) for i in range(3)])
-    R = jnp.stack([jnp.stack([jnp.stack(row, -1) for row in Ri], -2) for Ri in Rs_out])
-    t = jnp.stack([jnp.stack(ti, -1) for ti in ts])
-    ok = ~degenerate & jnp.all(jnp.isfinite(R)) & jnp.all(jnp.isfinite(t))
-    R = jnp.where(ok, R, jnp.eye(3, dtype=dtype))
-    t = jnp.where(ok, t, jnp.asarray([0, 0, 1], dtype))
+        # IPPE: R_v = I + [k]x / s + [k]x² / (s (s + 1)), [k]x = [[0, 0, v0], [0, 0, v1], [-v0, -v1, 0]]
+        c1 = jax.lax.rsqrt(1 + v0 * v0 + v1 * v1)  # 1 / s
+        c2 = c1 * c1 / (1 + c1)  # 1 / (s (s + 1))
+        Rv = [
+            [1 - c2 * v0 * v0, -c2 * v0 * v1, c1 * v0],
+            [-c2 * v0 * v1, 1 - c2 * v1 * v1, c1 * v1],
+            [-c1 * v0, -c1 * v1, c1],
+        ]
+        vv = [v0, v1]
+        B = [[Rv[i][j] - vv[i] * Rv[2][j] for j in range(2)] for i in range(2)]
+        det = B[0][0] * B[1][1] - B[0][1] * B[1][0]
+        idet = 1 / jnp.where(jnp.abs(det) > tiny, det, 1)
+        Binv = [[B[1][1] * idet, -B[0][1] * idet], [-B[1][0] * idet, B[0][0] * idet]]
+        A = l_matmul(Binv, J)
+        p = A[0][0] * A[0][0] + A[0][1] * A[0][1]
+        q = A[0][0] * A[1][0] + A[0][1] * A[1][1]
+        r = A[1][0] * A[1][0] + A[1][1] * A[1][1]
+        # 1 / γ, γ the largest singular value of A
+        ig = jax.lax.rsqrt(jnp.maximum(0.5 * (p + r + safe_sqrt((p - r) ** 2 + 4 * q * q)), tiny))
+        Rt = [[A[i][j] * ig for j in range(2)] for i in range(2)]
+        h00 = 1 - Rt[0][0] * Rt[0][0] - Rt[1][0] * Rt[1][0]
+        h01 = -Rt[0][0] * Rt[0][1] - Rt[1][0] * Rt[1][1]
+        h11 = 1 - Rt[0][1] * Rt[0][1] - Rt[1][1] * Rt[1][1]
+        b0 = safe_sqrt(h00)
+        b1 = jnp.where(h01 < 0, -1, 1) * safe_sqrt(h11)
+        c = l_cross([Rt[0][0], Rt[1][0], b0], [Rt[0][1], Rt[1][1], b1])
+        # model frame: R = R_plane [U₁ U₂ U₁×U₂]ᵀ
+        u1 = [U[i][0] for i in range(3)]
+        u2 = [U[i][1] for i in range(3)]
+        Uf = [u1, u2, l_cross(u1, u2)]  # rows: the transpose of the frame
+        Rs = []
+        for sg in (1, -1):
+            Rp = [[Rt[0][0], Rt[0][1], sg * c[0]], [Rt[1][0], Rt[1][1], sg * c[1]], [sg * b0, sg * b1, c[2]]]
+            Rs.append(l_matmul(l_matmul(Rv, Rp), Uf))
+
+        # translations: the algebraic least squares, one 3x3 system for both slots, with the
+        # model points centered (p = R (x - x̄) + t', t = t' - R x̄); its sums from pass 2
+        # (x - x̄ = U₁ a + U₂ b on the plane; u = ū + u_c, …)
+        ub, vb = ybar
+        sa, sb = S[21], S[22]
+        r2b = ub * ub + vb * vb
+        plane = [
+            (sa, sb),
+            (S[6] + ub * sa, S[7] + ub * sb),  # Σ w u (a, b)
+            (S[11] + vb * sa, S[12] + vb * sb),  # Σ w v (a, b)
+            (
+                S[16] + 2 * ub * S[6] + 2 * vb * S[11] + r2b * sa,
+                S[17] + 2 * ub * S[7] + 2 * vb * S[12] + r2b * sb,
+            ),  # Σ w (u² + v²) (a, b)
+        ]
+        S1, Su, Sv, Suv = ([l_add(l_mul(U[i][0], pa), l_mul(U[i][1], pb)) for i in range(k)] for pa, pb in plane)
+        su = W * ub + S[18]
+        sv = W * vb + S[19]
+        suu = S[20] + 2 * ub * S[18] + 2 * vb * S[19] + W * r2b
+        # the matrix [[W, 0, -su], [0, W, -sv], [-su, -sv, suu]] is an arrowhead: t'₂ from
+        # its Schur complement, then t'₀, t'₁
+        schur = suu - (su * su + sv * sv) * iW
+        ischur = 1 / jnp.maximum(schur, 16 * e * suu + tiny)
+        # the half-turn about the normal: F = I - 2 (U₁U₁ᵀ + U₂U₂ᵀ)
+        P = [[l_add(l_mul(u1[i], u1[j]), l_mul(u2[i], u2[j])) for j in range(3)] for i in range(3)]
+        F = [[(1.0 if i == j else 0.0) - 2 * P[i][j] for j in range(3)] for i in range(3)]
+        ts, Rs_out = [], []
+        for R in Rs:
+            # -Σ w Cᵀ a, a = (q₀ - u q₂, q₁ - v q₂), q = R (x - x̄), C = [[1, 0, -u], [0, 1, -v]]
+            r0 = -l_add(*[R[0][i] * S1[i] - R[2][i] * Su[i] for i in range(k)])
+            r1 = -l_add(*[R[1][i] * S1[i] - R[2][i] * Sv[i] for i in range(k)])
+            r2 = l_add(*[R[0][i] * Su[i] + R[1][i] * Sv[i] - R[2][i] * Suv[i] for i in range(k)])
+            t2 = (r2 + (su * r0 + sv * r1) * iW) * ischur
+            tp = [(r0 + su * t2) * iW, (r1 + sv * t2) * iW, t2]
+            # A pose that sees the plane from behind (centroid depth < 0) and its half-turn
+            # about the plane's normal with t' → -t' give the same image: keep the one in front.
+            behind = tp[2] < 0
+            RF = l_matmul(R, F)
+            R = [[jnp.where(behind, f, g) for f, g in zip(ra, rb)] for ra, rb in zip(RF, R)]
+            tp = [jnp.where(behind, -x, x) for x in tp]
+            Rs_out.append(R)
+            ts.append([tp[i] - l_add(*[l_mul(R[i][j], xbar[j]) for j in range(3)]) for i in range(3)])
+        R = jnp.stack([jnp.stack([jnp.stack(row, -1) for row in Ri], -2) for Ri in Rs_out])
+        t = jnp.stack([jnp.stack(ti, -1) for ti in ts])
+        return R, t
+
+    if affine_too:
+        zero = 0 * p[0]
+        Rc, tc = jax.vmap(decompose)(jnp.stack([p[0], zero]), jnp.stack([p[1], zero]))
+    else:
+        Rc, tc = (x[None] for x in decompose(p[0], p[1]))
+    ok = ~degenerate & jnp.all(jnp.isfinite(Rc), (1, 2, 3)) & jnp.all(jnp.isfinite(tc), (1, 2))
+    R = jnp.where(ok[:, None, None, None], Rc, jnp.eye(3, dtype=dtype))
+    t = jnp.where(ok[:, None, None], tc, jnp.asarray([0, 0, 1], dtype))
     return R, t, degenerate

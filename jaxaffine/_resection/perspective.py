@@ -23,6 +23,9 @@ projection of ``p_j = R x_j + t`` and ``ŷ_j`` the normalized image point (``K�
    complement of the translation block (`_solve6`); a step is kept only if it lowers
    ``E``, and ``μ`` shrinks (kept) or grows (rejected). Every problem runs exactly
    ``max_steps`` steps, so ``vmap`` wastes no lane. The two slots are one vmapped body.
+   With few points (``affine_starts``) each slot also starts from the IPPE pose of the
+   homography's affine part, the four starts are the same vmapped body, and each slot
+   keeps the lower of its two minima.
 3. **Order**. Slots sorted by ``E`` (invalid last). Perspective resolves the two-fold
    ambiguity of the affine models except near fronto-parallel planes or for weak
    perspective effects; ``ambiguous`` flags when the second cost is within
@@ -74,7 +77,12 @@ from .core import _columns
 from .ippe import ippe_start
 
 MAX_STEPS = 10
-"""Default number of Levenberg–Marquardt steps per slot."""
+"""Default number of Levenberg–Marquardt steps per slot (more than `FEW_POINTS` points)."""
+FEW_POINTS = 6
+"""Up to this many rows (the static ``m``), ``affine_starts`` is on and ``max_steps`` is
+`MAX_STEPS_FEW` by default."""
+MAX_STEPS_FEW = 30
+"""Default number of Levenberg–Marquardt steps per start with at most `FEW_POINTS` rows."""
 
 AMBIGUITY_RATIO = 1.5
 """Default ``ambiguity_ratio``: the two solutions are ambiguous when the second cost is at
@@ -416,7 +424,8 @@ def resect_perspective(
     weights: PointWeights = None,
     *,
     refine: bool = True,
-    max_steps: int = MAX_STEPS,
+    max_steps: int | None = None,
+    affine_starts: bool | None = None,
     ambiguity_ratio=AMBIGUITY_RATIO,
 ) -> PerspectiveResult:
     """Planar pose of a calibrated perspective camera, both solutions — infinitesimal
@@ -439,8 +448,16 @@ def resect_perspective(
     - `refine`: run the Levenberg–Marquardt refinement (static); ``False`` returns the
         closed-form IPPE poses (then differentiable through the closed form). Keyword
         only.
-    - `max_steps`: the number of Levenberg–Marquardt steps of each slot (static; every
-        problem runs exactly this many). Keyword only.
+    - `max_steps`: the number of Levenberg–Marquardt steps of each start (static; every
+        problem runs exactly this many); default 10, or 30 with at most 6 rows
+        (`MAX_STEPS`, `MAX_STEPS_FEW`, `FEW_POINTS`). Keyword only.
+    - `affine_starts`: also start each slot from the IPPE pose of the homography's
+        affine part and keep, per slot, the lower of the two refined minima (static; four
+        refinements instead of two). With few points the least-squares homography fits
+        the noise (4 points fit any homography exactly) and its poses can lie in another
+        basin. Default: on with at most 6 rows. The defaults follow the number of rows
+        ``m``, so a problem padded to more rows with ``weights`` gets the many-point
+        defaults: pass both keywords to keep the few-point ones. Keyword only.
     - `ambiguity_ratio`: the cost ratio below which ``ambiguous`` is set (default 1.5).
         Keyword only.
 
@@ -450,8 +467,10 @@ def resect_perspective(
     [`best`][jaxaffine.PerspectiveResult.best] is a
     [`PerspectiveCamera`][jaxaffine.PerspectiveCamera]).
     """
-    if not isinstance(max_steps, int) or max_steps < 0:
-        raise ValueError(f"`max_steps` must be a non-negative int, got {max_steps!r}")
+    if max_steps is not None and (not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 0):
+        raise ValueError(f"`max_steps` must be None or a non-negative int, got {max_steps!r}")
+    if affine_starts is not None and not isinstance(affine_starts, bool):
+        raise ValueError(f"`affine_starts` must be None or a bool, got {affine_starts!r}")
     dtype = float_dtype(X, Y, K, weights)
     X = check_points(X, "X", (2, 3), dtype, min_points=3)
     m = X.shape[0]
@@ -474,12 +493,23 @@ def resect_perspective(
     X = jnp.where(present[:, None] & rows_ok[:, None], X, 0)
     if refine:
         sg = jax.lax.stop_gradient
-        R0, t0, degenerate = ippe_start(sg(X), normalized_points(sg(Y), sg(K)), sg(w))
+        few = m <= FEW_POINTS
+        both = few if affine_starts is None else affine_starts
+        R0, t0, degenerate = ippe_start(sg(X), normalized_points(sg(Y), sg(K)), sg(w), affine_too=both)
+        steps = (MAX_STEPS_FEW if few else MAX_STEPS) if max_steps is None else max_steps
         R, t, E, in_front = jax.vmap(refine_perspective, in_axes=(0, 0, None, None, None, None, None, None))(
-            R0, t0, X3, Y, w, K, max_steps, True
+            R0.reshape(-1, 3, 3), t0.reshape(-1, 3), X3, Y, w, K, steps, True
         )
+        if both:  # per slot, the lower of the two starts' minima (valid first)
+            key = jnp.where(in_front & jnp.isfinite(E), E, jnp.inf).reshape(2, 2)
+            pick = key[1] < key[0]
+            R, t, E, in_front = (
+                jnp.where(pick.reshape((2,) + (1,) * (x.ndim - 1)), x.reshape((2, 2) + x.shape[1:])[1], x[:2])
+                for x in (R, t, E, in_front)
+            )
     else:
         R, t, degenerate = ippe_start(X, normalized_points(Y, K), w)
+        R, t = R[0], t[0]
         dt = _data(X3, Y, w, K)
         E, nb = jax.vmap(lambda R_, t_: _cost_behind(l_from_array(R_), [t_[i] for i in range(3)], dt))(R, t)
         in_front = nb == 0
