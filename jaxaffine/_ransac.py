@@ -223,7 +223,7 @@ def ransac_resection(
     - `refine`: run the perspective refinement ("perspective" only; see step 4 for the
       affine models).
     - `max_steps`: Levenberg–Marquardt steps of the perspective refinement (every
-      problem runs exactly this many; default 10, as
+      problem runs exactly this many; default 14, the many-point default of
       [`resect_perspective`][jaxaffine.resect_perspective]).
 
     **Returns:**

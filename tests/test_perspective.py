@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import jaxaffine as ja
+from jaxaffine._resection.perspective import MAX_STEPS
 
 M_PAD = 256
 K_SYN = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
@@ -224,7 +225,7 @@ def test_padding_equals_the_unpadded_problem(solved):
     X4 = jnp.asarray(np.tile(X, (2, 1, 1)))
     # at the padded batch's settings (its defaults follow its M_PAD rows)
     one = jax.jit(
-        jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K), max_steps=10, affine_starts=False))
+        jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K), max_steps=MAX_STEPS, affine_starts=False))
     )(X4, jnp.asarray(np.tile(Y, (2, 1, 1))))
     np.testing.assert_allclose(np.asarray(one.R[0]), np.asarray(res.R[i]), atol=1e-10)
     np.testing.assert_allclose(np.asarray(one.t[0]), np.asarray(res.t[i]), rtol=1e-10, atol=1e-10)

@@ -76,12 +76,12 @@ from .._numerics.sums import multi_sum
 from .core import _columns
 from .ippe import ippe_start
 
-MAX_STEPS = 10
+MAX_STEPS = 14
 """Default number of Levenberg–Marquardt steps per slot (more than `FEW_POINTS` points)."""
 FEW_POINTS = 6
 """Up to this many rows (the static ``m``), ``affine_starts`` is on and ``max_steps`` is
 `MAX_STEPS_FEW` by default."""
-MAX_STEPS_FEW = 30
+MAX_STEPS_FEW = 60
 """Default number of Levenberg–Marquardt steps per start with at most `FEW_POINTS` rows."""
 
 AMBIGUITY_RATIO = 1.5
@@ -92,6 +92,8 @@ _MU0 = 1e-3
 _MU_DOWN = 0.1
 _MU_UP = 16.0
 _GN_STEPS = 2
+_MU_MIN = 1e-4  # the damping never falls below: a rejected step after many kept ones
+# then costs a few growths of μ, not tens
 
 
 class PerspectiveResult(eqx.Module):
@@ -324,7 +326,8 @@ def _lm(R, t, dt: _Data, max_steps: int):
     convergence). A step is kept if it does not raise ``E`` beyond its rounding
     (``64 eps E``: near the minimum the decrease is below the cost's rounding while the
     parameters still move, and the derivatives need them converged). The damping ``μ``
-    is divided by 10 when a step is kept and multiplied by 16 when it is rejected.
+    is divided by 10 when a step is kept (down to 1e-4) and multiplied by 16 when it is
+    rejected.
 
     One loop body, compiled once; its carry is one vector (the pose, ``E``, ``μ`` and the
     number of points behind the camera): each step evaluates the system at the current
@@ -348,7 +351,7 @@ def _lm(R, t, dt: _Data, max_steps: int):
         Rn, tn = _update(Rl, tl, delta)
         En, nb = _cost_behind(Rn, tn, dt)
         keep = jnp.isfinite(En) & (En <= E * (1 + 64 * eps))
-        mu = jnp.where(keep & (k > 0), jnp.maximum(mu * _MU_DOWN, eps), jnp.where(keep, mu, mu * _MU_UP))
+        mu = jnp.where(keep & (k > 0), jnp.maximum(mu * _MU_DOWN, _MU_MIN), jnp.where(keep, mu, mu * _MU_UP))
         # stacked in groups of at most 8 (XLA:CPU fuses no wider concatenation)
         new = jnp.concatenate([jnp.stack(Rn[0]), jnp.stack(Rn[1]), jnp.stack(Rn[2]), jnp.stack(tn + [En])])
         return jnp.concatenate([jnp.where(keep, new, state[:13]), mu[None], jnp.where(keep, nb, state[14])[None]])
@@ -449,7 +452,7 @@ def resect_perspective(
         closed-form IPPE poses (then differentiable through the closed form). Keyword
         only.
     - `max_steps`: the number of Levenberg–Marquardt steps of each start (static; every
-        problem runs exactly this many); default 10, or 30 with at most 6 rows
+        problem runs exactly this many); default 14, or 60 with at most 6 rows
         (`MAX_STEPS`, `MAX_STEPS_FEW`, `FEW_POINTS`). Keyword only.
     - `affine_starts`: also start each slot from the IPPE pose of the homography's
         affine part and keep, per slot, the lower of the two refined minima (static; four
