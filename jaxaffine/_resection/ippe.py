@@ -139,9 +139,41 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
     idets = jnp.where(ok4, 1 / jnp.where(ok4, dets, 1), 0)  # fewer than 4 points: affine
     p = [(s11 * rhs[0] - s01 * rhs[1]) * idets, (s00 * rhs[1] - s01 * rhs[0]) * idets]
 
+    # model frame: R = R_plane [U₁ U₂ U₁×U₂]ᵀ
+    u1 = [U[i][0] for i in range(3)]
+    u2 = [U[i][1] for i in range(3)]
+    Uf = [u1, u2, l_cross(u1, u2)]  # rows: the transpose of the frame
+
+    # translations: the algebraic least squares, one 3x3 system for every pose, with the
+    # model points centered (p = R (x - x̄) + t', t = t' - R x̄); its sums from pass 2
+    # (x - x̄ = U₁ a + U₂ b on the plane; u = ū + u_c, …)
+    ub, vb = ybar
+    sa, sb = S[21], S[22]
+    r2b = ub * ub + vb * vb
+    plane = [
+        (sa, sb),
+        (S[6] + ub * sa, S[7] + ub * sb),  # Σ w u (a, b)
+        (S[11] + vb * sa, S[12] + vb * sb),  # Σ w v (a, b)
+        (
+            S[16] + 2 * ub * S[6] + 2 * vb * S[11] + r2b * sa,
+            S[17] + 2 * ub * S[7] + 2 * vb * S[12] + r2b * sb,
+        ),  # Σ w (u² + v²) (a, b)
+    ]
+    S1, Su, Sv, Suv = ([l_add(l_mul(U[i][0], pa), l_mul(U[i][1], pb)) for i in range(k)] for pa, pb in plane)
+    su = W * ub + S[18]
+    sv = W * vb + S[19]
+    suu = S[20] + 2 * ub * S[18] + 2 * vb * S[19] + W * r2b
+    # the matrix [[W, 0, -su], [0, W, -sv], [-su, -sv, suu]] is an arrowhead: t'₂ from
+    # its Schur complement, then t'₀, t'₁
+    schur = suu - (su * su + sv * sv) * iW
+    ischur = 1 / jnp.maximum(schur, 16 * e * suu + tiny)
+    # the half-turn about the normal: F = I - 2 (U₁U₁ᵀ + U₂U₂ᵀ)
+    P = [[l_add(l_mul(u1[i], u1[j]), l_mul(u2[i], u2[j])) for j in range(3)] for i in range(3)]
+    F = [[(1.0 if i == j else 0.0) - 2 * P[i][j] for j in range(3)] for i in range(3)]
+
     def decompose(p0, p1):
         """Both IPPE poses (R (2, 3, 3), t (2, 3)) of the homography with projective
-        row (p0, p1)."""
+        row (p0, p1); the frame and the translation sums above do not depend on it."""
         p = [p0, p1]
         alpha = [x + y for x, y in zip(Mbu, l_matvec(MCu, p))]
         beta = [x + y for x, y in zip(Mbv, l_matvec(MCv, p))]
@@ -179,41 +211,11 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
         b0 = safe_sqrt(h00)
         b1 = jnp.where(h01 < 0, -1, 1) * safe_sqrt(h11)
         c = l_cross([Rt[0][0], Rt[1][0], b0], [Rt[0][1], Rt[1][1], b1])
-        # model frame: R = R_plane [U₁ U₂ U₁×U₂]ᵀ
-        u1 = [U[i][0] for i in range(3)]
-        u2 = [U[i][1] for i in range(3)]
-        Uf = [u1, u2, l_cross(u1, u2)]  # rows: the transpose of the frame
         Rs = []
         for sg in (1, -1):
             Rp = [[Rt[0][0], Rt[0][1], sg * c[0]], [Rt[1][0], Rt[1][1], sg * c[1]], [sg * b0, sg * b1, c[2]]]
             Rs.append(l_matmul(l_matmul(Rv, Rp), Uf))
 
-        # translations: the algebraic least squares, one 3x3 system for both slots, with the
-        # model points centered (p = R (x - x̄) + t', t = t' - R x̄); its sums from pass 2
-        # (x - x̄ = U₁ a + U₂ b on the plane; u = ū + u_c, …)
-        ub, vb = ybar
-        sa, sb = S[21], S[22]
-        r2b = ub * ub + vb * vb
-        plane = [
-            (sa, sb),
-            (S[6] + ub * sa, S[7] + ub * sb),  # Σ w u (a, b)
-            (S[11] + vb * sa, S[12] + vb * sb),  # Σ w v (a, b)
-            (
-                S[16] + 2 * ub * S[6] + 2 * vb * S[11] + r2b * sa,
-                S[17] + 2 * ub * S[7] + 2 * vb * S[12] + r2b * sb,
-            ),  # Σ w (u² + v²) (a, b)
-        ]
-        S1, Su, Sv, Suv = ([l_add(l_mul(U[i][0], pa), l_mul(U[i][1], pb)) for i in range(k)] for pa, pb in plane)
-        su = W * ub + S[18]
-        sv = W * vb + S[19]
-        suu = S[20] + 2 * ub * S[18] + 2 * vb * S[19] + W * r2b
-        # the matrix [[W, 0, -su], [0, W, -sv], [-su, -sv, suu]] is an arrowhead: t'₂ from
-        # its Schur complement, then t'₀, t'₁
-        schur = suu - (su * su + sv * sv) * iW
-        ischur = 1 / jnp.maximum(schur, 16 * e * suu + tiny)
-        # the half-turn about the normal: F = I - 2 (U₁U₁ᵀ + U₂U₂ᵀ)
-        P = [[l_add(l_mul(u1[i], u1[j]), l_mul(u2[i], u2[j])) for j in range(3)] for i in range(3)]
-        F = [[(1.0 if i == j else 0.0) - 2 * P[i][j] for j in range(3)] for i in range(3)]
         ts, Rs_out = [], []
         for R in Rs:
             # -Σ w Cᵀ a, a = (q₀ - u q₂, q₁ - v q₂), q = R (x - x̄), C = [[1, 0, -u], [0, 1, -v]]
