@@ -7,15 +7,18 @@ that the polynomial misses when ``rank B = 3`` (M = 3 or a Theorem 2 configurati
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._core.jit import public
-from .._numerics.linalg import adjugate_solve3, eigh_sym3, eps, jacobi_svd, safe_div
+from .._numerics.linalg import adjugate_solve3, eigh_sym3_lists, eps, jacobi_svd, safe_div
+from .._numerics.lists import l_adj_sym3
 from .._numerics.poly import polyval, real_roots
-from .constraint import constraint_rows, grad_hess, grad_hess_gram, gram, is_pd, upgrade_cost
+from .constraint import constraint_rows, grad_gram, grad_hess, grad_hess_rows, gram, hess_gram, is_pd, upgrade_cost
 from .exact import stable_quadratic
 
 APPROXIMATE_SLOTS = 4
 NEWTON_STEPS = 8
+_STEPS = np.asarray([1.0, 0.5, 0.25, 0.125])[:, None]  # backtracking: the trial step lengths
 
 
 # ----------------------------------------------------------------------------------
@@ -83,8 +86,9 @@ def _poly_roots_all(p, dtype):
     """Real roots of a degree-7 polynomial over R: ``|ν| ≤ 1`` directly, ``|ν| > 1``
     through ``ν = 1/μ`` (reversed coefficients)."""
     p = p / jnp.maximum(jnp.max(jnp.abs(p)), jnp.finfo(dtype).tiny)
-    r1, v1, c1, cv1 = real_roots(p, -1.0, 1.0, iters=40)
-    r2, v2, c2, cv2 = real_roots(p[::-1], -1.0, 1.0, iters=40)
+    # both intervals at once, on a leading axis of size 2 (one body, not a copy each)
+    r, v, c, cv = real_roots(jnp.stack([p, p[::-1]]), -1.0, 1.0, iters=40)
+    (r1, r2), (v1, v2), (c1, c2), (cv1, cv2) = r, v, c, cv
     big = jnp.abs(r2) > 1e-12
     bigc = jnp.abs(c2) > 1e-12
     nu = jnp.concatenate([r1, safe_div(1.0, r2), c1, safe_div(1.0, c2)])
@@ -96,7 +100,9 @@ def _candidates(B, dtype):
     """Starting points for the local minima of C(w): the real roots (and critical points,
     for nearly real pairs) of the ν-polynomial, Algorithm 1's construction on the
     smallest eigenvector of H (the zero-cost minima when rank B = 3) and Lemma 4's
-    relaxed least-squares solution."""
+    relaxed least-squares solution. Also returns the singular values of ``B`` (4,
+    descending; ``B`` padded with zero rows to 4), which the rank test of Theorem 1
+    reads."""
     p, det, g = lagrange_polynomial(B)
     nu, valid = _poly_roots_all(p, dtype)
     d = polyval(det, nu)
@@ -126,7 +132,7 @@ def _candidates(B, dtype):
     W = jnp.concatenate([w_nu, w_a, w_ls[None]], axis=0)
     V = jnp.concatenate([v_nu, ok, jnp.array([True])])
     V = V & jnp.all(jnp.isfinite(W), axis=1)
-    return jnp.where(V[:, None], W, jnp.array([1.0, 0.0, 1.0], dtype)), V
+    return jnp.where(V[:, None], W, jnp.array([1.0, 0.0, 1.0], dtype)), V, sv
 
 
 def _newton(W, B, steps: int = NEWTON_STEPS):
@@ -135,22 +141,28 @@ def _newton(W, B, steps: int = NEWTON_STEPS):
     The candidates start at stationary points to root-finding accuracy (or near the
     real part of a nearly real pair), so few steps are needed: on the 500 stored
     reference scenes and 1,000 noisy M = 4 scenes, 4 steps give the same minima as 24
-    to 1e-12 relative; 8 are taken. Iterates use the 4 × 4 Gram form of ∇C and ∇²C."""
+    to 1e-12 relative; 8 are taken. Iterates use the 4 × 4 Gram form of ∇C and ∇²C,
+    one array per coordinate holding every candidate (no tiny matrix products in the
+    loop); the four trial steps are evaluated together. Returns the polished
+    candidates as a list of 3 arrays (one per coordinate)."""
     G, b = gram(B)
 
-    def one(w):
-        g, H = grad_hess_gram(w, G, b)
-        dw, _ = adjugate_solve3(H, g)
-        best_w, best_g = w, jnp.sum(g * g)
-        for a in (1.0, 0.5, 0.25, 0.125):
-            wn = w - a * dw
-            gn = jnp.sum(grad_hess_gram(wn, G, b)[0] ** 2)
-            better = jnp.all(jnp.isfinite(wn)) & (gn < best_g)
-            best_w = jnp.where(better, wn, best_w)
-            best_g = jnp.where(better, gn, best_g)
-        return best_w
+    def sq(g):
+        return g[0] * g[0] + g[1] * g[1] + g[2] * g[2]
 
-    return jax.lax.fori_loop(0, steps, lambda _, W: jax.vmap(one)(W), W)
+    def body(_, w):
+        g, e, gphi = grad_gram(w, G, b)
+        adj, det = l_adj_sym3(hess_gram(G, e, gphi))
+        dw = [safe_div(adj[i][0] * g[0] + adj[i][1] * g[1] + adj[i][2] * g[2], det) for i in range(3)]
+        # the four trial steps at once, on a leading axis (one body, not a copy each)
+        wn = [w[i] - _STEPS.astype(w[i].dtype) * dw[i] for i in range(3)]
+        gn = sq(grad_gram(wn, G, b)[0])
+        gn = jnp.where(jnp.isfinite(wn[0] + wn[1] + wn[2]), gn, jnp.inf)
+        k = jnp.argmin(gn, axis=0)  # the first of equal ones, as a sequential search
+        better = jnp.min(gn, axis=0) < sq(g)
+        return [jnp.where(better, jnp.take_along_axis(x, k[None], axis=0)[0], y) for x, y in zip(wn, w)]
+
+    return jax.lax.fori_loop(0, steps, body, [W[:, 0], W[:, 1], W[:, 2]])
 
 
 @jax.custom_jvp
@@ -194,26 +206,35 @@ def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     - `valid`: ``(slots,)`` bool.
     - `cost`: ``C(w)`` ``(slots,)`` (``inf`` for invalid slots).
     """
+    return upgrade_minima(MA, used, slots)[:3]
+
+
+def upgrade_minima(MA, used=None, slots: int = APPROXIMATE_SLOTS):
+    """[`approximate_upgrade`][jaxaffine.approximate_upgrade], and also the singular
+    values of the constraint matrix ``B`` ((4,) descending, no derivative), computed
+    once for its candidates and for the rank test of Theorem 1."""
     dtype = MA.dtype
     used = jnp.ones(MA.shape[:1], bool) if used is None else used
     B = jnp.where(used[:, None], constraint_rows(MA), 0)
     Bs = jax.lax.stop_gradient(B)
-    W0, V0 = _candidates(Bs, dtype)
-    W = _newton(W0, Bs)
-    g, H, C = jax.vmap(lambda w: grad_hess(w, Bs))(W)
-    lam, _ = eigh_sym3(H)
-    hscale = jnp.max(jnp.abs(lam), axis=1)
-    jscale = 2 * jnp.sqrt(jnp.sum(Bs * Bs)) * (1 + jnp.sqrt(jnp.sum(W * W, axis=1))) ** 2
+    W0, V0, sv = _candidates(Bs, dtype)
+    w = _newton(W0, Bs)  # one array per coordinate, every candidate at once
+    g, H, C = grad_hess_rows(w, Bs)
+    lam, _ = eigh_sym3_lists(H[0][0], H[0][1], H[0][2], H[1][1], H[1][2], H[2][2])  # descending
+    hscale = jnp.maximum(jnp.abs(lam[0]), jnp.abs(lam[2]))
+    W = jnp.stack(w, axis=-1)
+    wnorm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    jscale = 2 * jnp.sqrt(jnp.sum(Bs * Bs)) * (1 + wnorm) ** 2
     gtol = eps(dtype) ** 0.75 * jscale * (1 + jnp.sqrt(C))
-    is_min = (lam[:, 2] > 1e3 * eps(dtype) * hscale) & (jnp.sqrt(jnp.sum(g * g, axis=1)) <= gtol)
-    ok = V0 & is_min & jax.vmap(lambda w: is_pd(w, dtype))(W)
+    gn = jnp.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+    is_min = (lam[2] > 1e3 * eps(dtype) * hscale) & (gn <= gtol)
+    ok = V0 & is_min & is_pd(w, dtype)
     # dedupe: of a cluster of candidates at one minimum keep the best converged (smallest
     # gradient; ties by index) — along a flat direction a less converged copy can be off
     # by ||∇C|| / λ_min
     n = W.shape[0]
-    tol = eps(dtype) ** (1 / 3) * (1 + jnp.sqrt(jnp.sum(W * W, axis=1)))
+    tol = eps(dtype) ** (1 / 3) * (1 + wnorm)
     dist = jnp.sqrt(jnp.sum((W[:, None] - W[None]) ** 2, axis=-1))
-    gn = jnp.sqrt(jnp.sum(g * g, axis=1))
     idx = jnp.arange(n)
     better = (gn[None, :] < gn[:, None]) | ((gn[None, :] == gn[:, None]) & (idx[None, :] < idx[:, None]))
     dup = jnp.any(better & (dist <= tol[:, None]) & ok[None, :], axis=1)
@@ -224,4 +245,4 @@ def approximate_upgrade(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     Wk = jnp.where(vk[:, None], Wk, jnp.array([1.0, 0.0, 1.0], dtype))
     Wk = jax.vmap(_stationary, in_axes=(0, None))(Wk, B)
     Ck = jnp.where(vk, jax.vmap(upgrade_cost, in_axes=(0, None))(Wk, B), jnp.inf)
-    return Wk, vk, Ck
+    return Wk, vk, Ck, sv

@@ -71,21 +71,59 @@ def grad_hess(w, B):
     return g, H, jnp.sum(r * r)
 
 
+def grad_hess_rows(w, B):
+    """`grad_hess` for many candidates at once: ``w`` a list of 3 arrays (one entry per
+    candidate), ``B`` (M, 4); the residuals ``B (w, w1 w3 - w2²) - 1`` are formed row by
+    row (no Gram cancellation), elementwise over the candidates. Returns
+    ``(∇C, ∇²C, C)`` as a list, nested lists (symmetric) and an array."""
+    b = [B[:, a][:, None] for a in range(4)]  # (M, 1): rows against candidates
+    x4 = w[0] * w[2] - w[1] * w[1]
+    r = b[0] * w[0] + b[1] * w[1] + b[2] * w[2] + b[3] * x4 - 1  # (M, K)
+    gphi = [w[2], -2 * w[1], w[0]]
+    J = [b[k] + b[3] * gphi[k] for k in range(3)]
+    g = [2 * jnp.sum(J[k] * r, axis=0) for k in range(3)]
+    e4 = jnp.sum(b[3] * r, axis=0)
+    H = [[None] * 3 for _ in range(3)]
+    for k in range(3):
+        for m in range(k, 3):
+            h = jnp.sum(J[k] * J[m], axis=0)
+            if _HPHI[k, m]:
+                h = h + e4 * float(_HPHI[k, m])
+            H[k][m] = H[m][k] = 2 * h
+    return g, H, jnp.sum(r * r, axis=0)
+
+
 def gram(B):
-    """``(BᵀB (4, 4), Bᵀ1 (4,))``: `grad_hess` in O(1) per evaluation."""
-    return B.T @ B, B.T @ jnp.ones(B.shape[:1], B.dtype)
+    """``BᵀB`` and ``Bᵀ1`` as nested lists of scalars (``G`` 4×4, ``b`` 4): what
+    `grad_gram` and `hess_gram` read, in O(1) per evaluation instead of O(M)."""
+    G = B.T @ B
+    b = B.T @ jnp.ones(B.shape[:1], B.dtype)
+    return [[G[a, c] for c in range(4)] for a in range(4)], [b[a] for a in range(4)]
 
 
-def grad_hess_gram(w, G, b):
-    """``(∇C, ∇²C)`` from ``gram(B)``: with ``x = (w, w1 w3 - w2²)`` and ``J = ∂x/∂w``,
-    ``∇C = 2 Jᵀ (G x - b)``, ``∇²C = 2 (Jᵀ G J + (G x - b)₄ ∂²x₄)`` — the same as
-    `grad_hess` to rounding (``G x - b`` cancels to ``~eps ||G|| ||x||``)."""
-    x = _lift_w(w)
-    gphi = jnp.stack([w[2], -2 * w[1], w[0]])
-    J = jnp.concatenate([jnp.eye(3, dtype=w.dtype), gphi[None, :]], axis=0)  # (4, 3)
-    e = G @ x - b
-    GJ = G @ J
-    return 2 * J.T @ e, 2 * (J.T @ GJ + e[3] * _HPHI.astype(w.dtype))
+def grad_gram(w, G, b):
+    """``∇C`` at ``w`` (a list of 3 arrays, any common shape: every candidate at once)
+    from `gram` ``(G, b)``: with ``x = (w, w1 w3 - w2²)``, ``J = ∂x/∂w`` and
+    ``e = G x - b``, ``∇C = 2 Jᵀ e`` — `grad_hess`'s gradient to rounding (``e``
+    cancels to ``~eps ||G|| ||x||``). Written out elementwise (no tiny matrix
+    products). Returns ``(∇C, e, ∂x₄/∂w)`` as lists."""
+    x = [w[0], w[1], w[2], w[0] * w[2] - w[1] * w[1]]
+    e = [G[a][0] * x[0] + G[a][1] * x[1] + G[a][2] * x[2] + G[a][3] * x[3] - b[a] for a in range(4)]
+    gphi = [w[2], -2 * w[1], w[0]]
+    return [2 * (e[k] + e[3] * gphi[k]) for k in range(3)], e, gphi
+
+
+def hess_gram(G, e, gphi):
+    """``∇²C = 2 (Jᵀ G J + e₄ ∂²x₄)`` from `grad_gram`'s ``e`` and ``∂x₄/∂w``
+    (symmetric, nested lists; ``∂²x₄ = [[0, 0, 1], [0, -2, 0], [1, 0, 0]]``)."""
+    H = [[None] * 3 for _ in range(3)]
+    for k in range(3):
+        for m in range(k, 3):
+            h = G[k][m] + G[k][3] * gphi[m] + gphi[k] * (G[3][m] + G[3][3] * gphi[m])
+            if _HPHI[k, m]:
+                h = h + e[3] * float(_HPHI[k, m])
+            H[k][m] = H[m][k] = 2 * h
+    return H
 
 
 def w_to_X(w):

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 
 from .._core.jit import public
 from .._core.results import RESULTS
-from .._numerics.linalg import eps, singular_values
-from .approximate import approximate_upgrade
+from .._numerics.linalg import eps
+from .approximate import upgrade_minima
 from .baselines import mova_upgrade
 from .constraint import constraint_rows, upgrade_cost
 from .exact import exact_upgrade
@@ -18,9 +18,8 @@ from .refine import refine_slots
 from .result import PSfMResult, assemble, upgrade_result
 
 
-def _rank_b_at_least_3(MA, used, dtype):
-    B = jax.lax.stop_gradient(jnp.where(used[:, None], constraint_rows(MA), 0))
-    s = singular_values(B)
+def _rank_b_at_least_3(s, dtype):
+    """Theorem 1: ``rank B ≥ 3`` from the singular values ``s`` of ``B`` (descending)."""
     return s[2] > 1e3 * eps(dtype) ** 0.75 * s[0]
 
 
@@ -91,8 +90,8 @@ def psfm_orthographic(
         W, valid, full_rank = exact_upgrade(fac.MA)
         Cw = jnp.where(valid, jax.vmap(upgrade_cost, in_axes=(0, None))(W, constraint_rows(fac.MA)), jnp.inf)
     else:
-        W, valid, Cw = approximate_upgrade(fac.MA, fac.view_used)
-        full_rank = _rank_b_at_least_3(fac.MA, fac.view_used, dtype)
+        W, valid, Cw, sv = upgrade_minima(fac.MA, fac.view_used)
+        full_rank = _rank_b_at_least_3(sv, dtype)
     valid = valid & full_rank & (fac.result == RESULTS.successful)
     result = upgrade_result(fac, full_rank, jnp.any(valid))
     W, valid, Cw, fill = _with_fallback(W, valid, Cw, fac, fallback)
