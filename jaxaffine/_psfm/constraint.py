@@ -63,18 +63,19 @@ _HPHI = np.array([[0.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0]])  # numpy:
 
 
 def grad_hess(w, B):
-    r = B @ _lift_w(w) - 1
-    gphi = jnp.stack([w[2], -2 * w[1], w[0]])
-    J = B[:, :3] + B[:, 3:4] * gphi[None, :]
-    g = 2 * J.T @ r
-    H = 2 * (J.T @ J + jnp.dot(B[:, 3], r) * _HPHI.astype(w.dtype))
-    return g, H, jnp.sum(r * r)
+    """``(∇C (3,), ∇²C (3, 3), C)`` at one upgrade ``w`` (3,): `grad_hess_rows` on a
+    single candidate (the form the implicit tangent differentiates with respect to
+    ``B``)."""
+    g, H, C = grad_hess_rows([w[i : i + 1] for i in range(3)], B)
+    return jnp.stack([x[0] for x in g]), jnp.stack([jnp.stack([x[0] for x in row]) for row in H]), C[0]
 
 
 def grad_hess_rows(w, B):
-    """`grad_hess` for many candidates at once: ``w`` a list of 3 arrays (one entry per
-    candidate), ``B`` (M, 4); the residuals ``B (w, w1 w3 - w2²) - 1`` are formed row by
-    row (no Gram cancellation), elementwise over the candidates. Returns
+    """``∇C``, ``∇²C`` and ``C`` for many candidates at once: ``w`` a list of 3 arrays
+    (one entry per candidate), ``B`` (M, 4); with ``x = (w, w1 w3 - w2²)``,
+    ``r = B x - 1`` and ``J = ∂x/∂w``: ``∇C = 2 (B J)ᵀ r``,
+    ``∇²C = 2 ((B J)ᵀ B J + (B₄ · r) ∂²x₄)``. The residuals ``r`` are formed row by row
+    (no Gram cancellation), elementwise over the candidates. Returns
     ``(∇C, ∇²C, C)`` as a list, nested lists (symmetric) and an array."""
     b = [B[:, a][:, None] for a in range(4)]  # (M, 1): rows against candidates
     x4 = w[0] * w[2] - w[1] * w[1]
