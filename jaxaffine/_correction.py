@@ -363,5 +363,5 @@ def correction_family(result: CorrectionResult, angle) -> Float[Array, "*batch 3
     The rotations ``R(θ)``, ``(3, 3)`` or ``(..., 3, 3)``.
     """
     angle = jnp.asarray(angle, result.R.dtype)
-    w = angle[..., None] * result.axis
-    return result.R @ so3_exp(w)
+    w = angle[..., None] * jnp.reshape(result.axis, (1,) * angle.ndim + (3,))
+    return jnp.reshape(result.R, (1,) * angle.ndim + (3, 3)) @ so3_exp(w)

@@ -60,7 +60,7 @@ class Similarity2D(eqx.Module):
 
         ``scale · Q s + t`` for each point, ``(N, 2)``.
         """
-        return self.scale * S @ self.Q.T + self.t
+        return self.scale * S @ self.Q.T + self.t[None]
 
     @property
     def lift(self):
@@ -94,8 +94,8 @@ def absor_2d(S_est, S_true, weights=None, reflection: bool = True) -> Similarity
     wsum = jnp.sum(w)
     me = safe_div(jnp.sum(w[:, None] * S_est, 0), wsum)
     mt = safe_div(jnp.sum(w[:, None] * S_true, 0), wsum)
-    E = S_est - me
-    T = S_true - mt
+    E = S_est - me[None]
+    T = S_true - mt[None]
     A = jnp.einsum("n,ni,nj->ij", w, T, E)  # Σ w t eᵀ
     if reflection:
         Q = polar2(A)

@@ -23,6 +23,7 @@ from typing import Literal, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._numerics.linalg import safe_div
@@ -37,12 +38,13 @@ def para_rows(R, d):
 
 def lift_points(X):
     """(…, m, 2) points on z = 0 -> (…, m, 3)."""
+    shape = tuple(np.shape(X))
+    if shape[-1:] not in ((2,), (3,)):  # before the conversion: an error costs no device program
+        raise ValueError(f"`X` must have shape (m, 3) or (m, 2), got {shape}")
     X = jnp.asarray(X)
     if X.shape[-1] == 3:
         return X
-    if X.shape[-1] == 2:
-        return jnp.concatenate([X, jnp.zeros(X.shape[:-1] + (1,), X.dtype)], axis=-1)
-    raise ValueError(f"`X` must have shape (m, 3) or (m, 2), got {tuple(X.shape)}")
+    return jnp.concatenate([X, jnp.zeros(X.shape[:-1] + (1,), X.dtype)], axis=-1)
 
 
 def _affine_project(P, t, X):
@@ -187,7 +189,7 @@ def paraperspective_direction(y_centroid, K):
     c3 = 1 / K[..., 2, 2]
     c2 = (y_centroid[..., 1] - K[..., 1, 2] * c3) / K[..., 1, 1]
     c1 = (y_centroid[..., 0] - K[..., 0, 1] * c2 - K[..., 0, 2] * c3) / K[..., 0, 0]
-    return -jnp.stack([c1, c2], axis=-1) / c3[..., None]
+    return -jnp.stack([c1, c2], axis=-1) / jnp.broadcast_to(c3, c1.shape)[..., None]
 
 
 def normalized_points(Y, K):
@@ -271,14 +273,17 @@ def from_opencv(rvec, tvec, K) -> PerspectiveCamera:
 
     A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera].
     """
+    # the shapes are checked before any conversion (an error costs no device program)
+    for name, a, tail in (("rvec", rvec, (3,)), ("tvec", tvec, (3,)), ("K", K, (3, 3))):
+        shape = tuple(np.shape(a))
+        column = name != "K" and shape == (3, 1)  # OpenCV's column vectors
+        if not column and shape[-len(tail) :] != tail:
+            raise ValueError(f"`{name}` must have shape (..., {', '.join(map(str, tail))}), got {shape}")
     rvec, tvec, K = jnp.asarray(rvec), jnp.asarray(tvec), jnp.asarray(K)
     if rvec.shape == (3, 1):
         rvec = rvec[:, 0]
     if tvec.shape == (3, 1):
         tvec = tvec[:, 0]
-    for name, a, tail in (("rvec", rvec, (3,)), ("tvec", tvec, (3,)), ("K", K, (3, 3))):
-        if a.shape[-len(tail) :] != tail:
-            raise ValueError(f"`{name}` must have shape (..., {', '.join(map(str, tail))}), got {tuple(a.shape)}")
     return PerspectiveCamera(so3_exp(rvec), tvec, K)
 
 

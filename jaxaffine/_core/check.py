@@ -51,22 +51,22 @@ def _fmt(shape) -> str:
 def check_shape(x, name: str, shape: Sequence[int | None], dtype=None):
     """Return ``x`` as an array of ``dtype``, raising ``ValueError`` unless its shape
     matches ``shape`` (``None`` matches any size)."""
-    x = jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype=dtype)
-    ok = x.ndim == len(shape) and all(s is None or s == n for s, n in zip(shape, x.shape))
+    got = tuple(np.shape(x))  # checked before the conversion: an error costs no device program
+    ok = len(got) == len(shape) and all(s is None or s == n for s, n in zip(shape, got))
     if not ok:
-        raise ValueError(f"`{name}` must have shape {_fmt(shape)}, got {tuple(x.shape)}")
-    return x
+        raise ValueError(f"`{name}` must have shape {_fmt(shape)}, got {got}")
+    return jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype=dtype)
 
 
 def check_points(X, name: str, dims: Sequence[int], dtype, min_points: int = 0):
     """Check an ``(m, d)`` point array with ``d`` in ``dims`` and ``m >= min_points``."""
-    X = jnp.asarray(X, dtype=dtype)
-    if X.ndim != 2 or X.shape[1] not in dims:
+    got = tuple(np.shape(X))  # checked before the conversion
+    if len(got) != 2 or got[1] not in dims:
         want = " or ".join(f"(m, {d})" for d in dims)
-        raise ValueError(f"`{name}` must have shape {want}, got {tuple(X.shape)}")
-    if X.shape[0] < min_points:
-        raise ValueError(f"`{name}` must have at least {min_points} points (rows), got {X.shape[0]}")
-    return X
+        raise ValueError(f"`{name}` must have shape {want}, got {got}")
+    if got[0] < min_points:
+        raise ValueError(f"`{name}` must have at least {min_points} points (rows), got {got[0]}")
+    return jnp.asarray(X, dtype=dtype)
 
 
 def check_weights(weights, m: int, dtype):

@@ -66,7 +66,7 @@ def so3_exp(w):
     A = jnp.where(small, 1 - t2 / 6 + t2 * t2 / 120 - t2**3 / 5040, jnp.sin(t) / t)
     B = jnp.where(small, 0.5 - t2 / 24 + t2 * t2 / 720 - t2**3 / 40320, (1 - jnp.cos(t)) / t2s)
     K = hat(w)
-    eye = jnp.eye(3, dtype=w.dtype)
+    eye = jnp.eye(3, dtype=w.dtype).reshape((1,) * (K.ndim - 2) + (3, 3))
     return eye + A[..., None, None] * K + B[..., None, None] * (K @ K)
 
 
@@ -107,7 +107,7 @@ def so3_log(R):
 
     The rotation vectors ``w`` ``(..., 3)`` (axis times angle, radians).
     """
-    eye = jnp.eye(3, dtype=R.dtype)
+    eye = jnp.eye(3, dtype=R.dtype).reshape((1,) * (R.ndim - 2) + (3, 3))
     s, c = _angle_sin_cos(R - eye)
     theta = jnp.arctan2(s, c)
     v = vee(R)  # = sin(θ) n
@@ -241,13 +241,13 @@ def complete_rotation_2x2(C):
     ``(..., 2, 3, 3)``: ``[R₊, R₋]`` with
     ``R₋ = R₊ ⊙ FLIP = diag(1, 1, -1) R₊ diag(1, 1, -1)``.
     """
-    eye = jnp.eye(2, dtype=C.dtype)
+    eye = jnp.eye(2, dtype=C.dtype).reshape((1,) * (C.ndim - 2) + (2, 2))
     F = eye - C @ jnp.swapaxes(C, -1, -2)
     w, V = eigh_sym2(F)
     x = safe_sqrt(w[..., 0])[..., None] * V[..., :, 0]
     Rbar = jnp.concatenate([C, x[..., :, None]], axis=-1)
     Rp = complete_rotation(Rbar)
-    Rm = Rp * FLIP.astype(C.dtype)
+    Rm = Rp * FLIP.astype(C.dtype).reshape((1,) * (Rp.ndim - 2) + (3, 3))
     return jnp.stack([Rp, Rm], axis=-3)
 
 
@@ -348,6 +348,8 @@ def random_rotation_with_tilt(key, max_tilt_deg=80.0, shape=(), dtype=None, dist
     - `R`: rotation matrices ``shape + (3, 3)``.
     - `tilt`: their tilts (radians), ``shape``.
     """
+    if distribution not in ("uniform", "haar"):  # before any device work
+        raise ValueError(f"`distribution` must be 'uniform' or 'haar', got {distribution!r}")
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64) if dtype is None else dtype
     k1, k2, k3 = jax.random.split(key, 3)
     lo = jnp.deg2rad(jnp.asarray(min_tilt_deg, dtype))
@@ -355,11 +357,9 @@ def random_rotation_with_tilt(key, max_tilt_deg=80.0, shape=(), dtype=None, dist
     u = jax.random.uniform(k1, shape, dtype)
     if distribution == "uniform":
         tilt = lo + (hi - lo) * u
-    elif distribution == "haar":
+    else:  # "haar"
         c = jnp.cos(lo) + (jnp.cos(hi) - jnp.cos(lo)) * u
         tilt = jnp.arccos(jnp.clip(c, -1, 1))
-    else:
-        raise ValueError(f"`distribution` must be 'uniform' or 'haar', got {distribution!r}")
     az = jax.random.uniform(k2, shape, dtype, 0, 2 * jnp.pi)
     spin = jax.random.uniform(k3, shape, dtype, 0, 2 * jnp.pi)
     return rotation_with_tilt(tilt, az, spin), tilt

@@ -446,7 +446,7 @@ def sqrtm_psd2(M, det=None):
     dt = det2(M) if det is None else det
     sd = safe_sqrt(dt)
     den = safe_sqrt(M[..., 0, 0] + M[..., 1, 1] + 2 * sd)
-    eye = jnp.eye(2, dtype=M.dtype)
+    eye = jnp.eye(2, dtype=M.dtype).reshape((1,) * (M.ndim - 2) + (2, 2))
     return safe_div(M + sd[..., None, None] * eye, den[..., None, None])
 
 

@@ -43,7 +43,7 @@ def polyval_der(c, x):
 def polyder(c):
     """Ascending coefficients of the derivative."""
     n = c.shape[-1]
-    return c[..., 1:] * jnp.arange(1, n, dtype=c.dtype)
+    return c[..., 1:] * jnp.arange(1, n, dtype=c.dtype).reshape((1,) * (c.ndim - 1) + (n - 1,))
 
 
 def _quadratic_roots(c, lo, hi):

@@ -155,7 +155,7 @@ def _newton(W, B, steps: int = NEWTON_STEPS):
         adj, det = l_adj_sym3(hess_gram(G, e, gphi))
         dw = [safe_div(adj[i][0] * g[0] + adj[i][1] * g[1] + adj[i][2] * g[2], det) for i in range(3)]
         # the four trial steps at once, on a leading axis (one body, not a copy each)
-        wn = [w[i] - _STEPS.astype(w[i].dtype) * dw[i] for i in range(3)]
+        wn = [w[i][None] - _STEPS.astype(w[i].dtype) * dw[i][None] for i in range(3)]
         gn = sq(grad_gram(wn, G, b)[0])
         gn = jnp.where(jnp.isfinite(wn[0] + wn[1] + wn[2]), gn, jnp.inf)
         k = jnp.argmin(gn, axis=0)  # the first of equal ones, as a sequential search

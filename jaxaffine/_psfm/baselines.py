@@ -129,7 +129,7 @@ def _rank3_factorization(Yv):
     V3 = jnp.zeros((3, N), dtype).at[:k].set(V_[:, :k].T)
     rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
     rs = jnp.sqrt(s3)
-    return (U3 * rs).reshape(M, 2, 3), rs[:, None] * V3, rank3
+    return (U3 * rs[None]).reshape(M, 2, 3), rs[:, None] * V3, rank3
 
 
 def _sym_row(a, b):

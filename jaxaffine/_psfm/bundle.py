@@ -56,7 +56,7 @@ def _gauge_basis(S0, with_scale: bool):
     """Orthonormal basis (G, N, 2) of the gauge directions of planar structure at S0:
     in-plane translations, the infinitesimal in-plane rotation about the centroid and,
     when the cameras have a free scale, the scaling about it."""
-    c = S0 - jnp.mean(S0, axis=0)
+    c = S0 - jnp.mean(S0, axis=0, keepdims=True)
     one = jnp.ones_like(S0[:, 0])
     zero = jnp.zeros_like(one)
     dirs = [jnp.stack([one, zero], -1), jnp.stack([zero, one], -1), jnp.stack([-c[:, 1], c[:, 0]], -1)]

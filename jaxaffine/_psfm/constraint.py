@@ -78,6 +78,7 @@ def grad_hess_rows(w, B):
     (no Gram cancellation), elementwise over the candidates. Returns
     ``(∇C, ∇²C, C)`` as a list, nested lists (symmetric) and an array."""
     b = [B[:, a][:, None] for a in range(4)]  # (M, 1): rows against candidates
+    w = [wi[None] for wi in w]  # (1, K)
     x4 = w[0] * w[2] - w[1] * w[1]
     r = b[0] * w[0] + b[1] * w[1] + b[2] * w[2] + b[3] * x4 - 1  # (M, K)
     gphi = [w[2], -2 * w[1], w[0]]

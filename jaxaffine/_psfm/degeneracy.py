@@ -59,13 +59,13 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     R = jnp.asarray(R, S.dtype)
     dtype = S.dtype
     tol = eps(dtype) ** 0.5 if tol is None else tol
-    Sc = S - jnp.mean(S, axis=0)
+    Sc = S - jnp.mean(S, axis=0, keepdims=True)
     sv = singular_values(Sc)
     collinear = sv[1] <= tol * jnp.maximum(sv[0], jnp.finfo(dtype).tiny)
     a = R[:, 2, :2]  # in-plane part of the projection direction (third row of R)
     sa = singular_values(a)
     critical = sa[1] <= tol * jnp.maximum(sa[0], 1.0) if sa.shape[0] >= 2 else jnp.asarray(True)
-    G = jnp.eye(2, dtype=dtype) - jnp.einsum("mi,mj->mij", a, a)
+    G = jnp.eye(2, dtype=dtype)[None] - jnp.einsum("mi,mj->mij", a, a)
     diff = jnp.sqrt(jnp.sum((G[:, None] - G[None]) ** 2, axis=(-1, -2)))
     same = diff <= tol
     M = R.shape[0]

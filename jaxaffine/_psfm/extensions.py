@@ -111,7 +111,7 @@ def psfm_paraperspective(
     Yn = jnp.where(V[..., None], Yn, 0)
     v = safe_div(jnp.einsum("mn,mnk->mk", Vf, Yn), jnp.sum(Vf, axis=1)[:, None])
     d = -v
-    G = jnp.eye(2, dtype=Yn.dtype) + jnp.einsum("mi,mj->mij", d, d)
+    G = jnp.eye(2, dtype=Yn.dtype)[None] + jnp.einsum("mi,mj->mij", d, d)
     A = jax.vmap(sqrtm_psd2)(G)
     Ainv = jax.vmap(inv2)(A)
     Yt = jnp.einsum("mab,mnb->mna", Ainv, Yn)

@@ -314,7 +314,7 @@ def _median_structure(Fi, Yn, Vu, dtype):
     point_used = jnp.any(Vu, axis=0)
     S0 = jnp.where(point_used[:, None], S0, 0.0)
     wpt = point_used.astype(dtype)
-    c0 = safe_div(jnp.sum(S0 * wpt[:, None], 0), jnp.sum(wpt))
+    c0 = safe_div(jnp.sum(S0 * wpt[:, None], 0, keepdims=True), jnp.sum(wpt))
     return (S0 - c0) * wpt[:, None], point_used, wpt
 
 
@@ -386,7 +386,7 @@ def _affine_output(F, SA, wpt, view_used):
     t = F[:, :, 2]
     c = safe_div(jnp.sum(SA * wpt[:, None], 0), jnp.sum(wpt))
     t = t + jnp.einsum("mab,b->ma", MA, c)
-    SA = (SA - c) * wpt[:, None]
+    SA = (SA - c[None, :]) * wpt[:, None]
     MA = jnp.where(view_used[:, None, None], MA, 0.0)
     MA, SA = _normalize_gauge(MA, SA, view_used)
     return MA, SA, t

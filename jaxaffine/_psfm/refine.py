@@ -36,7 +36,7 @@ def refine_slots(res: PSfMResult, Y, model: str = "orthographic", d=None, steps:
     def one(S, R, t, k, Y, V, dd):
         ba = bundle_adjust(S, camera_for(model, R[:, 0], t, k, dd), Y, V, max_steps=steps)
         ok = jnp.all(jnp.isfinite(ba.S)) & (ba.result != RESULTS.nonfinite_input)
-        return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0), S)
+        return jnp.where(ok, ba.S - jnp.mean(jnp.where(fac.point_used[:, None], ba.S, 0), axis=0, keepdims=True), S)
 
     # invalid slots start from slot 0 (valid wherever any slot is): their bundle adjustment
     # is discarded below, and a degenerate one (S = 0) would put NaNs into the derivatives

@@ -150,7 +150,7 @@ def _solve(Cc, P, Wc, gc, gS, mu, floor, held, w):
     Pinv = _points_inverse(P + mu * jax.vmap(jnp.diag)(dP + floor), w)
     Yc = Wc[..., 0, None] * Pinv[None, :, None, 0, :] + Wc[..., 1, None] * Pinv[None, :, None, 1, :]  # W_ij P_j⁻¹
     off = Yc.transpose(0, 2, 1, 3).reshape(M * p, 2 * N) @ Wc.transpose(0, 2, 1, 3).reshape(M * p, 2 * N).T
-    Cd = Cc + mu * (dCc + floor)[:, :, None] * jnp.eye(p, dtype=dtype)
+    Cd = Cc + mu * (dCc + floor)[:, :, None] * jnp.eye(p, dtype=dtype)[None]
     U = (jnp.eye(M, dtype=dtype)[:, None, :, None] * Cd[:, :, None, :]).reshape(M * p, M * p)
     Sc = U - off
     rhs = (-gc + jnp.einsum("mnkc,nc->mk", Yc, gS)).reshape(M * p)
@@ -338,7 +338,7 @@ def _to_dense_gauge(cams, S, S0, with_scale: bool):
     cameras compensate exactly, to the gauge ``Gᵀ (S - S₀) = 0`` of the dense bundle
     adjustment (centroid, in-plane rotation and scale of ``S₀`` kept to first order)."""
     m0, m = jnp.mean(S0, axis=0), jnp.mean(S, axis=0)
-    c0, c = S0 - m0, S - m
+    c0, c = S0 - m0[None], S - m[None]
     a = jnp.sum(c0 * c)
     b = jnp.sum(c0[:, 0] * c[:, 1] - c0[:, 1] * c[:, 0])
     tiny = jnp.finfo(S.dtype).tiny
@@ -350,7 +350,7 @@ def _to_dense_gauge(cams, S, S0, with_scale: bool):
         k = 1 / jnp.sqrt(n2)
         p, q = k * a, -k * b
     L = jnp.stack([jnp.stack([p, -q]), jnp.stack([q, p])])
-    S_new = c @ L.T + m0
+    S_new = c @ L.T + m0[None]
     lam = jnp.sqrt(p * p + q * q)
     cs, sn = p / lam, q / lam
     one, zero = jnp.ones_like(cs), jnp.zeros_like(cs)

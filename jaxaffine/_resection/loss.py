@@ -17,14 +17,16 @@ convention): finite, as is the soft minimum's everywhere.
 """
 
 import jax.numpy as jnp
+import numpy as np
 
 from .core import ResectionResult
 
 
 def _check_last(x, name, shape):
+    got = tuple(np.shape(x))  # checked before any conversion: an error costs no device program
+    if got[len(got) - len(shape) :] != shape or len(got) < len(shape):
+        raise ValueError(f"`{name}` must have trailing shape {shape}, got {got}")
     x = jnp.asarray(x)
-    if x.shape[x.ndim - len(shape) :] != shape or x.ndim < len(shape):
-        raise ValueError(f"`{name}` must have trailing shape {shape}, got {x.shape}")
     if not jnp.issubdtype(x.dtype, jnp.floating):
         raise ValueError(f"`{name}` must be a floating array, got {x.dtype}")
     return x
