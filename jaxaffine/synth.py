@@ -1,8 +1,10 @@
 """Seeded synthetic problems following the papers' experimental protocols.
 
-Every generator takes a ``jax.random`` key (plus static sizes and options) and returns
-an ``eqx.Module`` of ground truth and observations; it is deterministic given the key
-and jit / vmap clean. Batches come from key splitting: [`batch`][jaxaffine.synth.batch] (or
+Every generator takes a ``jax.random`` key (plus sizes and options) and returns an
+``eqx.Module`` of ground truth and observations; it is deterministic given the key and
+jit / vmap clean. Sizes, strings and flags are static; the float parameters (noise
+levels, tilt ranges, the missing fraction, …) are traced, so that a new value reuses the
+compiled program. Batches come from key splitting: [`batch`][jaxaffine.synth.batch] (or
 ``jax.vmap(partial(gen, **options))(jax.random.split(key, n))``). With zero noise the
 observations satisfy the camera equations exactly (to rounding).
 
@@ -67,7 +69,7 @@ from ._core.cameras import (
     WeakPerspectiveCamera,
     paraperspective_direction,
 )
-from ._core.jit import public
+from ._core.jit import _as_array, public
 from ._core.rotations import (
     euler_zyx,
     random_rotation,
@@ -94,26 +96,30 @@ def batch(generator, key, n: int, **options):
     - `generator`: a generator of this module, e.g. [`resection_problem`][jaxaffine.synth.resection_problem].
     - `key`: a ``jax.random`` key.
     - `n`: the batch size.
-    - `**options`: the generator's static keyword arguments.
+    - `**options`: the generator's keyword arguments; its float parameters are traced
+        (shared by the batch), so that another value reuses the compiled program.
 
     **Returns:**
 
     The generator's result with a leading axis of size ``n`` on every leaf.
     """
+    traced = getattr(generator, "__jaxaffine_arrays__", ())
+    dynamic = {k: _as_array(v) for k, v in options.items() if k in traced}
+    static = tuple(sorted((k, v) for k, v in options.items() if k not in traced))
     keys = jax.random.split(key, n)
-    return _batched(generator, tuple(sorted(options.items())))(keys)
+    return _batched(generator, static)(keys, dynamic)
 
 
 @functools.lru_cache(maxsize=64)
-def _batched(generator, options):
-    return jax.jit(jax.vmap(functools.partial(generator, **dict(options))))
+def _batched(generator, static):
+    return jax.jit(jax.vmap(lambda k, dynamic: generator(k, **dict(static), **dynamic), in_axes=(0, None)))
 
 
 # ----------------------------------------------------------------------------------
 # planar points
 
 
-@public
+@public(arrays=("mean_distance",))
 def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None):
     """Points i.i.d. uniform in a disk, centered on their centroid and rescaled so that
     their mean distance to it is exactly ``mean_distance``.
@@ -135,7 +141,7 @@ def planar_points(key, m: int, mean_distance=MEAN_CENTROID_DISTANCE, dtype=None)
     r = jnp.sqrt(jax.random.uniform(k1, (m,), dtype))
     th = jax.random.uniform(k2, (m,), dtype, 0, 2 * jnp.pi)
     P = jnp.stack([r * jnp.cos(th), r * jnp.sin(th)], axis=-1)
-    P = P - jnp.mean(P, axis=0)
+    P = P - jnp.mean(P, axis=0, keepdims=True)
     dist = jnp.mean(jnp.sqrt(jnp.sum(P * P, axis=-1)))
     return P * (mean_distance / dist)
 
@@ -151,7 +157,7 @@ def _place_on_plane(key, S2, general_plane: bool):
     k1, k2 = jax.random.split(key)
     G = random_rotation(k1, dtype=dtype)
     g = 100.0 * jax.random.normal(k2, (3,), dtype)
-    return X0 @ G.T + g, G, g
+    return X0 @ G.T + g[None], G, g
 
 
 # ----------------------------------------------------------------------------------
@@ -181,7 +187,7 @@ class ResectionProblem(eqx.Module):
     sigma: Float[Array, ""]
 
 
-@public
+@public(arrays=("sigma", "max_tilt_deg", "min_tilt_deg", "scale", "d_sigma", "translation_sigma"))
 def resection_problem(
     key,
     m: int = 10,
@@ -278,7 +284,7 @@ class PerspectiveResectionProblem(eqx.Module):
     scale: Float[Array, ""]
 
 
-@public
+@public(arrays=("sigma", "focal", "image_size", "depth_factor", "max_tilt_deg", "min_tilt_deg"))
 def perspective_resection_problem(
     key,
     m: int = 10,
@@ -368,7 +374,7 @@ class CorrectionProblem(eqx.Module):
     noise: Float[Array, ""]
 
 
-@public
+@public(arrays=("noise", "log10_scale_range", "d_sigma"))
 def affine_camera_problem(
     key,
     model: str = "weak_perspective",
@@ -447,7 +453,13 @@ class SfMScene(eqx.Module):
     visible: Bool[Array, "M N"]
 
 
-@public
+def _check_sfm_scene(arguments):
+    missing, N = arguments["missing"], arguments["N"]
+    if isinstance(missing, (int, float)) and not 0 <= int(round(float(missing) * N)) < N:
+        raise ValueError(f"`missing` must be in [0, 1), got {missing}")
+
+
+@public(arrays=("sigma_n", "sigma_k", "missing", "max_angle_deg"), validate=_check_sfm_scene)
 def planar_sfm_scene(
     key,
     N: int = 20,
@@ -475,8 +487,8 @@ def planar_sfm_scene(
     - `M`: the number of views (static).
     - `sigma_n`: the image noise standard deviation.
     - `sigma_k`: ``k_i ~ N(1, (sigma_k / 100)²)`` (``sigma_k`` in percent).
-    - `missing`: γ, a fraction in [0, 1) (static): removes ``round(γ N)``
-        correspondences uniformly at random in each view.
+    - `missing`: γ, a fraction in [0, 1): removes ``round(γ N)`` correspondences
+        uniformly at random in each view (a traced value is clipped to ``N - 1``).
     - `max_angle_deg`: the range of the Euler angles (degrees).
     - `dtype`: floating dtype (default: float64 where enabled, else float32).
 
@@ -487,7 +499,7 @@ def planar_sfm_scene(
     dtype = _dtype(dtype)
     ks, ka, kk, kn, km = jax.random.split(key, 5)
     S = jax.random.uniform(ks, (N, 2), dtype, -1.0, 1.0)
-    S = S - jnp.mean(S, axis=0)
+    S = S - jnp.mean(S, axis=0, keepdims=True)
     S = S * (100.0 / jnp.mean(jnp.sqrt(jnp.sum(S * S, axis=-1))))
     lim = jnp.deg2rad(jnp.asarray(max_angle_deg, dtype))
     ang = jax.random.uniform(ka, (M, 3), dtype, -1.0, 1.0) * lim
@@ -496,10 +508,8 @@ def planar_sfm_scene(
     t = jnp.zeros((M, 2), dtype)
     Y_clean = k[:, None, None] * jnp.einsum("mij,nj->mni", R[:, :2, :2], S) + t[:, None, :]
     Y = Y_clean + jnp.asarray(sigma_n, dtype) * jax.random.normal(kn, Y_clean.shape, dtype)
-    n_missing = int(round(float(missing) * N))
-    if not 0 <= n_missing < N:
-        raise ValueError(f"`missing` must be in [0, 1), got {missing}")
     ranks = jnp.argsort(jnp.argsort(jax.random.uniform(km, (M, N)), axis=1), axis=1)
+    n_missing = jnp.clip(jnp.round(jnp.asarray(missing, dtype) * N), 0, N - 1).astype(ranks.dtype)
     visible = ranks >= n_missing
     return SfMScene(S, R, t, k, Y, Y_clean, visible)
 
@@ -587,7 +597,7 @@ def _bend_profile(surface, u, kappa, folds, half_length, dtype):
     return amp * jnp.sin(omega * u), jnp.interp(u, g, xs), jnp.interp(u, g, zs)
 
 
-@eqx.filter_jit
+@public(arrays=("patch_size", "bend_deg", "tilt_deg", "magnification", "distance", "sigma"))
 def deformed_sheet(
     key,
     grid=(8, 8),
@@ -628,8 +638,9 @@ def deformed_sheet(
       affine models' bias grows with the sheet's extent over ``distance``;
 
     plus i.i.d. ``N(0, sigma²)`` pixel noise. Deterministic given the key, jit and vmap
-    clean (``grid``, ``m``, ``surface``, ``camera`` and ``folds`` are static); compiled
-    (``equinox.filter_jit``), so an eager call costs one compilation per configuration.
+    clean (``grid``, ``m``, ``surface``, ``camera`` and ``folds`` are static, the float
+    parameters traced); compiled, so an eager call costs one compilation per
+    configuration of the static arguments.
 
     **Arguments:**
 
@@ -678,12 +689,16 @@ def deformed_sheet(
     a3 = jnp.concatenate([a, jnp.zeros((1,), dtype)])
     ap3 = jnp.concatenate([a_perp, jnp.zeros((1,), dtype)])
 
+    def along(c, v):
+        """``c[..., None] · v``: scalars ``c`` (...) times one vector ``v`` (3,)."""
+        return c[..., None] * v.reshape((1,) * c.ndim + v.shape)
+
     def bend(q):
         u, v = q @ a, q @ a_perp
         th, xu, zu = _bend_profile(surface, u, kappa, folds, half, dtype)
-        p = xu[..., None] * a3 + v[..., None] * ap3 + zu[..., None] * e3
-        tangent = jnp.cos(th)[..., None] * a3 + jnp.sin(th)[..., None] * e3
-        normal = jnp.cos(th)[..., None] * e3 - jnp.sin(th)[..., None] * a3
+        p = along(xu, a3) + along(v, ap3) + along(zu, e3)
+        tangent = along(jnp.cos(th), a3) + along(jnp.sin(th), e3)
+        normal = along(jnp.cos(th), e3) - along(jnp.sin(th), a3)
         return p, tangent, normal
 
     k1, k2 = jax.random.split(kc)
@@ -695,13 +710,13 @@ def deformed_sheet(
     f = s * Z0
 
     p, _, _ = bend(X)
-    pts = p @ Rc.T + Z0 * e3
+    pts = p @ Rc.T + along(jnp.full(p.shape[:-1], Z0), e3)
     pc, tc, nc = bend(center)
     # template axes e₁, e₂ at the center: a₁ T - a₂ a⊥ and a₂ T + a₁ a⊥
-    ex = a[0] * tc - a[1] * ap3
-    ey = a[1] * tc + a[0] * ap3
+    ex = a[0] * tc - along(jnp.full(tc.shape[:-1], a[1]), ap3)
+    ey = a[1] * tc + along(jnp.full(tc.shape[:-1], a[0]), ap3)
     R_local = jnp.stack([ex, ey, nc], axis=-1)  # (P, 3, 3) template -> world
-    R = Rc @ R_local
+    R = Rc[None] @ R_local
     if camera == "perspective":
         Y_clean = f * pts[..., :2] / pts[..., 2:3]
     else:
@@ -718,7 +733,7 @@ def deformed_sheet(
         normal=R[:, :, 2],
         R=R,
         centre=center,
-        centre_points=pc @ Rc.T + Z0 * e3,
+        centre_points=pc @ Rc.T + along(jnp.full(pc.shape[:-1], Z0), e3),
         neighbors=_grid_neighbors(ny, nx),
         d=d,
         K=K,

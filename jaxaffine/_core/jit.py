@@ -19,16 +19,22 @@ inlines into the user's program: its options are the user's.
 
 Arrays are traced; every other argument (strings, ``None``, ints such as
 ``max_steps``) is static. Arguments named in ``arrays`` are converted from Python
-numbers to (weakly typed) arrays first, so that a new value — ``scale=0.8`` after
-``scale=1.0`` — does not compile again. Shape and dtype checks run at trace time and
-raise with the argument's name.
+numbers (or tuples of numbers) to (weakly typed) arrays first, so that a new value —
+``scale=0.8`` after ``scale=1.0`` — does not compile again. Shape and dtype checks run at
+trace time and raise with the argument's name; ``validate``, where given, checks the
+arguments as the caller passed them (concrete Python values) before the conversion.
+
+``fn.lower(*args, **kwargs)`` gives the ``jax.stages.Lowered`` of the program an eager
+call with these arguments compiles (``.compile().as_text()`` shows its optimized HLO),
+as ``jax.jit(...).lower`` does.
 
 Solvers that return a result module (its type has a ``result`` field) take an opt-in keyword
 ``throw=False``. With ``throw=True`` a failure — any code but ``successful`` and
-``ambiguous`` (a valid answer with a documented free parameter) — raises at run time
-through ``equinox.error_if`` (an ``EqxRuntimeError`` naming the code, also inside
-``jit`` and ``vmap``, where it raises if any problem of the batch failed). The default
-never raises, so that one bad problem never poisons a batch.
+``ambiguous`` (a valid answer with a documented free parameter) — raises an
+``equinox.EquinoxRuntimeError`` naming the code: inside ``jit`` and ``vmap`` at run time
+through ``equinox.error_if`` (it raises if any problem of the batch failed), and on an
+eager call by reading the code of the concrete result, without another program. The
+default never raises, so that one bad problem never poisons a batch.
 
 This module imports nothing of the package but the result codes.
 """
@@ -40,6 +46,7 @@ import inspect
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .results import RESULTS
 
@@ -62,10 +69,20 @@ def _failed(result):
     return ~(jnp.asarray(result == RESULTS.successful) | jnp.asarray(result == RESULTS.ambiguous))
 
 
+_ALLOWED = (RESULTS.successful, RESULTS.ambiguous)
+
+
 def raise_on_failure(out):
     """``out`` with an ``eqx.error_if`` on its ``result`` field: raises (naming the code)
-    where the result is a failure."""
-    return out.result.error_if(out, _failed(out.result))
+    where the result is a failure. A concrete (eager) result is checked on the host."""
+    if _traced(out):
+        return out.result.error_if(out, _failed(out.result))
+    codes = np.ravel(np.asarray(out.result._value))
+    allowed = [int(np.asarray(item._value)) for item in _ALLOWED]
+    failed = [int(c) for c in codes if int(c) not in allowed]
+    if failed:
+        raise eqx.EquinoxRuntimeError(RESULTS._index_to_message[failed[0]])
+    return out
 
 
 def _returns_result(fn) -> bool:
@@ -90,35 +107,67 @@ def _traced(tree) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(tree))
 
 
-def public(fn=None, *, arrays: tuple[str, ...] = ()):
+def _as_array(v):
+    """A Python number, or a tuple / list of them, as (weakly typed) arrays; anything
+    else unchanged."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return jnp.asarray(v)
+    if isinstance(v, (tuple, list)) and v and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        return tuple(jnp.asarray(x) for x in v)
+    return v
+
+
+def public(fn=None, *, arrays: tuple[str, ...] = (), validate=None):
     """Decorator: ``eqx.filter_jit(fn)``, with the Python-number arguments named in
-    ``arrays`` turned into arrays before the call; a call on concrete arrays compiles
-    with `EAGER_COMPILER_OPTIONS` on the CPU."""
+    ``arrays`` turned into arrays before the call (``validate(arguments)``, if given,
+    first checks them as passed: a dict of every bound argument, defaults included); a
+    call on concrete arrays compiles with `EAGER_COMPILER_OPTIONS` on the CPU."""
     if fn is None:
-        return functools.partial(public, arrays=arrays)
+        return functools.partial(public, arrays=arrays, validate=validate)
     traced_jit = eqx.filter_jit(fn)
     eager_jit = eqx.filter_jit(fn, compiler_options=EAGER_COMPILER_OPTIONS)
     sig = inspect.signature(fn)
     throws = _returns_result(fn)
 
+    def prepare(args, kwargs):
+        if validate is not None:
+            given = sig.bind(*args, **kwargs)
+            given.apply_defaults()
+            validate(given.arguments)
+        if arrays:
+            bound = sig.bind(*args, **kwargs)
+            bound.apply_defaults()  # a default and the same value passed share one program
+            for name in arrays:
+                if name in bound.arguments:
+                    bound.arguments[name] = _as_array(bound.arguments[name])
+            args, kwargs = bound.args, bound.kwargs
+        return args, kwargs
+
+    def lower(*args, **kwargs):
+        """The ``jax.stages.Lowered`` of the program an eager call with these arguments
+        compiles (its ``.compile()`` reuses that call's executable)."""
+        args, kwargs = prepare(args, kwargs)
+        return eager_jit.lower(*args, **kwargs)
+
     @functools.wraps(fn)
     def wrapper(*args, throw: bool = False, **kwargs):
         if throw and not throws:
             raise TypeError(f"{fn.__name__}() got an unexpected keyword argument 'throw'")
-        if arrays:
-            bound = sig.bind(*args, **kwargs)
-            for name in arrays:
-                v = bound.arguments.get(name)
-                if isinstance(v, (int, float)) and not isinstance(v, bool):
-                    bound.arguments[name] = jnp.asarray(v)
-            args, kwargs = bound.args, bound.kwargs
+        args, kwargs = prepare(args, kwargs)
         if _traced((args, kwargs)) or jax.default_backend() != "cpu":
             out = traced_jit(*args, **kwargs)
         else:
-            out = eager_jit(*args, **kwargs)
+            try:
+                out = eager_jit(*args, **kwargs)
+            except ValueError as e:  # constant arguments inside a user's jit: no options there
+                if "compiler_options" not in str(e):
+                    raise
+                out = traced_jit(*args, **kwargs)
         return raise_on_failure(out) if throw else out
 
     wrapper.__jaxaffine_public__ = True  # a compiled public entry point (tests enumerate them)
+    wrapper.__jaxaffine_arrays__ = tuple(arrays)  # the arguments traced as arrays (synth.batch reads them)
+    wrapper.lower = lower
     if throws:
         params = list(sig.parameters.values())
         params.append(inspect.Parameter("throw", inspect.Parameter.KEYWORD_ONLY, default=False, annotation="bool"))

@@ -90,15 +90,10 @@ def result_names(result) -> list[str]:
 
     A list of item names (``str``), one per problem.
     """
-    masks = {k: np.ravel(np.asarray(v)) for k, v in _masks(result).items()}  # one transfer per code
-    n = next(iter(masks.values())).size
-    out = []
-    for i in range(n):
-        hit = [k for k, v in masks.items() if bool(v[i])]
-        if len(hit) != 1:  # pragma: no cover - an item of another enumeration
-            raise ValueError("not a jaxaffine result")
-        out.append(hit[0])
-    return out
+    if not isinstance(result, RESULTS.successful.__class__) or result._enumeration is not RESULTS:
+        raise ValueError("not a jaxaffine result")
+    # the item values, read on the host (no device program): NAMES is RESULTS' order
+    return [NAMES[int(v)] for v in np.ravel(np.asarray(result._value))]
 
 
 def result_name(result) -> str:
