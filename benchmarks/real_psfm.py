@@ -87,7 +87,6 @@ def load_tracks(threshold=THRESHOLD, hypotheses=512):
     (5, N) bool, ``K``, ``names``, ``matches`` and ``inliers`` per photo, the reference
     poses ``R_ref`` (5, 3, 3), ``t_ref`` (5, 3) (OpenCV, only for the diagnostics)."""
     import jax
-    import jax.numpy as jnp
 
     import jaxaffine as ja
 
@@ -102,22 +101,28 @@ def load_tracks(threshold=THRESHOLD, hypotheses=512):
     V = np.zeros((M, N), bool)
     best = np.full((M, N), np.inf)
     matches, inliers = [], []
+    # one program for the five photos: their matches padded with zero-weight rows (which
+    # never take part in a sample, nor count as inliers), photo i with key i
+    n_max = max(len(d["X_" + n]) for n in names)
+    Xp, Yp, wp = np.zeros((M, n_max, 2)), np.zeros((M, n_max, 2)), np.zeros((M, n_max))
+    for i, n in enumerate(names):
+        k = len(d["X_" + n])
+        Xp[i, :k], Yp[i, :k], wp[i, :k] = d["X_" + n], d["Y_" + n], 1.0
+
+    def one(X, Y, w, i):
+        return ja.ransac_resection(
+            X, Y, jax.random.key(i), model="perspective", threshold=threshold, K=K, weights=w, hypotheses=hypotheses
+        )
+
+    batch = jax.device_get(jax.jit(jax.vmap(one))(Xp, Yp, wp, np.arange(M)))
     off = 0
     for i, n in enumerate(names):
         Xi, Yi = d["X_" + n], d["Y_" + n]
         idx = inverse[off : off + len(Xi)]
         off += len(Xi)
-        res = ja.ransac_resection(
-            jnp.asarray(Xi),
-            jnp.asarray(Yi),
-            jax.random.key(i),
-            model="perspective",
-            threshold=threshold,
-            K=jnp.asarray(K),
-            hypotheses=hypotheses,
-        )
-        inl = np.asarray(res.inliers)
-        r = np.linalg.norm(np.asarray(res.camera.project(jnp.asarray(Xi))) - Yi, axis=1)
+        inl = batch.inliers[i, : len(Xi)]
+        h = (np.c_[Xi, np.zeros(len(Xi))] @ batch.camera.R[i].T + batch.camera.t[i]) @ batch.camera.K[i].T
+        r = np.linalg.norm(h[:, :2] / h[:, 2:] - Yi, axis=1)
         matches.append(len(Xi))
         inliers.append(int(inl.sum()))
         for j, k in enumerate(idx):  # a template point matched twice in a photo: keep the better
@@ -309,13 +314,12 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
     ``(views, {method: [row per subset]})``; a row has E_S, E_S_affine, reproj_mean,
     reproj_median, success, S (N, 2), views, size."""
     import jax
-    import jax.numpy as jnp
 
     views, Y, V = subset_problems(tr, sizes)
     K, X = tr["K"], tr["X"]
     B = len(views)
     out = {}
-    Yj, Vj = jnp.asarray(Y), jnp.asarray(V)
+    Yj, Vj = Y, V
 
     def finish(name, rows):
         for b, r in enumerate(rows):
@@ -328,7 +332,7 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
         t0 = time.perf_counter()
         res = jax.block_until_ready(fn(*args))
         log(f"  {name:28s} {B:2d} subsets  {time.perf_counter() - t0:6.1f} s (compile included)")
-        return res
+        return jax.device_get(res)  # NumPy from here on: indexing a device array compiles a program
 
     def single(name, res, model, Yb=Y, require_no_fallback=True):
         rows = []
@@ -375,7 +379,7 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
             row["n_complete"] = int(full.sum())
             if full.sum() >= 4:
                 Yc, Vc = Y[b][vw][:, full], V[b][vw][:, full]
-                res = solvers["tk_factor"](jnp.asarray(Yc)[None])
+                res = jax.device_get(solvers["tk_factor"](Yc[None]))
                 r = _slot_rows(res, 0, Yc, Vc, X[full], K, "orthographic", [0])[0]
                 Sfull = np.full((len(X), 2), np.nan)
                 Sfull[full] = r["S"]
@@ -397,10 +401,12 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
             for start in PERSPECTIVE_STARTS:
                 S0 = np.asarray(inits[start][b])
                 S0 = S0 / np.sqrt(np.mean(np.sum(S0[used] ** 2, -1)))
-                S, cams, cost = solvers["perspective"](jnp.asarray(S0), Yj[b], Vj[b])
+                S, cams, cost = jax.device_get(solvers["perspective"](S0, Yj[b], Vj[b]))
                 tries.append((float(cost) if np.isfinite(cost) else np.inf, start, S, cams))
             cost, start, S, cams = min(tries, key=lambda x: x[0])
-            proj = np.asarray(cams.project(S[None]))
+            Xc = np.einsum("mij,nj->mni", cams.R[:, :, :2], S) + cams.t[:, None]
+            h = np.einsum("mij,mnj->mni", cams.K, Xc)
+            proj = h[..., :2] / h[..., 2:]
             e = reprojection(proj, Y[b], V[b])
             Sb = np.asarray(S)
             es, ea = structure_errors(Sb, X, used)
@@ -428,7 +434,7 @@ def run_all(tr, solvers, methods=METHODS, sizes=SIZES, log=print):
         k = reference_magnification(tr)
         ratio = k / k.mean()
         Ys = np.where(V[..., None], Y / ratio[None, :, None, None], 0.0)
-        res = timed("oracle-scale PSfM-O", solvers["psfm_o"], jnp.asarray(Ys), Vj)
+        res = timed("oracle-scale PSfM-O", solvers["psfm_o"], Ys, Vj)
         single("oracle_scale_psfm_o", res, "orthographic", Yb=Ys)
     return views, out
 

@@ -14,6 +14,7 @@ status 2; a solver failure (e.g. colinear points) in exit status 1.
 """
 
 import csv
+import functools
 import json
 import math
 import sys
@@ -194,49 +195,74 @@ def _check_points(path, X, w, ids):
             raise InputError(f"{path}: negative weight in problem {i}")
 
 
+@functools.lru_cache(maxsize=32)
+def _program(model, mode, hypotheses, direction, use_K, known_scale):
+    """One compiled program per (model, mode, options) and file shape: the whole batch —
+    keys, solves, result codes — in one call, so that a run compiles one program."""
+    import jax
+
+    import jaxaffine as ja
+
+    def run(X, Y, w, K, d, seed, threshold, scale):
+        B = X.shape[0]
+        keys = jax.random.split(jax.random.key(seed), B)
+        kw_scale = {"scale": scale} if known_scale else {}
+        if mode == "perspective":  # all points: the planar perspective solver
+            return jax.vmap(lambda X, Y, w: ja.resect_perspective(X, Y, K, w))(X, Y, w), None
+        if mode == "ransac":
+            kw = dict(kw_scale)
+            if direction == "given":
+                kw["d"] = d
+            elif use_K:
+                kw["K"] = K
+
+            def one(X, Y, w, k):
+                return ja.ransac_resection(
+                    X, Y, k, model=model, threshold=threshold, weights=w, hypotheses=hypotheses, **kw
+                )
+
+            out = jax.vmap(one)(X, Y, w, keys)
+            return out.solutions, out
+        if direction == "given":
+            dd = jax.numpy.broadcast_to(d, (B, 2))
+        elif direction == "from_K":
+            cen = jax.numpy.sum(w[..., None] * Y, 1) / jax.numpy.sum(w, 1)[:, None]
+            dd = ja.paraperspective_direction(cen, K)
+        else:
+            dd = None
+        sols = jax.vmap(
+            lambda X, Y, w, dd: ja.resect(X, Y, w, model=model, d=dd, **kw_scale), (0, 0, 0, None if dd is None else 0)
+        )(X, Y, w, dd)
+        return sols, None
+
+    return jax.jit(run)
+
+
 def solve(X, Y, w, model, K, d, scale, ransac, seed):
     """Batched solve; returns a list of JSON-able dicts and a list of result names."""
     import jax
-    import jax.numpy as jnp
 
     import jaxaffine as ja
 
     spec = MODEL_SPECS[model]
-    B = X.shape[0]
-    X, Y, w = (jnp.asarray(a) for a in (X, Y, w))
-    Kj = None if K is None else jnp.asarray(K)
-    keys = jax.random.split(jax.random.key(seed), B)
-    scale = scale if spec.known_scale else None
-    if spec.needs_K and ransac is None:  # all points: the planar perspective solver
-        res = jax.vmap(lambda X, Y, w: ja.resect_perspective(X, Y, Kj, w))(X, Y, w)
-        names = ja.result_names(res.result)
-        return _perspective_records(res, names), names
-    use_ransac = ransac is not None
-    if use_ransac:
-        thr = float("inf") if ransac is None else ransac
-        hyp = 256 if ransac is not None else 1
-        kw = {"scale": scale}
-        if d is not None:
-            kw["d"] = jnp.asarray(d)
-        elif Kj is not None and (spec.needs_K or spec.needs_direction):
-            kw["K"] = Kj
-
-        def one(X, Y, w, k):
-            return ja.ransac_resection(X, Y, k, model=model, threshold=thr, weights=w, hypotheses=hyp, **kw)
-
-        out = jax.vmap(one)(X, Y, w, keys)
-        sols = out.solutions
+    if spec.needs_K and ransac is None:
+        mode = "perspective"
     else:
-        dd = None
-        if spec.needs_direction and d is not None:
-            dd = jnp.broadcast_to(jnp.asarray(d), (B, 2))
-        elif spec.needs_direction:
-            cen = jnp.sum(w[..., None] * Y, 1) / jnp.sum(w, 1)[:, None]
-            dd = ja.paraperspective_direction(cen, Kj)
-        sols = jax.vmap(
-            lambda X, Y, w, dd: ja.resect(X, Y, w, model=model, d=dd, scale=scale), (0, 0, 0, None if dd is None else 0)
-        )(X, Y, w, dd)
-        out = None
+        mode = "ransac" if ransac is not None else "closed"
+    direction = None
+    if spec.needs_direction:
+        direction = "given" if d is not None else "from_K"
+    use_K = K is not None and (spec.needs_K or spec.needs_direction)
+    program = _program(model, mode, 256, direction, use_K, spec.known_scale)
+    dtype = X.dtype
+    K = np.eye(3, dtype=dtype) if K is None else np.asarray(K, dtype)
+    d = np.zeros(2, dtype) if d is None else np.asarray(d, dtype)
+    thr = np.asarray(float("inf") if ransac is None else ransac, dtype)
+    s = np.asarray(1.0 if scale is None else scale, dtype)
+    sols, out = jax.device_get(program(X, Y, w, K, d, np.asarray(seed), thr, s))
+    if mode == "perspective":
+        names = ja.result_names(sols.result)
+        return _perspective_records(sols, names), names
     names = ja.result_names(out.result if out is not None else sols.result)
     return _records(sols, out, names, model, ransac), names
 
