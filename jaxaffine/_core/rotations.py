@@ -145,6 +145,7 @@ def rotation_angle(R1, R2):
 
     The angle ``θ`` (radians, in ``[0, π]``), shape ``(...)``.
     """
+    R1, R2 = jnp.broadcast_arrays(R1, R2)  # explicit: also under jax_numpy_rank_promotion="raise"
     M = jnp.swapaxes(R1, -1, -2) @ (R2 - R1)
     s, c = _angle_sin_cos(M)
     return safe_atan2(s, c)
