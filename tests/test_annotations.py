@@ -9,10 +9,10 @@ comes back instead. Without the hook (a user's default), the solvers' own checks
 """
 
 import jax
-import jax.numpy as jnp
 import jaxtyping
 import numpy as np
 import pytest
+from _programs import resection as RS
 
 import jaxaffine as ja
 
@@ -39,18 +39,22 @@ def test_a_wrongly_shaped_argument_raises_the_jaxtyping_error(call, parameter):
 
 def test_the_annotations_are_checked_under_vmap_and_jit():
     # the per-problem shapes are checked at trace time: a batch of (5, 2) image points
-    # against (4, 2) model points fails inside vmap, and a correct batch passes
+    # against (4, 2) model points fails inside vmap (no program is compiled), and a
+    # correct batch passes under jit(vmap) (the resection family's program of points on
+    # z = 0, tests/_programs/resection.py)
     with pytest.raises(jaxtyping.TypeCheckError, match="parameter 'Y'"):
-        jax.vmap(ja.resect_weak_perspective)(jnp.zeros((3, 4, 2)), jnp.zeros((3, 5, 2)))
-    res = jax.jit(jax.vmap(ja.resect_weak_perspective))(jnp.stack([X5] * 3), jnp.stack([Y5] * 3))
-    assert res.R.shape == (3, 2, 3, 3)
+        jax.vmap(ja.resect_weak_perspective)(np.zeros((3, 4, 2)), np.zeros((3, 5, 2)))
+    X = np.zeros((3, RS.M2, 2))
+    X[:, :5] = X5
+    res = RS.planar(X, 0.5 * X, np.tile((np.arange(RS.M2) < 5).astype(float), (3, 1)), np.zeros(2), 1.0)
+    assert res["weak_perspective"]["solver"].R.shape == (3, 2, 3, 3)
 
 
 def test_result_fields_are_checked():
     # an equinox Module's annotated fields are checked when it is built: a correction
-    # result with a (2, 3) rotation
-    z = jnp.zeros
-    fields = dict(scale=z(()), cost=z(()), rank=z((), int), axis=z(3), d=z(2), singular_values=z(2))
+    # result with a (2, 3) rotation (device arrays by transfer: no program compiled)
+    z = lambda shape, dtype=float: jax.device_put(np.zeros(shape, dtype))  # noqa: E731
+    fields = dict(scale=z(()), cost=z(()), rank=z((), np.int32), axis=z(3), d=z(2), singular_values=z(2))
     ja.CorrectionResult(R=z((3, 3)), **fields, result=ja.RESULTS.successful)
     with pytest.raises(jaxtyping.TypeCheckError, match="parameter 'R'"):
         ja.CorrectionResult(R=z((2, 3)), **fields, result=ja.RESULTS.successful)

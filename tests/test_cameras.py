@@ -1,78 +1,91 @@
-"""Camera models: projection equations, shapes, pytrees under jit / vmap."""
+"""Camera models: projection equations, shapes, pytrees under jit / vmap.
 
-import jax
-import jax.numpy as jnp
+One program computes every projection this file reads (tests/_programs/core.py
+`cameras`, called once by the module fixture)."""
+
 import numpy as np
 import pytest
+from _programs import core
+from _reference import np_random_rotations
 
 import jaxaffine as ja
+from jaxaffine._core.cameras import lift_points
 
 
-def _R(seed=0):
-    return ja.random_rotation(jax.random.key(seed))
+@pytest.fixture(scope="module")
+def computed():
+    rng = np.random.default_rng(20261212)
+    R = np_random_rotations(np.random.default_rng(0), 1)[0]
+    Rp = np_random_rotations(np.random.default_rng(1), 1)[0]
+    Rb = np_random_rotations(np.random.default_rng(2), 8)
+    inputs = dict(
+        R=R,
+        t=np.asarray([3.0, -1.0]),
+        s=np.asarray(0.7),
+        d=np.asarray([0.2, -0.4]),
+        X=rng.normal(size=(6, 3)),
+        P=rng.normal(size=(2, 3)),
+        K=np.asarray([[800.0, 0.5, 320.0], [0.0, 810.0, 240.0], [0.0, 0.0, 1.0]]),
+        Rb=Rb,
+        tb=np.zeros((8, 2)),
+        sb=np.linspace(0.5, 2.0, 8),
+        db=np.ones((8, 2)) * 0.1,
+        Xb=np.ones((8, 5, 3)),
+        t3=np.asarray([0.1, -0.2, 5.0]),
+        y=np.zeros(2),
+    )
+    inputs["Rp"] = Rp
+    args = {k: v for k, v in inputs.items() if k != "Rp"}
+    return inputs, core.cameras()(*args.values())
 
 
-def test_projection_equations(rng):
-    R, t, s, d = _R(), jnp.asarray([3.0, -1.0]), 0.7, jnp.asarray([0.2, -0.4])
-    X = jnp.asarray(rng.normal(size=(6, 3)))
-    np.testing.assert_allclose(ja.OrthographicCamera(R, t, 1.0).project(X), X @ R[:2].T + t, atol=1e-14)
-    np.testing.assert_allclose(ja.WeakPerspectiveCamera(R, t, s).project(X), s * X @ R[:2].T + t, atol=1e-14)
-    D = jnp.concatenate([jnp.eye(2), d[:, None]], axis=1)
-    pp = ja.ParaperspectiveCamera(R, t, s, d)
-    np.testing.assert_allclose(pp.project(X), s * X @ (D @ R).T + t, atol=1e-14)
-    np.testing.assert_allclose(pp.matrix, s * D @ R, atol=1e-15)
-    P = jnp.asarray(rng.normal(size=(2, 3)))
-    np.testing.assert_allclose(ja.AffineCamera(P, t).project(X), X @ P.T + t, atol=1e-14)
+def test_projection_equations(computed):
+    i, out = computed
+    R, t, s, d, X = i["R"], i["t"], i["s"], i["d"], i["X"]
+    np.testing.assert_allclose(out["orthographic"], X @ R[:2].T + t, atol=1e-14)
+    np.testing.assert_allclose(out["weak_perspective"], s * X @ R[:2].T + t, atol=1e-14)
+    D = np.concatenate([np.eye(2), d[:, None]], axis=1)
+    np.testing.assert_allclose(out["paraperspective"], s * X @ (D @ R).T + t, atol=1e-14)
+    np.testing.assert_allclose(out["paraperspective_matrix"], s * D @ R, atol=1e-15)
+    np.testing.assert_allclose(out["affine"], X @ i["P"].T + t, atol=1e-14)
     # the projection direction (-d, 1) in the camera frame maps to a point
-    direction = R.T @ jnp.concatenate([-d, jnp.ones(1)])
-    np.testing.assert_allclose(pp.matrix @ direction, 0.0, atol=1e-14)
+    direction = R.T @ np.concatenate([-d, np.ones(1)])
+    np.testing.assert_allclose(out["paraperspective_matrix"] @ direction, 0.0, atol=1e-14)
 
 
-def test_planar_points_are_lifted(rng):
-    cam = ja.WeakPerspectiveCamera(_R(), jnp.zeros(2), 1.3)
-    S = jnp.asarray(rng.normal(size=(5, 2)))
-    X = jnp.concatenate([S, jnp.zeros((5, 1))], axis=1)
-    np.testing.assert_allclose(cam.project(S), cam.project(X), atol=1e-15)
+def test_planar_points_are_lifted(computed):
+    i, out = computed
+    # (m, 2) points are on z = 0: the projection of X[:, :2] is that of (X[:, :2], 0)
+    X0 = np.c_[i["X"][:, :2], np.zeros(6)]
+    np.testing.assert_allclose(out["planar"], i["s"] * X0 @ i["R"][:2].T + i["t"], atol=1e-14)
+    # project() lifts its points with lift_points, which names the argument
     with pytest.raises(ValueError, match=r"\(m, 3\) or \(m, 2\)"):
-        cam.project(jnp.zeros((5, 4)))
+        lift_points(np.zeros((5, 4)))
 
 
-def test_perspective_camera(rng):
-    K = jnp.asarray([[800.0, 0.5, 320.0], [0.0, 810.0, 240.0], [0.0, 0.0, 1.0]])
-    R, t = _R(1), jnp.asarray([0.1, -0.2, 5.0])
-    cam = ja.PerspectiveCamera(R, t, K)
-    X = jnp.asarray(rng.normal(size=(4, 3)))
+def test_perspective_camera(computed):
+    i, out = computed
+    R, t, K, X = i["R"], i["t3"], i["K"], i["X"]
     h = (X @ R.T + t) @ K.T
-    np.testing.assert_allclose(cam.project(X), h[:, :2] / h[:, 2:], atol=1e-10)
-    # paraperspective direction of the image of the centroid
-    y = cam.project(X.mean(0, keepdims=True))[0]
-    d = ja.paraperspective_direction(y, K)
-    c = jnp.linalg.solve(K, jnp.concatenate([y, jnp.ones(1)]))
-    np.testing.assert_allclose(d, -c[:2] / c[2], atol=1e-12)
+    np.testing.assert_allclose(out["perspective"], h[:, :2] / h[:, 2:], atol=1e-10)
+    # paraperspective direction of the image point y: the sightline through it
+    c = np.linalg.solve(K, np.concatenate([i["y"], np.ones(1)]))
+    np.testing.assert_allclose(out["direction"], -c[:2] / c[2], atol=1e-12)
 
 
-def test_cameras_are_jit_vmap_pytrees():
-    keys = jax.random.split(jax.random.key(0), 8)
-    R = jax.vmap(ja.random_rotation)(keys)
-    t = jnp.zeros((8, 2))
-    s = jnp.linspace(0.5, 2.0, 8)
-    d = jnp.ones((8, 2)) * 0.1
-    X = jnp.ones((8, 5, 3))
-    for cls, args in [
-        (ja.OrthographicCamera, (R, t, jnp.ones(8))),
-        (ja.WeakPerspectiveCamera, (R, t, s)),
-        (ja.ParaperspectiveCamera, (R, t, s, d)),
-    ]:
-        batched = jax.vmap(cls)(*args)
-        out = jax.jit(jax.vmap(lambda c, x: c.project(x)))(batched, X)
-        loop = np.stack([cls(*[a[i] for a in args]).project(X[i]) for i in range(8)])
-        np.testing.assert_allclose(out, loop, atol=1e-14)
-        # batched cameras broadcast directly too
-        np.testing.assert_allclose(batched.project(X), loop, atol=1e-14)
-        assert batched.matrix.shape == (8, 2, 3)
+@pytest.mark.parametrize("model", ["orthographic", "weak_perspective", "paraperspective"])
+def test_cameras_are_jit_vmap_pytrees(model, computed):
+    _, out = computed
+    b = out["batched"][model]
+    np.testing.assert_allclose(b["vmapped"], b["loop"], atol=1e-14)
+    # batched cameras broadcast directly too
+    np.testing.assert_allclose(b["broadcast"], b["loop"], atol=1e-14)
+    assert b["matrix"].shape == (8, 2, 3)
 
 
 def test_python_scalars_are_converted():
     cam = ja.OrthographicCamera(np.eye(3), [0.0, 0.0], 2.0)
+    import jax
+
     assert isinstance(cam.scale, jax.Array)
     np.testing.assert_allclose(cam.matrix, 2.0 * np.eye(3)[:2])

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 from jaxaffine.__main__ import build_parser, main
 
 
@@ -15,6 +17,7 @@ def test_help_lists_every_subcommand(capsys):
     assert "demo" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # the full demo in a fresh process
 def test_demo_runs_on_a_tiny_batch():
     out = subprocess.run(
         [sys.executable, "-m", "jaxaffine", "demo", "--batch", "32", "--dtype", "float32"],

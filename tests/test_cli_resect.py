@@ -1,23 +1,35 @@
 """``python -m jaxaffine resect``: a good file per format, --ransac, --batch, and one-line
-errors (file and line named, non-zero exit, no traceback) for each bad input."""
+errors (file and line named, non-zero exit, no traceback) for each bad input.
+
+The command runs in-process (``main``; one subprocess smoke test, in the slow tier), on
+files of `M` points: each run compiles the command's one program for its file's shape,
+shared by the runs of that shape."""
 
 import json
 import subprocess
 import sys
 
-import jax
 import numpy as np
 import pytest
+from _programs import eager
 
-import jaxaffine as ja
-from jaxaffine import synth
 from jaxaffine.__main__ import main
+
+M = eager.M  # points per problem: the canonical eager resection's, whose program is the reference
+
+
+def _weak_perspective_problem(seed, m=M, sigma=0.3):
+    rng = np.random.default_rng(seed)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    X = np.c_[rng.uniform(-50, 50, (m, 2)), np.zeros(m)]
+    Y = 0.9 * X @ R[:2].T + rng.normal(0, 5, 2) + sigma * rng.normal(size=(m, 2))
+    return X, Y
 
 
 @pytest.fixture
 def problem():
-    pb = synth.resection_problem(jax.random.key(0), m=12, model="weak_perspective", sigma=0.3)
-    return np.asarray(pb.X), np.asarray(pb.Y)
+    return _weak_perspective_problem(0)
 
 
 def _csv(path, X, Y, extra=""):
@@ -40,7 +52,7 @@ def test_good_csv_matches_the_library(tmp_path, problem, capsys):
     rc, out, err = _run([str(path)], capsys)
     assert rc == 0, err
     doc = json.loads(out)
-    ref = ja.resect_weak_perspective(X, Y)
+    ref = eager.entries()["resect_weak_perspective"](X, Y, np.ones(M))  # the library's eager program
     assert doc["result"] == "successful" and doc["file"] == str(path)
     np.testing.assert_allclose(np.array([s["R"] for s in doc["solutions"]]), np.asarray(ref.R), atol=1e-12)
     np.testing.assert_allclose([s["cost"] for s in doc["solutions"]], np.asarray(ref.cost), rtol=1e-9)
@@ -58,42 +70,47 @@ def test_npz_ransac_and_output_file(tmp_path, problem, capsys):
     assert rc == 0, err
     assert out == ""
     doc = json.loads(out_path.read_text())
-    assert doc["inliers"][:3] == [False] * 3 and all(doc["inliers"][3:]) and doc["n_inliers"] == 9
+    assert doc["inliers"][:3] == [False] * 3 and all(doc["inliers"][3:]) and doc["n_inliers"] == M - 3
     assert doc["model"] == "weak_perspective" and doc["threshold"] == 2.0
 
 
 def test_perspective_with_K_file(tmp_path, capsys):
-    pb = synth.perspective_resection_problem(jax.random.key(1), m=15, sigma=0.3)
-    np.savez(tmp_path / "p.npz", X=np.asarray(pb.X), Y=np.asarray(pb.Y))
-    np.savetxt(tmp_path / "K.txt", np.asarray(pb.camera.K))
+    rng = np.random.default_rng(1)
+    K = np.array([[4000.0, 0, 250], [0, 4000.0, 250], [0, 0, 1]])
+    X = np.c_[rng.uniform(-50, 50, (M, 2)), np.zeros(M)]
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    h = (X @ R.T + [0.0, 0.0, 8000.0]) @ K.T
+    Y = h[:, :2] / h[:, 2:] + 0.3 * rng.normal(size=(M, 2))
+    np.savez(tmp_path / "p.npz", X=X, Y=Y)
+    np.savetxt(tmp_path / "K.txt", K)
     rc, out, err = _run([str(tmp_path / "p.npz"), "--model", "perspective", "--K", str(tmp_path / "K.txt")], capsys)
     assert rc == 0, err
     doc = json.loads(out)
     # a long-focal view: the planar ambiguity is weakly resolved, so check the fit itself
-    cam = ja.PerspectiveCamera(np.array(doc["camera"]["R"]), np.array(doc["camera"]["t"]), np.array(doc["camera"]["K"]))
-    rms = float(np.sqrt(np.mean(np.sum((np.asarray(cam.project(pb.X)) - np.asarray(pb.Y)) ** 2, -1))))
+    Rc, tc, Kc = (np.array(doc["camera"][k]) for k in ("R", "t", "K"))
+    hc = (X @ Rc.T + tc) @ Kc.T
+    rms = float(np.sqrt(np.mean(np.sum((hc[:, :2] / hc[:, 2:] - Y) ** 2, -1))))
     assert rms < 0.6, rms  # noise 0.3 px
-    np.testing.assert_allclose(doc["camera"]["K"], np.asarray(pb.camera.K))
+    np.testing.assert_allclose(doc["camera"]["K"], K)
 
 
 def test_batch_axis_and_problem_column(tmp_path, capsys):
-    pb = synth.batch(synth.resection_problem, jax.random.key(2), 3, m=8, model="weak_perspective", sigma=0.3)
-    np.savez(tmp_path / "b.npz", X=np.asarray(pb.X), Y=np.asarray(pb.Y))
+    X, Y = (np.stack(z) for z in zip(*[_weak_perspective_problem(s) for s in (2, 3, 4)]))
+    np.savez(tmp_path / "b.npz", X=X, Y=Y)
     rc, out, err = _run([str(tmp_path / "b.npz"), "--batch"], capsys)
     assert rc == 0, err
     doc = json.loads(out)
     assert [p["problem"] for p in doc["problems"]] == [0, 1, 2]
-    ref = jax.vmap(ja.resect_weak_perspective)(pb.X, pb.Y)
-    np.testing.assert_allclose(
-        np.array([[s["R"] for s in p["solutions"]] for p in doc["problems"]]), np.asarray(ref.R), atol=1e-12
-    )
+    ref = eager.entries()["resect_weak_perspective"]
+    for b in range(3):
+        R_ref = np.asarray(ref(X[b], Y[b], np.ones(M)).R)
+        np.testing.assert_allclose(np.array([s["R"] for s in doc["problems"][b]["solutions"]]), R_ref, atol=1e-12)
     # the same as rows with a problem column (problem 7 has one point fewer: padded)
-    X = np.asarray(pb.X).reshape(-1, 3)
-    Y = np.asarray(pb.Y).reshape(-1, 2)
-    prob = np.repeat([5, 6, 7], 8)
-    keep = np.ones(24, bool)
+    prob = np.repeat([5, 6, 7], M)
+    keep = np.ones(3 * M, bool)
     keep[-1] = False
-    np.savez(tmp_path / "c.npz", X=X[keep], Y=Y[keep], problem=prob[keep])
+    np.savez(tmp_path / "c.npz", X=X.reshape(-1, 3)[keep], Y=Y.reshape(-1, 2)[keep], problem=prob[keep])
     rc, out, err = _run([str(tmp_path / "c.npz"), "--batch"], capsys)
     assert rc == 0, err
     doc2 = json.loads(out)
@@ -101,8 +118,9 @@ def test_batch_axis_and_problem_column(tmp_path, capsys):
     np.testing.assert_allclose(
         doc2["problems"][0]["solutions"][0]["R"], doc["problems"][0]["solutions"][0]["R"], atol=1e-12
     )
-    ref7 = ja.resect_weak_perspective(pb.X[2, :7], pb.Y[2, :7])
-    np.testing.assert_allclose(doc2["problems"][2]["solutions"][0]["R"], np.asarray(ref7.R[0]), atol=1e-12)
+    w7 = np.r_[np.ones(M - 1), 0.0]  # problem 7 without its last point
+    R7 = np.asarray(ref(X[2], Y[2], w7).R[0])
+    np.testing.assert_allclose(doc2["problems"][2]["solutions"][0]["R"], R7, atol=1e-12)
 
 
 def _lines(tmp_path, name, text):
@@ -118,7 +136,7 @@ BAD = {
     "nan": ("x,y,u,v\n0,0,1,1\n1,0,2,1\n0,1,nan,2\n", "pts.csv", ["pts.csv:4", "non-finite"]),
     "short row": ("x,y,u,v\n0,0,1,1\n1,0,2\n", "pts.csv", ["pts.csv:3", "3 fields"]),
     "colinear": (
-        "x,y,u,v\n0,0,1,1\n1,1,2,2\n2,2,3,3\n3,3,4,5\n",
+        "x,y,z,u,v\n" + "".join(f"{i},{i},0,{i + 1},{i + 1 + (i == 3)}\n" for i in range(M)),
         "pts.csv",
         ["pts.csv", "degenerate_points", "colinear"],
     ),
@@ -162,6 +180,7 @@ def test_missing_K_and_file(tmp_path, capsys):
     assert rc == 2 and "none.csv" in err and "cannot read" in err
 
 
+@pytest.mark.slow  # the one subprocess smoke test of the command
 def test_subprocess_never_prints_a_traceback(tmp_path):
     path = _lines(tmp_path, "bad.csv", "x,y,u,v\n0,0,1,1\n1,zz,2,1\n")
     out = subprocess.run(

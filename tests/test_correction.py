@@ -1,32 +1,49 @@
 """Metric affine correction (Bartoli, Collins & Pizarro, CVIU 2015): optimality against stored brute-force minima,
-the paper's closed-form costs, exact recovery, Table 1 ambiguities, gradients, dtypes."""
+the paper's closed-form costs, exact recovery, Table 1 ambiguities, gradients, dtypes.
 
+Every solve goes through the family's programs (tests/_programs/correction.py): the three
+corrections of a batch of cameras in one compiled program (float64, and float32 for the
+dtype test), their gradients in one check_grads program, and the public functions' eager
+programs for one camera."""
+
+import functools
 import pathlib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
-
-import jaxaffine as ja
+from _programs import correction as C
+from _programs import name, names
+from _reference import np_random_rotations, np_so3_exp
 
 REF = np.load(pathlib.Path(__file__).parent / "data" / "correction_reference.npz")
 P_ALL, D_ALL, CAT = REF["P"], REF["d"], REF["category"]
 NORM2 = np.sum(P_ALL**2, axis=(1, 2))
 TOL = 1e-10 * np.maximum(1.0, NORM2)
+MODELS = C.MODELS
+RANK2 = [
+    "generic",
+    "scaled",
+    "near_rank1_1e-4",
+    "near_rank1_1e-8",
+    "near_rank1_1e-12",
+    "equal_sv_one",
+    "equal_sv",
+    "nearly_equal_sv",
+    "metric_noise_0",
+    "metric_noise_50",
+]
 
-SOLVERS = {
-    "orthographic": jax.jit(jax.vmap(ja.correct_orthographic)),
-    "weak_perspective": jax.jit(jax.vmap(ja.correct_weak_perspective)),
-    "paraperspective": jax.jit(jax.vmap(ja.correct_paraperspective)),
-}
+
+@functools.cache
+def _reference_solutions():
+    """The three corrections of every stored camera (paraperspective with its stored
+    direction), one batched call."""
+    return C.solve(P_ALL, D_ALL)
 
 
-def _solve(model, P, d=None):
-    if model == "paraperspective":
-        return SOLVERS[model](jnp.asarray(P), jnp.asarray(d))
-    return SOLVERS[model](jnp.asarray(P))
+def _direction(model, d):
+    return d if model == "paraperspective" else np.zeros_like(d)
 
 
 def _paper_costs(P, d):
@@ -65,11 +82,11 @@ def test_reference_covers_the_required_cases():
     assert np.sum(np.all(D_ALL == 0, axis=1)) >= 500 and np.sum(np.abs(D_ALL).max(1) > 5) >= 100
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_cost_is_the_brute_force_global_minimum_and_the_papers_closed_form(model):
-    d = D_ALL if model == "paraperspective" else np.zeros_like(D_ALL)
-    res = _solve(model, P_ALL, d)
-    R, scale, cost = (np.asarray(x) for x in (res.R, res.scale, res.cost))
+    d = _direction(model, D_ALL)
+    res, _ = _reference_solutions()[model]
+    R, scale, cost = res.R, res.scale, res.cost
     # the returned cost is the cost of the returned camera, which is metric
     assert np.max(np.abs(cost - _cost(P_ALL, R, scale, d)) / np.maximum(1, NORM2)) < 1e-13
     assert np.max(np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3))) < 1e-12
@@ -81,21 +98,18 @@ def test_cost_is_the_brute_force_global_minimum_and_the_papers_closed_form(model
     assert np.all(np.abs(cost - paper) <= TOL), np.max(np.abs(cost - paper) / np.maximum(1, NORM2))
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_exact_metric_cameras_are_recovered(model):
-    n = 300
-    key = jax.random.key(11)
-    pb = ja.synth.batch(ja.synth.affine_camera_problem, key, n, model=model, log10_scale_range=(-3.0, 3.0))
-    res = _solve(model, pb.P, pb.d)
-    assert np.max(np.abs(np.asarray(res.R) - np.asarray(pb.R))) < 1e-10
-    np.testing.assert_allclose(np.asarray(res.scale), np.asarray(pb.scale), rtol=1e-11)
-    assert np.all(np.asarray(res.result == ja.RESULTS.successful))
+    pb = C.generate(seed=11, n=300, model=model, log10_scale_range=(-3.0, 3.0))
+    res, _ = C.solve(pb.P, pb.d)[model]
+    assert np.max(np.abs(res.R - pb.R)) < 1e-10
+    np.testing.assert_allclose(res.scale, pb.scale, rtol=1e-11)
+    assert set(names(res.result)) == {"successful"}
 
 
 def test_paraperspective_with_zero_direction_is_weak_perspective(rng):
-    P = jnp.asarray(rng.normal(size=(50, 2, 3)))
-    a = _solve("weak_perspective", P)
-    b = _solve("paraperspective", P, jnp.zeros((50, 2)))
+    out = C.solve(rng.normal(size=(50, 2, 3)), np.zeros((50, 2)))
+    a, b = out["weak_perspective"][0], out["paraperspective"][0]
     np.testing.assert_allclose(a.R, b.R, atol=1e-13)
     np.testing.assert_allclose(a.scale, b.scale, rtol=1e-13)
     np.testing.assert_allclose(a.cost, b.cost, atol=1e-12)
@@ -105,192 +119,169 @@ def test_paraperspective_with_zero_direction_is_weak_perspective(rng):
 # result codes and the ambiguities of Table 1
 
 
-def _names(res):
-    return ja.result_names(res.result)
-
-
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_result_codes(model):
-    d = D_ALL if model == "paraperspective" else np.zeros_like(D_ALL)
-    res = _solve(model, P_ALL, d)
-    names = np.asarray(_names(res))
-    rank = np.asarray(res.rank)
-    assert set(names[CAT == "zero"]) == {"rank_deficient"} and set(rank[CAT == "zero"]) == {0}
-    assert set(names[CAT == "rank1"]) == {"ambiguous"} and set(rank[CAT == "rank1"]) == {1}
+    res, _ = _reference_solutions()[model]
+    codes = np.asarray(names(res.result))
+    rank = res.rank
+    assert set(codes[CAT == "zero"]) == {"rank_deficient"} and set(rank[CAT == "zero"]) == {0}
+    assert set(codes[CAT == "rank1"]) == {"ambiguous"} and set(rank[CAT == "rank1"]) == {1}
     for cat in ["generic", "equal_sv", "near_rank1_1e-12", "metric_noise_0"]:
-        assert set(names[CAT == cat]) == {"successful"}, cat
+        assert set(codes[CAT == cat]) == {"successful"}, cat
     bad = np.asarray(P_ALL[:3]).copy()
     bad[0, 0, 0] = np.nan
     bad[1, 1, 2] = np.inf
     dd = np.zeros((3, 2))
     dd[2, 0] = np.nan
-    res = _solve(model, bad, dd)
+    res, _ = C.solve(bad, dd)[model]
     expect = ["nonfinite_input", "nonfinite_input"] + (
         ["nonfinite_input"] if model == "paraperspective" else ["successful"]
     )
-    assert _names(res) == expect
+    assert names(res.result) == expect
     for leaf in (res.R, res.scale, res.cost):
-        assert np.all(np.isfinite(np.asarray(leaf)))
+        assert np.all(np.isfinite(leaf))
 
 
-def _member_costs(model, P, d, res, thetas):
-    Rs = ja.correction_family(res, jnp.asarray(thetas))
-    scale = np.broadcast_to(np.asarray(res.scale), len(thetas))
-    return _cost(np.broadcast_to(P, (len(thetas), 2, 3)), np.asarray(Rs), scale, np.broadcast_to(d, (len(thetas), 2)))
-
-
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_rank1_family_members_are_all_optimal_and_others_are_not(model, rng):
-    solve = {"orthographic": ja.correct_orthographic, "weak_perspective": ja.correct_weak_perspective}
-    thetas = np.linspace(-np.pi, np.pi, 13)
-    for _ in range(20):
-        P = np.outer(rng.normal(size=2), rng.normal(size=3))
-        d = rng.normal(size=2) if model == "paraperspective" else np.zeros(2)
-        res = ja.correct_paraperspective(P, d) if model == "paraperspective" else solve[model](P)
-        assert ja.result_name(res.result) == "ambiguous"
-        costs = _member_costs(model, P, d, res, thetas)
-        np.testing.assert_allclose(costs, float(res.cost), atol=1e-12 * max(1, np.sum(P**2)))
+    thetas = np.linspace(-np.pi, np.pi, C.THETAS)
+    P = np.stack([np.outer(rng.normal(size=2), rng.normal(size=3)) for _ in range(20)])
+    d = rng.normal(size=(20, 2)) if model == "paraperspective" else np.zeros((20, 2))
+    res, family = C.solve(P, d, thetas)[model]
+    for i in range(20):
+        assert names(res.result)[i] == "ambiguous"
+        Rs = family[i]
+        costs = _cost(
+            np.broadcast_to(P[i], (len(thetas), 2, 3)),
+            Rs,
+            np.full(len(thetas), res.scale[i]),
+            np.tile(d[i], (len(thetas), 1)),
+        )
+        np.testing.assert_allclose(costs, res.cost[i], atol=1e-12 * max(1, np.sum(P[i] ** 2)))
         # the members are distinct rotations
-        Rs = np.asarray(ja.correction_family(res, jnp.asarray(thetas)))
         assert np.abs(Rs[3] - Rs[6]).max() > 0.1
         # rotating about an axis orthogonal to the family axis increases the cost
-        perp = np.cross(np.asarray(res.axis), rng.normal(size=3))
+        perp = np.cross(res.axis[i], rng.normal(size=3))
         perp /= np.linalg.norm(perp)
-        R_off = np.asarray(res.R) @ np.asarray(ja.so3_exp(jnp.asarray(0.3 * perp)))
-        c_off = _cost(P[None], R_off[None], np.asarray(res.scale)[None], d[None])[0]
-        assert c_off > float(res.cost) + 1e-6
+        R_off = res.R[i] @ np_so3_exp(0.3 * perp)
+        c_off = _cost(P[i][None], R_off[None], res.scale[i][None], d[i][None])[0]
+        assert c_off > res.cost[i] + 1e-6
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_rank2_is_unique_and_rank0_is_unrecoverable(model, rng):
-    solve = {"orthographic": ja.correct_orthographic, "weak_perspective": ja.correct_weak_perspective}
-    for P in [rng.normal(size=(2, 3)), 2.5 * np.asarray(ja.random_rotation(jax.random.key(2)))[:2]]:
-        d = rng.normal(size=2) if model == "paraperspective" else np.zeros(2)
-        res = ja.correct_paraperspective(P, d) if model == "paraperspective" else solve[model](P)
-        np.testing.assert_array_equal(np.asarray(res.axis), 0.0)
-        np.testing.assert_allclose(ja.correction_family(res, 1.0), res.R)
+    R2 = np_random_rotations(np.random.default_rng(2), 1)[0]
+    P = np.stack([rng.normal(size=(2, 3)), 2.5 * R2[:2], np.zeros((2, 3))])
+    d = rng.normal(size=(3, 2)) if model == "paraperspective" else np.zeros((3, 2))
+    res, family = C.solve(P, d, np.ones(C.THETAS))[model]
+    for i in range(2):
+        np.testing.assert_array_equal(res.axis[i], 0.0)
+        np.testing.assert_allclose(family[i, 0], res.R[i])  # every member is R itself
         # strict minimum: every small rotation increases the cost
         for _ in range(10):
             w = rng.normal(size=3)
-            R2 = np.asarray(res.R) @ np.asarray(ja.so3_exp(jnp.asarray(1e-3 * w / np.linalg.norm(w))))
-            c2 = _cost(P[None], R2[None], np.asarray(res.scale)[None], d[None])[0]
-            assert c2 > float(res.cost)
-    Z = np.zeros((2, 3))
-    d = rng.normal(size=2) if model == "paraperspective" else np.zeros(2)
-    res = ja.correct_paraperspective(Z, d) if model == "paraperspective" else solve[model](Z)
-    assert ja.result_name(res.result) == "rank_deficient" and float(res.scale) == (
-        1.0 if model == "orthographic" else 0.0
-    )
-    Rs = np.asarray(ja.random_rotation(jax.random.key(5), shape=(10,)))
-    c = _cost(np.zeros((10, 2, 3)), Rs, np.full(10, float(res.scale)), np.broadcast_to(d, (10, 2)))
-    np.testing.assert_allclose(c, float(res.cost))  # every rotation is optimal
+            Rp = res.R[i] @ np_so3_exp(1e-3 * w / np.linalg.norm(w))
+            c2 = _cost(P[i][None], Rp[None], res.scale[i][None], d[i][None])[0]
+            assert c2 > res.cost[i]
+    assert names(res.result)[2] == "rank_deficient" and res.scale[2] == (1.0 if model == "orthographic" else 0.0)
+    Rs = np_random_rotations(np.random.default_rng(5), 10)
+    c = _cost(np.zeros((10, 2, 3)), Rs, np.full(10, res.scale[2]), np.broadcast_to(d[2], (10, 2)))
+    np.testing.assert_allclose(c, res.cost[2])  # every rotation is optimal
 
 
 # ---------------------------------------------------------------------------------
 # gradients
 
 
-def _outputs(model):
-    if model == "paraperspective":
-        return lambda P, d: (lambda r: (r.R, r.scale, r.cost))(ja.correct_paraperspective(P, d))
-    fn = ja.correct_orthographic if model == "orthographic" else ja.correct_weak_perspective
-    return lambda P: (lambda r: (r.R, r.scale, r.cost))(fn(P))
-
-
-@pytest.mark.parametrize("model", list(SOLVERS))
-def test_check_grads_random_and_equal_singular_values(model, rng):
-    f = _outputs(model)
-    R = np.asarray(ja.random_rotation(jax.random.key(3)))
+@pytest.fixture(scope="module")
+def gradient_checks():
+    """check_grads of ``(R, scale, cost)`` for each model, on random well-conditioned
+    cameras and at equal singular values (an exact weak-perspective camera and a
+    rotation's rows), paraperspective also at d = 0; one program evaluation."""
+    rng = np.random.default_rng(20261212)
+    R = np_random_rotations(np.random.default_rng(3), 1)[0]
     random = [P for P in rng.normal(size=(20, 2, 3)) if np.linalg.cond(P) < 5][:3]
+    problems = {}
+    for model in MODELS:
+        if model == "paraperspective":
+            cases = [(P, rng.normal(size=2)) for P in random + [1.7 * R[:2], R[:2]]]
+            cases += [(P, np.zeros(2)) for P in random[:2] + [1.7 * R[:2]]]
+        else:
+            cases = [(P, np.zeros(2)) for P in random + [1.7 * R[:2], R[:2]]]
+        problems[model] = cases
     # central differences with a small step: the finite-difference error (third derivative
     # times step²) grows like 1 / σ₂² and would otherwise dominate the comparison
-    kw = dict(order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6, eps=1e-6)
-    for P in random + [1.7 * R[:2], R[:2]]:
-        args = (jnp.asarray(P),) if model != "paraperspective" else (jnp.asarray(P), jnp.asarray(rng.normal(size=2)))
-        check_grads(jax.jit(f), args, **kw)
-    if model == "paraperspective":
-        for P in random[:2] + [1.7 * R[:2]]:
-            check_grads(jax.jit(f), (jnp.asarray(P), jnp.zeros(2)), **kw)
+    return C.grads().evaluate(problems, eps=1e-6)
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
+def test_check_grads_random_and_equal_singular_values(model, gradient_checks):
+    assert gradient_checks.counts[model] == (8 if model == "paraperspective" else 5)
+    gradient_checks.check(model, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("model", MODELS)
 def test_gradients_finite_for_every_rank2_reference_input(model):
-    keep = np.isin(
-        CAT,
-        [
-            "generic",
-            "scaled",
-            "near_rank1_1e-4",
-            "near_rank1_1e-8",
-            "near_rank1_1e-12",
-            "equal_sv_one",
-            "equal_sv",
-            "nearly_equal_sv",
-            "metric_noise_0",
-            "metric_noise_50",
-        ],
-    )
-    P = jnp.asarray(P_ALL[keep])
-    d = jnp.asarray(D_ALL[keep])
-    f = _outputs(model)
-    args = (P, d) if model == "paraperspective" else (P,)
-    jf = jax.jit(jax.vmap(jax.jacfwd(f, argnums=tuple(range(len(args))))))(*args)
-    jr = jax.jit(jax.vmap(jax.jacrev(f, argnums=tuple(range(len(args))))))(*args)
-    for leaf in jax.tree.leaves((jf, jr)):
-        assert np.all(np.isfinite(np.asarray(leaf)))
+    """Forward (J v) and reverse (Jᵀ c) derivatives along random directions are finite
+    on every rank-2 stored camera: a non-finite Jacobian entry would show in both."""
+    keep = np.isin(CAT, RANK2)
+    problems = [(P, d) for P, d in zip(P_ALL[keep], _direction(model, D_ALL[keep]))]
+    out = C.grads().evaluate({model: problems}).outputs(model)
+    assert len(out["vjp"][0]) == keep.sum() > 1000
+    for leaf in jax.tree.leaves((out["jvp"], out["vjp"])):
+        assert np.all(np.isfinite(leaf))
 
 
 def test_cost_gradient_is_the_envelope_gradient(rng):
     # at the optimum, d cost / dP = 2 (P - α [I d] R) (the solution's own variation cancels)
-    P = jnp.asarray(rng.normal(size=(2, 3)))
-    d = jnp.asarray(rng.normal(size=2))
-    res = ja.correct_paraperspective(P, d)
-    g = jax.grad(lambda P: ja.correct_paraperspective(P, d).cost)(P)
-    np.testing.assert_allclose(g, 2 * (P - res.matrix), atol=1e-10)
+    P, d = rng.normal(size=(2, 3)), rng.normal(size=2)
+    res, _ = C.solve(P[None], d[None])["paraperspective"]
+    g = (
+        C.grads()
+        .evaluate({"paraperspective": [(P, d)]}, cotangents={"paraperspective": [(np.zeros((3, 3)), 0.0, 1.0)]})
+        .outputs("paraperspective")["vjp"][0][0]
+    )
+    matrix = res.scale[0] * np.c_[np.eye(2), d] @ res.R[0]
+    np.testing.assert_allclose(g, 2 * (P - matrix), atol=1e-10)
 
 
 # ---------------------------------------------------------------------------------
 # jit / vmap / dtypes / shapes
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_jit_eager_vmap_loop(model):
     P, d = P_ALL[::100], D_ALL[::100]
-    batched = _solve(model, P, d)
+    batched, _ = C.solve(P, d)[model]
     s = np.linalg.svd(P, compute_uv=False)
     for i in range(len(P)):
-        eager = (
-            ja.correct_paraperspective(P[i], d[i])
-            if model == "paraperspective"
-            else (ja.correct_orthographic if model == "orthographic" else ja.correct_weak_perspective)(P[i])
-        )
+        eager = C.EAGER[model](P[i], d[i])
         # R is ill-conditioned near rank 1 (different rounding moves it by eps σ₁/σ₂)
         if s[i, 1] > 1e-3 * s[i, 0]:
-            np.testing.assert_allclose(np.asarray(eager.R), np.asarray(batched.R[i]), atol=1e-12)
-        np.testing.assert_allclose(float(eager.cost), float(batched.cost[i]), atol=1e-12 * max(1, NORM2[::100][i]))
-        assert ja.result_name(eager.result) == ja.result_name(jax.tree.map(lambda x: x[i], batched.result))  # noqa: B023
+            np.testing.assert_allclose(np.asarray(eager.R), batched.R[i], atol=1e-12)
+        np.testing.assert_allclose(float(eager.cost), batched.cost[i], atol=1e-12 * max(1, NORM2[::100][i]))
+        assert name(eager.result) == names(batched.result)[i]
 
 
 FLOAT32_TOL = {"R": 2e-4, "scale": 2e-6, "cost": 2e-5}  # documented in the README
 
 
-@pytest.mark.parametrize("model", list(SOLVERS))
+@pytest.mark.parametrize("model", MODELS)
 def test_float32_within_documented_tolerance(model):
     keep = np.isin(CAT, ["generic", "metric_noise_10", "metric_noise_50", "equal_sv"])
-    P, d = P_ALL[keep], D_ALL[keep] if model == "paraperspective" else np.zeros_like(D_ALL[keep])
-    r64 = _solve(model, P, d)
-    r32 = _solve(model, P.astype(np.float32), d.astype(np.float32))
-    assert r32.R.dtype == jnp.float32 and r32.cost.dtype == jnp.float32
+    P, d = P_ALL[keep], _direction(model, D_ALL[keep])
+    r64, _ = C.solve(P, d)[model]
+    r32, _ = C.solve(P, d, dtype=np.float32)[model]
+    assert r32.R.dtype == np.float32 and r32.cost.dtype == np.float32
     scale = np.maximum(1, NORM2[keep])
-    assert np.max(np.abs(np.asarray(r32.R) - np.asarray(r64.R))) < FLOAT32_TOL["R"]
-    assert (
-        np.max(np.abs(np.asarray(r32.scale) - np.asarray(r64.scale)) / np.maximum(1, np.asarray(r64.scale)))
-        < FLOAT32_TOL["scale"]
-    )
-    assert np.max(np.abs(np.asarray(r32.cost) - np.asarray(r64.cost)) / scale) < FLOAT32_TOL["cost"]
+    assert np.max(np.abs(r32.R - r64.R)) < FLOAT32_TOL["R"]
+    assert np.max(np.abs(r32.scale - r64.scale) / np.maximum(1, r64.scale)) < FLOAT32_TOL["scale"]
+    assert np.max(np.abs(r32.cost - r64.cost) / scale) < FLOAT32_TOL["cost"]
 
 
 def test_shape_errors_name_the_argument(without_jaxtyping):
+    import jaxaffine as ja
+
     with pytest.raises(ValueError, match=r"`P` must have shape \(2, 3\)"):
         ja.correct_orthographic(np.zeros((3, 2)))
     with pytest.raises(ValueError, match=r"`d` must have shape \(2,\)"):

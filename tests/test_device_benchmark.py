@@ -9,6 +9,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+
+# starts other processes: the slow tier
+pytestmark = pytest.mark.slow
 
 SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "device.py"
 
@@ -33,5 +37,6 @@ def test_device_benchmark_smoke_runs_every_section(tmp_path):
         rate = r.get("per_s", r.get("forward_per_s"))
         assert np.isfinite(rate) and rate > 0, r
     grads = [r for r in d["rows"] if r["section"] == "gradients"]
-    assert all(r["loss_vjp_ratio"] > 0 and r["forward_compile_s"] >= 0 for r in grads)
+    for r in grads:  # a compile time is measured, not left at a default
+        assert r["loss_vjp_ratio"] > 0 and np.isfinite(r["forward_compile_s"]) and r["forward_compile_s"] > 0, r
     assert d["machine"]["x64"] and d["total_s"] > 0

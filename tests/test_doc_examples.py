@@ -52,6 +52,7 @@ def run_page(path, namespace=None):
 PAGES_WITH_CODE = [p for p in PAGES if python_blocks(p)]
 
 
+@pytest.mark.slow  # executes the documents
 @pytest.mark.parametrize("page", PAGES_WITH_CODE, ids=[p.name for p in PAGES_WITH_CODE])
 def test_page_examples_run(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -76,6 +76,7 @@ def site(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # builds the site in another process
 def test_strict_site_build(site):
     assert (site / "api" / "resection" / "index.html").exists()
 
@@ -140,6 +141,7 @@ def _inventory(site):
 _XREF = re.compile(r"\[`([^`]+)`\]\[([\w.]*)\]")
 
 
+@pytest.mark.slow  # reads the built site's inventory
 def test_every_cross_reference_in_the_source_resolves(site):
     # the strict build checks the docstrings the pages render; private modules'
     # docstrings link public names too, and are checked here against the inventory
@@ -155,6 +157,7 @@ def test_every_cross_reference_in_the_source_resolves(site):
     assert not bad, bad
 
 
+@pytest.mark.slow  # reads the built site's pages
 def test_api_pages_link_the_names_they_mention(site):
     page = (site / "api" / "resection" / "index.html").read_text()
     # resect_weak_perspective returns "A [`ResectionResult`][jaxaffine.ResectionResult]"

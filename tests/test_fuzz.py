@@ -1,27 +1,29 @@
 """Fuzzing the public solvers on adversarial inputs (hypothesis).
 
-Every resection and correction solver, at one fixed shape per solver (so each compiles
-once: the value, the result and the gradient of a random linear functional of every
-output come from one program), on: coordinate scales 1e-8 … 1e8, exactly frontal views,
-colinear, near-colinear and coincident model points, zero weights, NaN / inf in present
-points and in padding, collapsed images, and planes far from the origin. The
-properties: no output and no gradient is non-finite, and every degenerate input gets
-its result code (non-degenerate ones succeed).
+Every resection and correction solver, through its family's gradient program
+(tests/_programs: one compiled program gives the value, the result code and the gradient
+of a random linear functional of every output, the cotangent check_grads draws), on:
+coordinate scales 1e-8 … 1e8, exactly frontal views, colinear, near-colinear and
+coincident model points, zero weights, NaN / inf in present points and in padding,
+collapsed images, and planes far from the origin. The properties: no output and no
+gradient (with respect to every argument, weights included) is non-finite, and every
+degenerate input gets its result code (non-degenerate ones succeed).
 """
 
-from __future__ import annotations
-
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from _programs import correction as C
+from _programs import names
+from _programs import resection as RS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import jaxaffine as ja
-
 M = 8  # points per problem, the last two padding where a case uses padding
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+RESECTION = pytest.mark.xdist_group("affine_resection")
+CORRECTION = pytest.mark.xdist_group("correction")
+MODELS = ("orthographic", "paraperspective", "weak_perspective")
 
 RESECTION_CASES = (
     "general",
@@ -44,28 +46,6 @@ EXPECTED = {
     "frontal": "successful",
     "inf_padding": "successful",
     "far_plane": "successful",
-}
-
-
-def _functional(res, key):
-    """A fixed random linear functional of every float output (slots of R, t, scale, cost)."""
-    leaves = [res.R, res.t, res.scale, res.cost]
-    keys = jax.random.split(key, len(leaves))
-    return sum(jnp.sum(jax.random.normal(k, x.shape, x.dtype) * x) for k, x in zip(keys, leaves))
-
-
-def _program(solve, n_diff):
-    def f(*args):
-        res = solve(*args)
-        return _functional(res, jax.random.key(7)), res
-
-    return jax.jit(jax.value_and_grad(f, argnums=tuple(range(n_diff)), has_aux=True))
-
-
-RESECT = {
-    "weak_perspective": (_program(lambda X, Y, w, d: ja.resect_weak_perspective(X, Y, w), 3)),
-    "paraperspective": (_program(lambda X, Y, w, d: ja.resect_paraperspective(X, Y, d, w), 4)),
-    "orthographic": (_program(lambda X, Y, w, d: ja.resect_orthographic(X, Y, w), 3)),
 }
 
 
@@ -129,7 +109,16 @@ def _check_finite(tree, what):
             assert np.all(np.isfinite(x)), f"{what}: non-finite {jax.tree_util.keystr(path)}"
 
 
-@pytest.mark.parametrize("model", sorted(RESECT))
+def _resect(model, X, Y, w, d, program=None):
+    """Outputs, gradients and the result name of one problem (points padded to the
+    family's 50 rows; (m, 2) points go in as z = 0)."""
+    program = program or RS.grads()
+    out = program.evaluate({model: [RS.grad_problem(X, Y, d, w)]}).outputs(model)
+    one = jax.tree.map(lambda a: a[0], out)
+    return one["f"], one["vjp"], names(one["aux"])[0]
+
+
+@pytest.mark.parametrize("model", [pytest.param(m, marks=RESECTION) for m in MODELS])
 @SETTINGS
 @given(
     case=st.sampled_from(RESECTION_CASES),
@@ -140,17 +129,15 @@ def _check_finite(tree, what):
 )
 def test_resection_fuzz(model, case, dims, log_x, log_y, seed):
     X, Y, w, d = resection_case(case, dims, log_x, log_y, seed, model)
-    if dims == 2:  # one compiled program per solver: (m, 2) points go in as z = 0
-        X = np.c_[X, np.zeros(M)]
-    (_, res), grads = RESECT[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w), jnp.asarray(d))
+    res, grads, name = _resect(model, X, Y, w, d)
     _check_finite(res, f"{model} {case} output")
     _check_finite(grads, f"{model} {case} gradient")
-    name = ja.result_name(res.result)
     if case in EXPECTED:
         assert name == EXPECTED[case], (model, case, name)
     assert name in ("successful", "degenerate_points", "nonfinite_input"), name
 
 
+@RESECTION
 @SETTINGS
 @given(
     case=st.sampled_from(["general", "colinear", "nan_present", "far_plane", "frontal"]),
@@ -159,39 +146,18 @@ def test_resection_fuzz(model, case, dims, log_x, log_y, seed):
     seed=st.integers(0, 2**31 - 1),
 )
 def test_resection_fuzz_float32(case, log_x, log_y, seed):
-    X, Y, w, d = resection_case(case, 3, log_x, log_y, seed, "weak_perspective")
-    args = [jnp.asarray(a, jnp.float32) for a in (X, Y, w, d)]
-    (_, res), grads = RESECT["weak_perspective"](*args)
-    assert res.R.dtype == jnp.float32 and all(g.dtype == jnp.float32 for g in grads)
+    X, Y, w, d = (np.asarray(a, np.float32) for a in resection_case(case, 3, log_x, log_y, seed, "weak_perspective"))
+    res, grads, name = _resect("weak_perspective", X, Y, w, d, RS.grads32())
+    assert res[0].dtype == np.float32 and all(g.dtype == np.float32 for g in grads)
     _check_finite(res, f"float32 {case} output")
     _check_finite(grads, f"float32 {case} gradient")
-    name = ja.result_name(res.result)
     assert name == EXPECTED[case], (case, name)
 
 
-def _correction_functional(res, key):
-    leaves = [res.R, res.scale, res.cost]
-    keys = jax.random.split(key, len(leaves))
-    return sum(jnp.sum(jax.random.normal(k, x.shape, x.dtype) * x) for k, x in zip(keys, leaves))
-
-
-def _cprogram(solve):
-    def f(P, d):
-        res = solve(P, d)
-        return _correction_functional(res, jax.random.key(3)), res
-
-    return jax.jit(jax.value_and_grad(f, argnums=(0, 1), has_aux=True))
-
-
-CORRECT = {
-    "orthographic": _cprogram(lambda P, d: ja.correct_orthographic(P)),
-    "weak_perspective": _cprogram(lambda P, d: ja.correct_weak_perspective(P)),
-    "paraperspective": _cprogram(lambda P, d: ja.correct_paraperspective(P, d)),
-}
 CORRECTION_CASES = ("general", "rotation", "rank1", "zero", "equal_rows", "nan")
 
 
-@pytest.mark.parametrize("model", sorted(CORRECT))
+@pytest.mark.parametrize("model", [pytest.param(m, marks=CORRECTION) for m in MODELS])
 @SETTINGS
 @given(case=st.sampled_from(CORRECTION_CASES), log_s=st.floats(-8, 8), seed=st.integers(0, 2**31 - 1))
 def test_correction_fuzz(model, case, log_s, seed):
@@ -210,10 +176,10 @@ def test_correction_fuzz(model, case, log_s, seed):
     if case == "nan":
         P[1, 2] = np.nan
     d = 0.5 * rng.normal(size=2)
-    (_, res), grads = CORRECT[model](jnp.asarray(P), jnp.asarray(d))
-    _check_finite(res, f"{model} {case} output")
-    _check_finite(grads, f"{model} {case} gradient")
-    name = ja.result_name(res.result)
+    out = jax.tree.map(lambda a: a[0], C.grads().evaluate({model: [(P, d)]}).outputs(model))
+    _check_finite(out["f"], f"{model} {case} output")
+    _check_finite(out["vjp"], f"{model} {case} gradient")
+    name = names(out["aux"])[0]
     if case == "nan":
         assert name == "nonfinite_input", name
     elif case == "zero":
@@ -222,7 +188,7 @@ def test_correction_fuzz(model, case, log_s, seed):
         assert name == "successful", name
 
 
-@pytest.mark.parametrize("model", sorted(RESECT))
+@pytest.mark.parametrize("model", [pytest.param(m, marks=RESECTION) for m in MODELS])
 @SETTINGS
 @given(
     case=st.sampled_from(["colinear", "coincident"]),
@@ -235,8 +201,6 @@ def test_degenerate_model_points_get_their_code(model, case, dims, log_x, log_y,
     """Colinear points: the first wave compared square roots of the scatter's eigenvalues
     (``σ₂ ≤ 100 eps σ₁``) and called about half of them successful."""
     X, Y, w, d = resection_case(case, dims, log_x, log_y, seed, model)
-    if dims == 2:
-        X = np.c_[X, np.zeros(M)]
-    (_, res), grads = RESECT[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w), jnp.asarray(d))
-    assert ja.result_name(res.result) == "degenerate_points"
+    res, grads, name = _resect(model, X, Y, w, d)
+    assert name == "degenerate_points"
     _check_finite((res, grads), f"{model} {case}")

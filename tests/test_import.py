@@ -4,6 +4,11 @@ forced host device count) or the platform after ``import``."""
 import subprocess
 import sys
 
+import pytest
+
+# starts other processes: the slow tier
+pytestmark = pytest.mark.slow
+
 
 def test_import_does_not_start_a_backend():
     code = (

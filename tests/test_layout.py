@@ -100,3 +100,52 @@ def test_one_model_dispatch():
             if re.search(r"model ?== ?['\"]", line):
                 hits.append(f"{f.relative_to(PKG)}:{i}")
     assert len(hits) <= 6, hits
+
+
+# ----------------------------------------------------------------------------------
+# the test suite: test bodies take their programs from tests/_programs
+
+TESTS = pathlib.Path(__file__).resolve().parent
+
+# Every ``jax.jit`` call in a test file (tests/_programs builds the compiled programs),
+# with its reason; at most 10.
+JIT_EXCEPTIONS = {
+    ("test_results.py", "test_a_public_solver_takes_constant_arrays_inside_a_users_jit"): (
+        "a public solver called with constant arrays inside a user's own jit is the point"
+    ),
+    ("test_no_lapack.py", "_lapack_calls"): "lowers (never compiles) the paths to read their custom calls",
+    ("test_memory_mappings.py", "<module>"): "the script of a subprocess: the runtime's own mappings (slow tier)",
+}
+
+
+def _jit_calls():
+    """(file, enclosing function) of every ``jax.jit(...)`` call in the test files."""
+    found = set()
+    for f in sorted(TESTS.glob("test_*.py")):
+        if f.name == "test_layout.py":
+            continue
+        tree = ast.parse(f.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.FunctionDef):
+                for inner in ast.walk(node):
+                    if _is_jit(inner):
+                        found.add((f.name, node.name))
+        for node in ast.walk(tree):  # code strings run by subprocesses
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and "jax.jit(" in node.value:
+                found.add((f.name, "<module>"))
+    return found
+
+
+def _is_jit(node):
+    return (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "jit"
+        and isinstance(node.func.value, ast.Name)
+        and node.func.value.id == "jax"
+    )
+
+
+def test_test_bodies_call_jax_jit_only_where_listed():
+    assert len(JIT_EXCEPTIONS) <= 10
+    assert _jit_calls() == set(JIT_EXCEPTIONS)

@@ -1,13 +1,12 @@
-"""Closed-form small linear algebra against numpy/LAPACK, gradients, float32."""
+"""Closed-form small linear algebra against numpy/LAPACK, gradients, float32.
 
-import jax
-import jax.numpy as jnp
+The programs: tests/_programs/linalg.py (every closed form in one batched program, float64
+and float32; the dense routines at one shape each; their gradients in one check_grads
+program)."""
+
 import numpy as np
 import pytest
-from jax.test_util import check_grads
-
-from jaxaffine._numerics import linalg as L
-from jaxaffine.linalg import top_svd
+from _programs import linalg as LA
 
 TOL = 1e-12  # relative to the matrix norm, float64
 
@@ -70,11 +69,24 @@ def _sym3(rng, n=20000):
     return out
 
 
-svd2 = jax.jit(L.svd2)
-svd2x3 = jax.jit(L.svd2x3)
-polar2 = jax.jit(L.polar2)
-eigh2 = jax.jit(L.eigh_sym2)
-eigh3 = jax.jit(L.eigh_sym3)
+def svd2(A, dtype=np.float64):
+    return LA.closed(A22=A, dtype=dtype)["svd2"]
+
+
+def svd2x3(A):
+    return LA.closed(A23=A)["svd2x3"]
+
+
+def polar2(A):
+    return LA.closed(A22=A)["polar2"]
+
+
+def eigh2(A):
+    return LA.closed(A22=A)["eigh2"]
+
+
+def eigh3(A, dtype=np.float64):
+    return LA.closed(S33=A, dtype=dtype)["eigh3"]
 
 
 def _check_svd(U, s, Vh, A, full_U=True):
@@ -93,12 +105,12 @@ def _check_svd(U, s, Vh, A, full_U=True):
 @pytest.mark.parametrize("case", ["random", "repeated", "rank1", "zero", "identity", "scaled"])
 def test_svd2_matches_lapack(rng, case):
     A = _matrices_2x2(rng)[case]
-    _check_svd(*svd2(jnp.asarray(A)), A)
+    _check_svd(*svd2(A), A)
 
 
 def test_svd2_singular_vectors_match_lapack_when_distinct(rng):
     A = rng.normal(size=(2000, 2, 2))
-    U, s, Vh = map(np.asarray, svd2(jnp.asarray(A)))
+    U, s, Vh = svd2(A)
     Ur, sr, Vhr = np.linalg.svd(A)
     gap = (sr[:, 0] - sr[:, 1]) / sr[:, 0]
     ok = gap > 1e-3
@@ -110,13 +122,13 @@ def test_svd2_singular_vectors_match_lapack_when_distinct(rng):
 @pytest.mark.parametrize("case", ["random", "repeated", "rank1", "near_rank1", "zero"])
 def test_svd2x3_matches_lapack(rng, case):
     A = _matrices_2x3(rng)[case]
-    _check_svd(*svd2x3(jnp.asarray(A)), A)
+    _check_svd(*svd2x3(A), A)
 
 
 def test_svd2x3_small_singular_value_keeps_relative_accuracy(rng):
     base = rng.normal(size=(500, 2, 1)) * rng.normal(size=(500, 1, 3))
     A = base + 1e-8 * rng.normal(size=(500, 2, 3))
-    s = np.asarray(svd2x3(jnp.asarray(A))[1])
+    s = svd2x3(A)[1]
     s_ref = np.linalg.svd(A, compute_uv=False)
     assert np.max(np.abs(s[:, 1] - s_ref[:, 1]) / s_ref[:, 1]) < 1e-6
 
@@ -124,7 +136,7 @@ def test_svd2x3_small_singular_value_keeps_relative_accuracy(rng):
 @pytest.mark.parametrize("case", ["random", "repeated", "rank1", "zero", "identity", "scaled"])
 def test_polar2_matches_lapack(rng, case):
     A = _matrices_2x2(rng)[case]
-    Q = np.asarray(polar2(jnp.asarray(A)))
+    Q = polar2(A)
     assert np.max(np.abs(np.einsum("nji,njk->nik", Q, Q) - np.eye(2))) < TOL
     U, s, Vh = np.linalg.svd(A)
     full = s[:, 1] > 1e-9 * np.maximum(s[:, 0], 1e-300)
@@ -141,7 +153,7 @@ def test_polar2_matches_lapack(rng, case):
 def test_eigh_sym2_matches_lapack(rng):
     for name, A in _matrices_2x2(rng).items():
         M = A + np.swapaxes(A, 1, 2)
-        w, V = map(np.asarray, eigh2(jnp.asarray(M)))
+        w, V = eigh2(M)
         scale = np.maximum(np.abs(M).max(axis=(1, 2)), 1e-300)
         assert np.max(np.abs(w - np.linalg.eigvalsh(M)[:, ::-1]).max(1) / scale) < TOL, name
         recon = np.einsum("nij,nj,nkj->nik", V, w, V)
@@ -168,7 +180,7 @@ def test_eigh_sym2_matches_lapack(rng):
 )
 def test_eigh_sym3_matches_lapack(rng, case):
     A = _sym3(rng)[case]
-    w, V = map(np.asarray, eigh3(jnp.asarray(A)))
+    w, V = eigh3(A)
     w_ref = np.linalg.eigvalsh(A)[:, ::-1]
     scale = np.maximum(np.abs(w_ref).max(1), 1e-300)
     assert np.max(np.abs(w - w_ref).max(1) / scale) < TOL
@@ -182,7 +194,7 @@ def test_eigh_sym3_matches_lapack(rng, case):
 
 def test_eigh_sym3_eigenvectors_match_lapack_when_distinct(rng):
     A = _sym3(rng, 3000)["random"]
-    w, V = map(np.asarray, eigh3(jnp.asarray(A)))
+    w, V = eigh3(A)
     wr, Vr = np.linalg.eigh(A)
     Vr = Vr[:, :, ::-1]
     gaps = np.min(np.abs(np.diff(wr, axis=1)), axis=1) / np.abs(wr).max(1)
@@ -193,133 +205,136 @@ def test_eigh_sym3_eigenvectors_match_lapack_when_distinct(rng):
 
 def test_top_root_polynomial_matches_trigonometric_form():
     s = np.linspace(0.0, 1.0, 20001)
-    t = np.asarray(L._cubic_top_root(jnp.asarray(s)))
+    t = LA.closed(s=s)["cubic"]
     ref = 2 * np.cos(np.arccos(s) / 3)
     assert np.max(np.abs(t - ref)) < 5e-15
-    t32 = np.asarray(L._cubic_top_root(jnp.asarray(s, jnp.float32)))
+    t32 = LA.closed(s=s, dtype=np.float32)["cubic"]
     assert np.max(np.abs(t32 - ref)) < 5e-7
 
 
 def test_sqrtm_and_rank1(rng):
     A = rng.normal(size=(2000, 2, 2))
     M = np.einsum("nij,nkj->nik", A, A)
-    S = np.asarray(jax.jit(L.sqrtm_psd2)(jnp.asarray(M)))
-    assert np.max(np.abs(np.einsum("nij,njk->nik", S, S) - M) / np.abs(M).max()) < 1e-12
-    assert np.max(np.abs(S - np.swapaxes(S, 1, 2))) < 1e-14
     x = rng.normal(size=(2000, 3))
     R1 = x[:, :, None] * x[:, None, :]
-    u = np.asarray(jax.jit(L.rank1_factor)(jnp.asarray(R1)))
+    R1[0] = 0  # the zero matrix factors to 0
+    out = LA.closed(A22=M, S33=R1)
+    S = out["sqrtm"]
+    assert np.max(np.abs(np.einsum("nij,njk->nik", S, S) - M) / np.abs(M).max()) < 1e-12
+    assert np.max(np.abs(S - np.swapaxes(S, 1, 2))) < 1e-14
+    u = out["rank1"]
     assert np.max(np.abs(u[:, :, None] * u[:, None, :] - R1)) < 1e-12 * np.abs(R1).max()
-    assert np.all(np.asarray(L.rank1_factor(jnp.zeros((3, 3)))) == 0)
+    assert np.all(u[0] == 0)
 
 
 # ---------------------------------------------------------------------------------
-# gradients
+# gradients (one check_grads program: tests/_programs/linalg.py GRAD_FUNS)
+
+IN_GENERAL_POSITION = [
+    "svd2 values",
+    "svd2 projector",
+    "polar2",
+    "svd2x3 values",
+    "svd2x3 right projector",
+    "eigh_sym2 values",
+    "eigh_sym3 values",
+    "eigh_sym3 projector",
+    "sqrtm_psd2",
+    "rank1_factor",
+]
 
 
-def _sym(x):
-    return x + x.T
+@pytest.fixture(scope="module")
+def gradients():
+    """Every gradient check of this file, one program evaluation."""
+    rng = np.random.default_rng(20261212)
+    R = np.asarray([[0.6, -0.8], [0.8, 0.6]])
+    problems = {name: [(rng.normal(size=LA.GRAD_FUNS[name][1]),)] for name in IN_GENERAL_POSITION}
+    # smooth at equal singular values: the polar factor and the matrix square root at 2R
+    problems["polar2"].append((2.0 * R,))
+    problems["sqrtm_psd2"].append((2.0 * R,))
+    problems["top-2 eigenspace projector"] = [(0.5 * np.diag([2.0, 2.0, 1.0]),)]
+    problems["eigenvalue sum"] = [(np.eye(3),)]
+    degenerate = {
+        "svd2 vectors": [np.eye(2), np.zeros((2, 2))],
+        "svd2x3 right vectors": [np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.zeros((2, 3))],
+        "eigh_sym3 vectors": [3.0 * np.eye(3), np.zeros((3, 3))],
+        "eigh_sym2 vectors": [np.eye(2)],
+        "polar2 sum": [np.zeros((2, 2))],
+        "safe_norm": [np.zeros(3)],
+        "safe_sqrt": [np.zeros(())],
+    }
+    problems.update({k: [(x,) for x in v] for k, v in degenerate.items()})
+    # the top-2 SVD's rank-2 approximation, at the shapes of test_top_svd (padded)
+    top = []
+    for m, n, noise in TOP_CASES:
+        A = rng.normal(size=(m, 2)) @ rng.normal(size=(2, n)) + noise * rng.normal(size=(m, n))
+        top.append((LA._pad(A, LA.TOP),))
+    problems["top_svd"] = top
+    return LA.grads().evaluate(problems), list(degenerate)
 
 
-GRAD_FUNS = {
-    "svd2 values": lambda A: L.svd2(A)[1],
-    "svd2 projector": lambda A: (lambda U, s, Vh: jnp.outer(U[:, 0], Vh[0]))(*L.svd2(A)),
-    "polar2": L.polar2,
-    "svd2x3 values": lambda P: L.svd2x3(P)[1],
-    "svd2x3 right projector": lambda P: (lambda U, s, Vh: Vh.T @ Vh)(*L.svd2x3(P)),
-    "eigh_sym2 values": lambda M: L.eigh_sym2(_sym(M))[0],
-    "eigh_sym3 values": lambda M: L.eigh_sym3(_sym(M))[0],
-    "eigh_sym3 projector": lambda M: (lambda w, V: jnp.outer(V[:, 0], V[:, 0]))(*L.eigh_sym3(_sym(M))),
-    "sqrtm_psd2": lambda A: L.sqrtm_psd2(A @ A.T),
-    "rank1_factor": lambda x: L.rank1_factor(jnp.outer(x, x)),
-}
-SHAPES = {
-    "svd2x3 values": (2, 3),
-    "svd2x3 right projector": (2, 3),
-    "eigh_sym3 values": (3, 3),
-    "eigh_sym3 projector": (3, 3),
-    "rank1_factor": (3,),
-}
+@pytest.mark.parametrize("name", IN_GENERAL_POSITION)
+def test_gradients_in_general_position(name, gradients):
+    gradients[0].check(name, atol=1e-6, rtol=1e-6, only=[0])
 
 
-@pytest.mark.parametrize("name", list(GRAD_FUNS))
-def test_gradients_in_general_position(rng, name):
-    x = jnp.asarray(rng.normal(size=SHAPES.get(name, (2, 2))))
-    check_grads(GRAD_FUNS[name], (x,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
-
-
-def test_gradients_at_repeated_values_where_smooth():
-    R = jnp.asarray([[0.6, -0.8], [0.8, 0.6]])
+def test_gradients_at_repeated_values_where_smooth(gradients):
+    ev, _ = gradients
     # polar factor and matrix square root are smooth at equal singular values
-    check_grads(L.polar2, (2.0 * R,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
-    check_grads(lambda A: L.sqrtm_psd2(A @ A.T), (2.0 * R,), order=1, modes=("fwd", "rev"))
+    ev.check("polar2", atol=1e-6, rtol=1e-6, only=[1])
+    ev.check("sqrtm_psd2", only=[1])
     # the projector onto the top-2 eigenspace is smooth at λ1 = λ2 > λ3
-    A = jnp.diag(jnp.asarray([2.0, 2.0, 1.0]))
-
-    def proj2(M):
-        w, V = L.eigh_sym3(M + M.T)
-        return V[:, :2] @ V[:, :2].T
-
-    check_grads(proj2, (0.5 * A,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
+    ev.check("top-2 eigenspace projector", atol=1e-6, rtol=1e-6)
     # the sum of eigenvalues (trace) is smooth everywhere, even at a triple value
-    check_grads(lambda M: jnp.sum(L.eigh_sym3(M + M.T)[0]), (jnp.eye(3),), order=1, modes=("fwd", "rev"))
+    ev.check("eigenvalue sum")
 
 
-@pytest.mark.parametrize(
-    "fn, x",
-    [
-        (lambda A: jnp.sum(L.svd2(A)[0]) + jnp.sum(L.svd2(A)[2]), jnp.eye(2)),
-        (lambda A: jnp.sum(L.svd2(A)[0] + L.svd2(A)[2]), jnp.zeros((2, 2))),
-        (lambda P: jnp.sum(L.svd2x3(P)[2]), jnp.asarray([[1.0, 0, 0], [0, 1.0, 0]])),
-        (lambda P: jnp.sum(L.svd2x3(P)[2]), jnp.zeros((2, 3))),
-        (lambda M: jnp.sum(L.eigh_sym3(M)[1]), 3.0 * jnp.eye(3)),
-        (lambda M: jnp.sum(L.eigh_sym3(M)[1]), jnp.zeros((3, 3))),
-        (lambda M: jnp.sum(L.eigh_sym2(M)[1]), jnp.eye(2)),
-        (lambda A: jnp.sum(L.polar2(A)), jnp.zeros((2, 2))),
-        (lambda x: L.safe_norm(x), jnp.zeros(3)),
-        (lambda x: L.safe_sqrt(x), jnp.zeros(())),
-    ],
-)
-def test_gradients_finite_at_degenerate_points(fn, x):
-    g = jax.grad(fn)(x)
-    assert np.all(np.isfinite(np.asarray(g)))
-    jf = jax.jacfwd(fn)(x)
-    assert np.all(np.isfinite(np.asarray(jf)))
-
-
-# ---------------------------------------------------------------------------------
-# float32, jit / vmap
+def test_gradients_finite_at_degenerate_points(gradients):
+    """Reverse (gradient) and forward derivatives along a random direction are finite:
+    a non-finite Jacobian entry would show in both."""
+    ev, degenerate = gradients
+    for name in degenerate:
+        out = ev.outputs(name)
+        for leaf in (out["vjp"], out["jvp"][1]):
+            for x in leaf:
+                assert np.all(np.isfinite(x)), name
 
 
 def test_float32_accuracy(rng):
     A = rng.normal(size=(3000, 2, 2)).astype(np.float32)
-    U, s, Vh = svd2(jnp.asarray(A))
-    assert s.dtype == jnp.float32
-    assert np.max(np.abs(np.asarray(s) - np.linalg.svd(A.astype(np.float64), compute_uv=False))) < 2e-5
+    U, s, Vh = svd2(A, dtype=np.float32)
+    assert s.dtype == np.float32
+    assert np.max(np.abs(s - np.linalg.svd(A.astype(np.float64), compute_uv=False))) < 2e-5
     S = _sym3(rng, 3000)["random"].astype(np.float32)
-    w, V = eigh3(jnp.asarray(S))
-    assert w.dtype == jnp.float32
+    w, V = eigh3(S, dtype=np.float32)
+    assert w.dtype == np.float32
     ref = np.linalg.eigvalsh(S.astype(np.float64))[:, ::-1]
-    assert np.max(np.abs(np.asarray(w) - ref) / np.abs(ref).max(1, keepdims=True)) < 5e-6
+    assert np.max(np.abs(w - ref) / np.abs(ref).max(1, keepdims=True)) < 5e-6
     assert np.max(np.abs(np.einsum("nji,njk->nik", V, V) - np.eye(3))) < 5e-6
 
 
-def test_jit_vmap_and_eager_agree(rng):
+def test_vmap_equals_a_loop_of_unbatched_programs(rng):
+    """The batched program against one unbatched program per matrix (other fusions)."""
     S = _sym3(rng, 16)["random"]
-    w_eager, V_eager = L.eigh_sym3(jnp.asarray(S))
-    w_vmap, V_vmap = jax.jit(jax.vmap(L.eigh_sym3))(jnp.asarray(S))
-    np.testing.assert_allclose(w_eager, w_vmap, atol=1e-13)
-    np.testing.assert_allclose(np.abs(V_eager), np.abs(V_vmap), atol=1e-10)
-    loop = np.stack([np.asarray(L.svd2(jnp.asarray(a))[1]) for a in S[:, :2, :2]])
-    np.testing.assert_allclose(jax.vmap(L.svd2)(jnp.asarray(S[:, :2, :2]))[1], loop, atol=1e-13)
+    w_b, V_b = eigh3(S)
+    s_b = svd2(S[:, :2, :2])[1]
+    for i in range(16):
+        (w, V), (_, s, _) = LA.single()(S[i], S[i, :2, :2])
+        np.testing.assert_allclose(w, w_b[i], atol=1e-13)
+        np.testing.assert_allclose(np.abs(V), np.abs(V_b[i]), atol=1e-10)
+        np.testing.assert_allclose(s, s_b[i], atol=1e-13)
 
 
 def test_frozen_is_identity_with_identity_gradient():
-    x = jnp.asarray([1.0, -2.0, 3.0])
-    np.testing.assert_array_equal(L.frozen(x), x)
-    np.testing.assert_array_equal(jax.grad(lambda v: jnp.sum(L.frozen(v) ** 2))(x), 2 * x)
-    b = jnp.asarray([True, False])
-    np.testing.assert_array_equal(L.frozen(b), b)
+    x = np.asarray([1.0, -2.0, 3.0])
+    f, fb = LA.closed(x3=x[None])["frozen"]
+    np.testing.assert_array_equal(f[0], x)
+    np.testing.assert_array_equal(fb[0], x > 0)
+    # its derivative is the identity: the gradient of Σ frozen(v)² is 2 v
+    name = "frozen square sum"
+    ev = LA.grads().evaluate({name: [(x,)]}, cotangents={name: [(1.0,)]})
+    np.testing.assert_array_equal(ev.outputs(name)["vjp"][0][0], 2 * x)
 
 
 # ----------------------------------------------------------------------------------
@@ -328,14 +343,17 @@ def test_frozen_is_identity_with_identity_gradient():
 
 @pytest.mark.parametrize("shape", [(8, 4), (50, 2), (12, 6), (16, 16), (20, 3)])
 def test_jacobi_svd_matches_lapack(rng, shape):
+    """On the matrix zero-padded to the program's (50, 16): its singular values are the
+    matrix's and zeros."""
     A = rng.normal(size=shape)
     A[:, -1] = A[:, 0] - 2 * A[:, 1]  # exactly rank-deficient
-    U, s, V = JSVD(jnp.asarray(A))
-    s0 = np.linalg.svd(A, compute_uv=False)
-    assert np.max(np.abs(np.asarray(s) - s0)) <= 64 * np.finfo(float).eps * s0[0]
-    np.testing.assert_allclose(np.asarray(U * s[None, :] @ V.T), A, atol=1e-13 * s0[0])
-    np.testing.assert_allclose(np.asarray(V.T @ V), np.eye(shape[1]), atol=1e-13)
-    assert np.all(np.diff(np.asarray(s)) <= 0)
+    Ap = LA._pad(A, LA.JACOBI)
+    U, s, V = LA.dense_call(jacobi=Ap)["jacobi"]
+    s0 = np.linalg.svd(Ap, compute_uv=False)
+    assert np.max(np.abs(s - s0)) <= 64 * np.finfo(float).eps * s0[0]
+    np.testing.assert_allclose(U * s[None, :] @ V.T, Ap, atol=1e-13 * s0[0])
+    np.testing.assert_allclose(V.T @ V, np.eye(LA.JACOBI[1]), atol=1e-13)
+    assert np.all(np.diff(s) <= 0)
 
 
 def test_jacobi_singular_values_keep_absolute_accuracy_where_the_gram_matrix_does_not(rng):
@@ -343,7 +361,7 @@ def test_jacobi_singular_values_keep_absolute_accuracy_where_the_gram_matrix_doe
     Q1, _ = np.linalg.qr(rng.normal(size=(30, 2)))
     Q2, _ = np.linalg.qr(rng.normal(size=(2, 2)))
     A = Q1 @ np.diag([1.0, 1e-10]) @ Q2.T
-    s = np.asarray(L.singular_values(jnp.asarray(A)))
+    s = LA.dense_call(sv=A)["singular_values"]
     assert abs(s[1] - 1e-10) <= 1e-14
 
 
@@ -351,28 +369,22 @@ def test_cholesky_solve_matches_numpy(rng):
     B = rng.normal(size=(12, 12))
     A = B @ B.T + 0.1 * np.eye(12)
     b = rng.normal(size=12)
-    x = jax.jit(lambda A, b: L.cho_solve(L.cholesky(A), b))(jnp.asarray(A), jnp.asarray(b))
-    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(A, b), rtol=1e-9)
+    x = LA.dense_call(chol=(A, b))["cho_solve"]
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9)
 
 
-@pytest.mark.parametrize("m,n,noise", [(16, 50, 1e-2), (16, 50, 0.0), (24, 10, 1e-3), (6, 3, 0.1), (16, 50, 1.0)])
-def test_top_svd_matches_lapack_and_its_gradient_checks(rng, m, n, noise):
-    A = rng.normal(size=(m, 2)) @ rng.normal(size=(2, n)) + noise * rng.normal(size=(m, n))
-    U, s, V, ritz = TOP2(jnp.asarray(A))
+TOP_CASES = [(16, 50, 1e-2), (16, 50, 0.0), (24, 10, 1e-3), (6, 3, 0.1), (16, 50, 1.0)]
+
+
+@pytest.mark.parametrize("case", range(len(TOP_CASES)))
+def test_top_svd_matches_lapack_and_its_gradient_checks(case, gradients):
+    """On the matrix zero-padded to the program's (24, 50); the rank-2 approximation
+    U S Vᵀ (sign- and rotation-invariant) passes check_grads, forward and reverse."""
+    ev, _ = gradients
+    (A,) = ev.rows["top_svd"][case][0]
+    U, s, V, ritz = LA.dense_call(top=A)["top2"]
     U0, s0, _ = np.linalg.svd(A)
-    assert np.max(np.abs(np.asarray(s) - s0[:2])) <= 1e-14 * s0[0]
-    np.testing.assert_allclose(np.asarray(U @ U.T), U0[:, :2] @ U0[:, :2].T, atol=1e-12)
+    assert np.max(np.abs(s - s0[:2])) <= 1e-14 * s0[0]
+    np.testing.assert_allclose(U @ U.T, U0[:, :2] @ U0[:, :2].T, atol=1e-12)
     assert float(ritz) < 1e-12  # the accuracy check
-    # the rank-2 approximation U S Vᵀ (sign- and rotation-invariant), forward and reverse
-    check_grads(
-        lambda A: (lambda o: (o[0] * o[1][None]) @ o[2].T)(top_svd(A, 2)),
-        (jnp.asarray(A),),
-        order=1,
-        modes=["fwd", "rev"],
-        atol=1e-6,
-        rtol=1e-6,
-    )
-
-
-JSVD = jax.jit(L.jacobi_svd)
-TOP2 = jax.jit(lambda A: top_svd(A, 2))
+    ev.check("top_svd", atol=1e-6, rtol=1e-6, only=[case])

@@ -19,6 +19,9 @@ import sys
 
 import pytest
 
+# starts other processes: the slow tier
+pytestmark = pytest.mark.slow
+
 N_PROGRAMS = 300
 
 _CHILD = f"""

@@ -32,6 +32,9 @@ import time
 import numpy as np
 import pytest
 
+# starts other processes: the slow tier
+pytestmark = pytest.mark.slow
+
 WORKER = pathlib.Path(__file__).parent / "scripts" / "multiprocess_worker.py"
 TOL = 1e-10
 HEARTBEAT_S = 10

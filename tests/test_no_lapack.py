@@ -1,14 +1,15 @@
 """No LAPACK kernel on the public resection (also by patches), correction, refinement, affine
 factorization and planar SfM paths: the forward pass, JVP and VJP under ``jit(vmap)``
-hold no LAPACK custom call.
+hold no LAPACK custom call (one lowered program per path holds all three).
 
 Batched LAPACK kernels are slow on tiny matrices, and jaxlib 0.10.x runs them on the
 CPU's shared intra-op pool, where they can deadlock the backend under sharding or the
 concurrent scheduler (docs/scaling.md). The check reads the lowered program (StableHLO):
 LAPACK calls come from the lowering of JAX's linear-algebra primitives and XLA adds none,
-so this is at least as strict as the optimized HLO, and needs no compile. It fails on
-the first-wave implicit derivatives (``jnp.linalg.eigh``) and on the first-wave planar SfM
-(``svd``, ``qr``, ``eigh``, ``cholesky``).
+so this is at least as strict as the optimized HLO, and needs no compile: the programs
+are lowered for abstract arguments (``jax.ShapeDtypeStruct``), so no test data is
+computed either. It fails on the first-wave implicit derivatives (``jnp.linalg.eigh``) and
+on the first-wave planar SfM (``svd``, ``qr``, ``eigh``, ``cholesky``).
 """
 
 import re
@@ -19,9 +20,13 @@ import numpy as np
 import pytest
 
 import jaxaffine as ja
-from jaxaffine import synth
 
 B, M = 4, 6
+F = jnp.float64
+
+
+def _spec(*shape, dtype=F):
+    return jax.ShapeDtypeStruct(shape, dtype)
 
 
 def _lapack_calls(fn, *args):
@@ -31,56 +36,53 @@ def _lapack_calls(fn, *args):
 
 
 def _programs(f, args):
-    """Forward, JVP and VJP of ``f`` (outputs: a tuple of arrays) under vmap."""
-    fwd = jax.vmap(f)
-    jvp = jax.vmap(lambda *a: jax.jvp(f, a, a))
-    outs = jax.eval_shape(fwd, *args)
-    cts = jax.tree.map(lambda s: jnp.ones(s.shape, s.dtype), outs)
-    vjp = jax.vmap(lambda a, c: jax.vjp(f, *a)[1](c))
-    return {"forward": (fwd, args), "jvp": (jvp, args), "vjp": (vjp, (args, cts))}
+    """One program of ``f`` (outputs: a tuple of arrays) under vmap: its forward pass, its
+    JVP and its VJP, from one linearisation (``jax.linearize`` and its transpose: the
+    JVP rules and their transposes that ``jax.jvp`` and ``jax.vjp`` apply)."""
+    cts = jax.eval_shape(jax.vmap(f), *args)
+
+    def one(a, t, c):
+        out, lin = jax.linearize(f, *a)
+        return out, lin(*t), jax.linear_transpose(lin, *a)(c)
+
+    cts = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), cts)
+    return {"forward, JVP and VJP": (jax.vmap(one, in_axes=(0, 0, 0)), (args, args, _batched(cts)))}
+
+
+def _batched(tree):
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct((B,) + s.shape, s.dtype), tree)
 
 
 def _resection_case(name):
-    pb = synth.batch(
-        synth.resection_problem, jax.random.key(0), B, m=M, model="paraperspective", sigma=0.5, general_plane=True
-    )
-    w = jnp.ones((B, M))
     f = {
         "resect_weak_perspective": lambda X, Y, w, d: ja.resect_weak_perspective(X, Y, w),
         "resect_paraperspective": lambda X, Y, w, d: ja.resect_paraperspective(X, Y, d, w),
         "resect_orthographic": lambda X, Y, w, d: ja.resect_orthographic(X, Y, w, scale=1.3 + 0 * d[0]),
     }[name]
     out = lambda X, Y, w, d: (lambda r: (r.R, r.t, r.scale, r.cost))(f(X, Y, w, d))  # noqa: E731
-    return out, (pb.X, pb.Y, w, pb.camera.d)
+    return out, (_spec(B, M, 3), _spec(B, M, 2), _spec(B, M), _spec(B, 2))
 
 
 def _correction_case(name):
-    P = jax.random.normal(jax.random.key(1), (B, 2, 3))
-    d = 0.3 * jax.random.normal(jax.random.key(2), (B, 2))
     f = {
         "correct_orthographic": lambda P, d: ja.correct_orthographic(P),
         "correct_weak_perspective": lambda P, d: ja.correct_weak_perspective(P),
         "correct_paraperspective": lambda P, d: ja.correct_paraperspective(P, d),
     }[name]
-    return (lambda P, d: (lambda r: (r.R, r.scale, r.cost))(f(P, d))), (P, d)
+    return (lambda P, d: (lambda r: (r.R, r.scale, r.cost))(f(P, d))), (_spec(B, 2, 3), _spec(B, 2))
 
 
 def _refine_case(_):
-    pb = synth.batch(synth.resection_problem, jax.random.key(3), B, m=M, model="weak_perspective", sigma=0.5)
-    res = jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y))(pb.X, pb.Y)
-    cam = jax.vmap(lambda r: r.camera(0))(res)
-
     def f(R, t, s, X, Y):
         r = ja.refine_resection(ja.WeakPerspectiveCamera(R, t, s), X, Y, max_steps=5)
         return r.camera.R, r.camera.t, r.camera.scale, r.cost
 
-    return f, (cam.R, cam.t, cam.scale, pb.X, pb.Y)
+    return f, (_spec(B, 3, 3), _spec(B, 2), _spec(B), _spec(B, M, 3), _spec(B, M, 2))
 
 
 def _psfm_case(name):
-    keys = jax.random.split(jax.random.key(4), B)
     M3 = 3 if name == "psfm_orthographic_exact" else 4
-    sc = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=8, M=M3, sigma_n=0.5, missing=0.2))(keys)
+    N = 8
     K = jnp.asarray([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
     best = lambda r: (r.S[0], r.R[0], r.t[0], r.cost[0])  # noqa: E731
     f = {
@@ -99,29 +101,30 @@ def _psfm_case(name):
         ),
     }[name]
     # visibility travels as a float (jvp/vjp take float tangents for every argument)
-    return (lambda Y, Vf: f(Y, Vf > 0.5)), (sc.Y, sc.visible.astype(sc.Y.dtype))
+    return (lambda Y, Vf: f(Y, Vf > 0.5)), (_spec(B, M3, N, 2), _spec(B, M3, N))
 
 
 def _patches_case(_):
-    sh = jax.vmap(lambda k: synth.deformed_sheet(k, grid=(3, 3), m=M, sigma=0.3))(
-        jax.random.split(jax.random.key(5), B)
-    )
+    nb = np.full((9, 4), -1, np.int32)  # the 3 x 3 grid's 4-adjacency
+    for p in range(9):
+        i, j = divmod(p, 3)
+        for k, (di, dj) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):
+            if 0 <= i + di < 3 and 0 <= j + dj < 3:
+                nb[p, k] = (i + di) * 3 + j + dj
 
     def f(X, Y):
-        r = ja.resect_patches(X, Y, neighbors=synth._grid_neighbors(3, 3))
+        r = ja.resect_patches(X, Y, neighbors=nb)
         return r.R, r.t, r.scale
 
-    return f, (sh.X, sh.Y)
+    return f, (_spec(B, 9, M, 2), _spec(B, 9, M, 2))
 
 
 def _perspective_case(_):
-    pb = synth.batch(synth.perspective_resection_problem, jax.random.key(6), B, m=M, sigma=0.5)
-
     def f(X, Y, K):
         r = ja.resect_perspective(X, Y, K)
         return r.R, r.t, r.cost
 
-    return f, (pb.X, pb.Y, pb.camera.K)
+    return f, (_spec(B, M, 3), _spec(B, M, 2), _spec(B, 3, 3))
 
 
 CASES = {
@@ -156,6 +159,6 @@ def test_compiled_programs_hold_no_lapack_call(name):
 
 def test_the_check_detects_lapack():
     # the same check on a LAPACK-based function must fire (the test can fail)
-    x = jnp.asarray(np.eye(3)[None].repeat(2, 0))
+    x = _spec(2, 3, 3)
     for f in (jnp.linalg.eigh, jnp.linalg.svd, jnp.linalg.cholesky, jnp.linalg.qr):
         assert _lapack_calls(jax.vmap(f), x), f

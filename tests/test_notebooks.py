@@ -25,6 +25,7 @@ def _text(nb):
     return outputs, "".join(o.get("text", "") for o in outputs)
 
 
+@pytest.mark.slow  # executes the documents (a kernel process each)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path, monkeypatch):
     monkeypatch.setenv("JAXAFFINE_NB_BATCH", "64")

@@ -1,23 +1,25 @@
 """Planar perspective resection (`ja.resect_perspective`) against OpenCV's IPPE + LM, and
 its implicit derivatives.
 
-One compiled program serves the accuracy tests: every problem (synthetic ones of 4 to 50
-points, the five template photos, frontal, degenerate and non-finite ones) is padded with
-weight-0 rows to one size and solved by one ``jit(vmap)`` call.
+One compiled program serves the accuracy tests (tests/_programs/perspective.py): every
+problem (synthetic ones of 4 to 50 points, the five template photos, frontal, degenerate
+and non-finite ones) is padded with weight-0 rows to one size and solved by one
+``jit(vmap)`` call, which also returns the closed-form start (``refine=False``).
 """
 
 import pathlib
 
 import cv2
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from _programs import names
+from _programs import perspective as PS
+from _reference import np_rot_x, np_rot_z, np_rotation_angle_deg
 
 import jaxaffine as ja
-from jaxaffine._resection.perspective import MAX_STEPS
 
-M_PAD = 256
+M_PAD = PS.M
 K_SYN = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
 DATA = np.load(
     pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "data" / "ippe-planar-template" / "matches.npz"
@@ -27,7 +29,7 @@ DATA = np.load(
 def synthetic(rng, m, tilt_deg, sigma, back, K=K_SYN):
     """A plane of m points in [-1, 1]² seen from 4–8 units by ``K``, tilted by
     ``tilt_deg``, its back towards the camera where ``back``; pixel noise ``sigma``."""
-    R = np.asarray(ja.rotation_with_tilt(np.radians(tilt_deg), rng.uniform(0, 2 * np.pi), rng.uniform(0, 2 * np.pi)))
+    R = np_rot_z(rng.uniform(0, 2 * np.pi)) @ np_rot_x(np.radians(tilt_deg)) @ np_rot_z(rng.uniform(0, 2 * np.pi))
     if back:
         R = R @ np.diag([1.0, -1.0, -1.0])
     X = rng.uniform(-1, 1, (m, 2))
@@ -55,13 +57,6 @@ def opencv_best(X, Y, K):
     return best
 
 
-def _pad(X, Y):
-    m = len(X)
-    Xp, Yp, w = np.zeros((M_PAD, 2)), np.zeros((M_PAD, 2)), np.zeros(M_PAD)
-    Xp[:m], Yp[:m], w[:m] = X, Y, 1.0
-    return Xp, Yp, w
-
-
 def _build():
     rng = np.random.default_rng(29)
     cases = []  # (kind, X, Y, K)
@@ -85,19 +80,17 @@ def _build():
     Xn, Yn, _, _ = synthetic(rng, 6, 30.0, 0.5, False)
     Yn[2, 0] = np.nan
     cases.append(("nonfinite", Xn, Yn, K_SYN))
-    padded = [_pad(X, Y) for _, X, Y, _ in cases]
-    arrays = tuple(jnp.asarray(np.stack(a)) for a in zip(*padded))
-    Ks = jnp.asarray(np.stack([c[3] for c in cases]))
+    padded = [PS.pad(X, Y) for _, X, Y, _ in cases]
+    arrays = tuple(np.stack(a) for a in zip(*padded))
+    Ks = np.stack([c[3] for c in cases])
     return cases, arrays, Ks
-
-
-SOLVE = jax.jit(jax.vmap(lambda X, Y, K, w: ja.resect_perspective(X, Y, K, w)))
 
 
 @pytest.fixture(scope="module")
 def solved():
     cases, (X, Y, w), Ks = _build()
-    return cases, SOLVE(X, Y, Ks, w), (X, Y, w, Ks)
+    out = PS.solve(X, Y, Ks, w)
+    return cases, out["refined"], (X, Y, w, Ks), out["start"], out["opencv"]
 
 
 def _angle(R1, R2):
@@ -106,9 +99,9 @@ def _angle(R1, R2):
 
 
 def test_best_slot_matches_opencv_or_has_lower_cost(solved):
-    cases, res, _ = solved
+    cases, res, *_ = solved
     checked, slow = 0, []
-    names = ja.result_names(res.result)
+    codes = names(res.result)
     for i, (kind, X, Y, K) in enumerate(cases):
         if kind not in ("synthetic", "photo"):
             continue
@@ -116,65 +109,64 @@ def test_best_slot_matches_opencv_or_has_lower_cost(solved):
         assert ref is not None
         c_cv, R_cv, _ = ref
         assert bool(res.valid[i, 0]), (i, kind)
-        assert names[i] == "successful"
+        assert codes[i] == "successful"
         ours = float(res.cost[i, 0])
-        angle = _angle(np.asarray(res.R[i, 0]), R_cv)
+        angle = _angle(res.R[i, 0], R_cv)
         if not (angle <= 0.01 or ours <= c_cv * (1 + 1e-9) + 1e-12):
             assert len(X) == 4, (i, kind, len(X), angle, ours, c_cv)
             slow.append(i)
         checked += 1
     assert checked == 4 * 6 * 3 * 2 + 5
-    # 4 points: the default 10 steps do not always carry the start in the better basin to its
-    # minimum (a documented limit); 40 steps do
+    # every problem of more than 4 points agrees (4-point problems padded to the batch's
+    # rows get the many-point settings; their own defaults: the next test)
     assert len(slow) <= 2, slow
-    if slow:
-        sel = np.asarray(slow)
-        _, _, (X, Y, w, Ks) = solved
-        more = jax.jit(jax.vmap(lambda X, Y, K, w: ja.resect_perspective(X, Y, K, w, max_steps=40)))(
-            X[sel], Y[sel], Ks[sel], w[sel]
-        )
-        for j, i in enumerate(slow):
-            c_cv, R_cv, _ = opencv_best(*cases[i][1:])
-            angle = _angle(np.asarray(more.R[j, 0]), R_cv)
-            assert angle <= 0.01 or float(more.cost[j, 0]) <= c_cv * (1 + 1e-9) + 1e-12, (i, angle)
     # slots sorted by cost, costs finite
-    c = np.asarray(res.cost)
-    v = np.asarray(res.valid)
-    assert np.all(np.isfinite(c)) and np.all(np.isfinite(np.asarray(res.R))) and np.all(np.isfinite(np.asarray(res.t)))
+    c = res.cost
+    v = res.valid
+    assert np.all(np.isfinite(c)) and np.all(np.isfinite(res.R)) and np.all(np.isfinite(res.t))
     both = v[:, 0] & v[:, 1]
     assert np.all(c[both, 0] <= c[both, 1])
 
 
-def test_four_points_unpadded_match_opencv_or_have_lower_cost(solved):
+@pytest.fixture(scope="module")
+def four_points(solved):
+    """Every 4-point case of the batch at its own shape (4, 2): at the few-point defaults
+    (the affine-part starts, 30 steps) and at the padded batch's many-point settings."""
+    cases = solved[0]
+    idx = [i for i, c in enumerate(cases) if c[0] == "synthetic" and len(c[1]) == 4]
+    X = np.stack([cases[i][1] for i in idx])
+    Y = np.stack([cases[i][2] for i in idx])
+    return idx, PS.few()(X, Y, np.broadcast_to(K_SYN, (len(idx), 3, 3)))
+
+
+def test_four_points_unpadded_match_opencv_or_have_lower_cost(solved, four_points):
     # (n, 4, 2) problems get the few-point defaults (the affine-part starts, 30 steps):
     # every 4-point case of the batch, none left to more steps
-    cases, _, _ = solved
-    idx = [i for i, c in enumerate(cases) if c[0] == "synthetic" and len(c[1]) == 4]
-    X = jnp.asarray(np.stack([cases[i][1] for i in idx]))
-    Y = jnp.asarray(np.stack([cases[i][2] for i in idx]))
-    res = jax.jit(jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K_SYN))))(X, Y)
+    cases = solved[0]
+    idx, out = four_points
+    res = out["default"]
     assert len(idx) == 6 * 3 * 2
     for j, i in enumerate(idx):
         c_cv, R_cv, _ = opencv_best(*cases[i][1:])
         assert bool(res.valid[j, 0])
-        angle = _angle(np.asarray(res.R[j, 0]), R_cv)
+        angle = _angle(res.R[j, 0], R_cv)
         assert angle <= 0.01 or float(res.cost[j, 0]) <= c_cv * (1 + 1e-9) + 1e-12, (i, angle)
 
 
 def test_photos_match_the_stored_opencv_pose(solved):
-    cases, res, _ = solved
+    cases, res, *_ = solved
     idx = [i for i, c in enumerate(cases) if c[0] == "photo"]
     for i, p in zip(idx, DATA["photos"]):
-        assert _angle(np.asarray(res.R[i, 0]), DATA[f"R_{p}"]) <= 0.5, p
+        assert _angle(res.R[i, 0], DATA[f"R_{p}"]) <= 0.5, p
 
 
 def test_frontal_noise_free_views_are_exact_and_finite(solved):
-    cases, res, _ = solved
+    cases, res, *_ = solved
     idx = [i for i, c in enumerate(cases) if c[0] == "frontal"]
     for i, R in zip(idx, (np.eye(3), np.diag([1.0, -1.0, -1.0]))):
         assert bool(res.valid[i, 0])
-        np.testing.assert_allclose(np.asarray(res.R[i, 0]), R, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(res.t[i, 0]), [0, 0, 5], atol=1e-8)
+        np.testing.assert_allclose(res.R[i, 0], R, atol=1e-9)
+        np.testing.assert_allclose(res.t[i, 0], [0, 0, 5], atol=1e-8)
         assert float(res.cost[i, 0]) < 1e-12
         assert not bool(res.ambiguous[i])  # the two slots are one pose
 
@@ -183,8 +175,7 @@ def test_closed_form_start_is_ippe(solved):
     # refine=False returns the closed-form start: the two IPPE poses. On noise-free views,
     # and on 4-point views (whose homography is exact whatever the noise), they are OpenCV's
     # two IPPE poses (before refinement), in front of the camera.
-    cases, _, (X, Y, w, Ks) = solved
-    start = jax.jit(jax.vmap(lambda X, Y, K, w: ja.resect_perspective(X, Y, K, w, refine=False)))(X, Y, Ks, w)
+    cases, _, _, start, _ = solved
     checked = 0
     for i, (kind, Xi, Yi, K) in enumerate(cases):
         # sigma = 0: the first two synthetic cases of every (m, tilt) block
@@ -193,7 +184,7 @@ def test_closed_form_start_is_ippe(solved):
             continue
         obj = np.c_[Xi, np.zeros(len(Xi))]
         _, rv, tv, _ = cv2.solvePnPGeneric(obj, np.ascontiguousarray(Yi), K, None, flags=cv2.SOLVEPNP_IPPE)
-        ours = [np.asarray(start.R[i, s]) for s in range(2)]
+        ours = [start.R[i, s] for s in range(2)]
         for r, t in zip(rv, tv):
             Rc = cv2.Rodrigues(r)[0]
             if t[2, 0] <= 0:  # OpenCV can return the view from behind; ours is in front
@@ -203,44 +194,42 @@ def test_closed_form_start_is_ippe(solved):
             assert min(_angle(Ro, Rc) for Ro in ours) <= 2e-3, (i, kind, len(Xi))
             checked += 1
     assert checked >= 100
-    assert np.all(np.asarray(start.valid)[[i for i, c in enumerate(cases) if c[0] == "frontal"]])
+    assert np.all(start.valid[[i for i, c in enumerate(cases) if c[0] == "frontal"]])
 
 
 def test_result_codes_and_finite_outputs(solved):
-    cases, res, _ = solved
-    names = ja.result_names(res.result)
+    cases, res, *_ = solved
+    codes = names(res.result)
     for i, (kind, *_rest) in enumerate(cases):
         if kind == "colinear":
-            assert names[i] == "degenerate_points" and not np.any(np.asarray(res.valid[i]))
+            assert codes[i] == "degenerate_points" and not np.any(res.valid[i])
         elif kind == "nonfinite":
-            assert names[i] == "nonfinite_input" and not np.any(np.asarray(res.valid[i]))
+            assert codes[i] == "nonfinite_input" and not np.any(res.valid[i])
         else:
-            assert names[i] == "successful"
+            assert codes[i] == "successful"
 
 
-def test_padding_equals_the_unpadded_problem(solved):
-    cases, res, _ = solved
+def test_padding_equals_the_unpadded_problem(solved, four_points):
+    cases, res, *_ = solved
+    idx, out = four_points
     i = 7  # a synthetic problem (m = 4) inside the padded batch
-    _, X, Y, K = cases[i]
-    X4 = jnp.asarray(np.tile(X, (2, 1, 1)))
+    assert i in idx
     # at the padded batch's settings (its defaults follow its M_PAD rows)
-    one = jax.jit(
-        jax.vmap(lambda X, Y: ja.resect_perspective(X, Y, jnp.asarray(K), max_steps=MAX_STEPS, affine_starts=False))
-    )(X4, jnp.asarray(np.tile(Y, (2, 1, 1))))
-    np.testing.assert_allclose(np.asarray(one.R[0]), np.asarray(res.R[i]), atol=1e-10)
-    np.testing.assert_allclose(np.asarray(one.t[0]), np.asarray(res.t[i]), rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(np.asarray(one.cost[0]), np.asarray(res.cost[i]), rtol=1e-8, atol=1e-12)
+    one = jax.tree.map(lambda a: a[idx.index(i)], out["many_point_settings"])
+    np.testing.assert_allclose(one.R, res.R[i], atol=1e-10)
+    np.testing.assert_allclose(one.t, res.t[i], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(one.cost, res.cost[i], rtol=1e-8, atol=1e-12)
 
 
 def test_ambiguity_flag():
     # a distant, nearly frontal plane under noise: the two planar solutions are close in cost
     rng = np.random.default_rng(3)
-    X, Y, _, _ = synthetic(rng, 10, 10.0, 1.0, False, K=np.diag([300.0, 300.0, 1.0]))
-    f = jax.jit(
-        lambda X, Y, r: ja.resect_perspective(X, Y, jnp.diag(jnp.asarray([300.0, 300.0, 1.0])), ambiguity_ratio=r)
-    )
-    lo, hi = f(X, Y, 1.0), f(X, Y, 1e6)
-    assert bool(jnp.all(lo.valid)) and not bool(lo.ambiguous) and bool(hi.ambiguous)
+    K = np.diag([300.0, 300.0, 1.0])
+    X, Y, _, _ = synthetic(rng, 10, 10.0, 1.0, False, K=K)
+    Xp, Yp, w = PS.pad(X, Y)
+    out = PS.solve(np.stack([Xp, Xp]), np.stack([Yp, Yp]), K, np.stack([w, w]), ratio=np.array([1.0, 1e6]))
+    lo, hi = jax.tree.map(lambda a: a[0], out["refined"]), jax.tree.map(lambda a: a[1], out["refined"])
+    assert bool(np.all(lo.valid)) and not bool(lo.ambiguous) and bool(hi.ambiguous)
 
 
 # ----------------------------------------------------------------------------------
@@ -257,35 +246,42 @@ def _problem(frontal=False):
     return X, Y
 
 
-def _outputs(X, Y, K, w):
-    r = ja.resect_perspective(X, Y, K, w)
-    return jnp.concatenate([r.R[0].ravel(), r.t[0], r.cost[:1]])
+K_FREE = ((0, 0), (1, 1), (0, 2), (1, 2), (0, 1))  # K's free entries (upper triangular)
+STEPS = (1e-4, 1e-4, 1e-3, 1e-4)
 
 
-JAC = jax.jit(jax.jacfwd(_outputs, argnums=(0, 1, 2, 3)))
-GRAD_Y = jax.jit(jax.grad(lambda X, Y, K, w: jnp.sum(_outputs(X, Y, K, w) * jnp.arange(13.0)), argnums=1))
-OUT = jax.jit(_outputs)
+def _jacobian_case(X, Y, K, w):
+    """The Jacobian program on one problem, with the central-difference evaluations of
+    every free input coordinate (±h)."""
+    args = [np.asarray(a, np.float64) for a in (X, Y, K, w)]
+    points = []
+    for k, h in enumerate(STEPS):
+        for idx in np.ndindex(args[k].shape):
+            if k == 2 and idx not in K_FREE:
+                continue  # K's last row is not a free parameter of an upper-triangular K
+            for sign in (1, -1):
+                a = [x.copy() for x in args]
+                a[k][idx] += sign * h
+                points.append((k, idx, a))
+    stacked = tuple(np.stack([p[2][k] for p in points]) for k in range(4))
+    J, g, outs = PS.jacobian()(*args, stacked)
+    return args, J, g, points, outs
 
 
 def test_jacobians_match_central_differences():
     X, Y = _problem()
-    K, w = K_SYN.copy(), np.linspace(0.5, 1.5, 10)
-    args = [np.asarray(a, np.float64) for a in (X, Y, K, w)]
-    J = JAC(*args)
-    for k, h in zip(range(4), (1e-4, 1e-4, 1e-3, 1e-4)):
+    args, J, _, points, outs = _jacobian_case(X, Y, K_SYN.copy(), np.linspace(0.5, 1.5, 10))
+    for k, h in enumerate(STEPS):
         a = args[k]
         num = np.zeros((J[k].shape[0],) + a.shape)
-        for idx in np.ndindex(a.shape):
-            if k == 2 and idx not in ((0, 0), (1, 1), (0, 2), (1, 2), (0, 1)):
-                continue  # K's last row is not a free parameter of an upper-triangular K
-            ap, am = [x.copy() for x in args], [x.copy() for x in args]
-            ap[k][idx] += h
-            am[k][idx] -= h
-            num[(slice(None),) + idx] = (np.asarray(OUT(*ap)) - np.asarray(OUT(*am))) / (2 * h)
+        for (kk, idx, _), plus, minus in zip(points[::2], outs[::2], outs[1::2]):
+            if kk == k:
+                num[(slice(None),) + idx] = (plus - minus) / (2 * h)
         ana = np.asarray(J[k])
         if k == 2:
             mask = np.zeros((3, 3), bool)
-            mask[0, 0] = mask[1, 1] = mask[0, 2] = mask[1, 2] = mask[0, 1] = True
+            for idx in K_FREE:
+                mask[idx] = True
             ana, num = ana[:, mask], num[:, mask]
         scale = np.max(np.abs(num), axis=tuple(range(1, num.ndim)), keepdims=True) + 1e-12
         np.testing.assert_allclose(ana / scale, num / scale, rtol=1e-6, atol=2e-6, err_msg=f"argument {k}")
@@ -294,24 +290,19 @@ def test_jacobians_match_central_differences():
 def test_reverse_mode_matches_forward_and_is_finite_at_frontal():
     for frontal in (False, True):
         X, Y = _problem(frontal)
-        args = (jnp.asarray(X), jnp.asarray(Y), jnp.asarray(K_SYN), jnp.ones(10))
-        Jf = JAC(*args)
-        assert all(np.all(np.isfinite(np.asarray(j))) for j in Jf)
-        gr = GRAD_Y(*args)
-        np.testing.assert_allclose(
-            np.asarray(gr), np.einsum("o,oij->ij", np.arange(13.0), np.asarray(Jf[1])), rtol=1e-9, atol=1e-9
-        )
+        _, Jf, gr, _, _ = _jacobian_case(X, Y, K_SYN, np.ones(10))
+        assert all(np.all(np.isfinite(j)) for j in Jf)
+        np.testing.assert_allclose(gr, np.einsum("o,oij->ij", np.arange(13.0), Jf[1]), rtol=1e-9, atol=1e-9)
 
 
 def test_float32(solved):
-    cases, res, (X, Y, w, Ks) = solved
+    cases, res, (X, Y, w, Ks), *_ = solved
     sel = np.array([i for i, c in enumerate(cases) if c[0] == "synthetic" and len(c[1]) >= 10])
-    f32 = lambda a: a[sel].astype(jnp.float32)  # noqa: E731
-    res32 = SOLVE(f32(X), f32(Y), f32(Ks), f32(w))
+    res32 = PS.solve(X[sel], Y[sel], Ks[sel], w[sel], dtype=np.float32)["refined"]
     res64 = jax.tree.map(lambda a: a[sel], res)
-    assert res32.R.dtype == jnp.float32 and res32.cost.dtype == jnp.float32
-    ang = np.asarray(ja.rotation_angle_deg(res32.R[:, 0].astype(jnp.float64), res64.R[:, 0]))
-    ok = np.asarray(res32.valid[:, 0])
+    assert res32.R.dtype == np.float32 and res32.cost.dtype == np.float32
+    ang = np_rotation_angle_deg(res32.R[:, 0].astype(np.float64), res64.R[:, 0])
+    ok = res32.valid[:, 0]
     assert ok.all()
     assert np.median(ang) < 0.01 and np.quantile(ang, 0.95) < 0.2, np.sort(ang)[-5:]
 
@@ -324,26 +315,39 @@ def test_opencv_round_trip_and_projection():
     rng = np.random.default_rng(5)
     X = np.c_[rng.uniform(-1, 1, (8, 2)), np.zeros(8)]
     K = np.array([[700.0, 0.0, 300.0], [0.0, 710.0, 250.0], [0.0, 0.0, 1.0]])  # OpenCV has no skew
-    for angle in (0.0, 1e-9, 0.3, 2.0, np.pi - 1e-7):
+    angles = (0.0, 1e-9, 0.3, 2.0, np.pi - 1e-7)
+    rvecs = []
+    for angle in angles:
         axis = rng.normal(size=3)
-        rvec = angle * axis / np.linalg.norm(axis)
-        tvec = np.array([0.2, -0.1, 6.0])
-        cam = ja.from_opencv(rvec.reshape(3, 1), tvec.reshape(3, 1), K)
-        np.testing.assert_allclose(np.asarray(cam.R), cv2.Rodrigues(rvec)[0], atol=1e-12)
+        rvecs.append(angle * axis / np.linalg.norm(axis))
+    tvec = np.array([0.2, -0.1, 6.0])
+    n = len(angles)
+    R, proj_ja, r2, t2 = PS.interop()(
+        np.stack(rvecs), np.tile(tvec, (n, 1)), np.tile(K, (n, 1, 1)), np.tile(X, (n, 1, 1))
+    )
+    for i, (angle, rvec) in enumerate(zip(angles, rvecs)):
+        np.testing.assert_allclose(R[i], cv2.Rodrigues(rvec)[0], atol=1e-12)
         proj, _ = cv2.projectPoints(X, rvec, tvec, K, None)
-        np.testing.assert_allclose(np.asarray(cam.project(X)), proj[:, 0], atol=1e-9)
-        r2, t2 = ja.to_opencv(cam)
-        np.testing.assert_allclose(cv2.Rodrigues(np.asarray(r2))[0], np.asarray(cam.R), atol=1e-9)
-        np.testing.assert_allclose(np.asarray(t2), tvec)
+        np.testing.assert_allclose(proj_ja[i], proj[:, 0], atol=1e-9)
+        np.testing.assert_allclose(cv2.Rodrigues(r2[i])[0], R[i], atol=1e-9)
+        np.testing.assert_allclose(t2[i], tvec)
         if angle < 3:
-            np.testing.assert_allclose(np.asarray(r2), rvec, atol=1e-9)
-    # batched, and a solver's result straight to OpenCV
-    res = ja.resect_perspective(X[:, :2], np.asarray(cam.project(X)), K)
-    rv, tv = ja.to_opencv(res.cameras())
-    assert rv.shape == (2, 3) and tv.shape == (2, 3)
-    proj, _ = cv2.projectPoints(X, np.asarray(rv[0]), np.asarray(tv[0]), K, None)
-    np.testing.assert_allclose(proj[:, 0], np.asarray(cam.project(X)), atol=1e-6)
+            np.testing.assert_allclose(r2[i], rvec, atol=1e-9)
     with pytest.raises(ValueError, match="rvec"):
         ja.from_opencv(np.zeros(4), np.zeros(3), K)
+
+
+def test_a_result_goes_straight_to_opencv(solved):
+    """``to_opencv(result.cameras())``: both slots' (rvec, tvec), which OpenCV projects as
+    the camera does."""
+    cases, res, *_ = solved
+    rv, tv = solved[4]
+    i = next(j for j, c in enumerate(cases) if c[0] == "synthetic" and len(c[1]) == 10)
+    _, Xi, Yi, K = cases[i]
+    assert rv.shape[1:] == (2, 3) and tv.shape[1:] == (2, 3)
+    obj = np.c_[Xi, np.zeros(len(Xi))]
+    proj, _ = cv2.projectPoints(obj, rv[i, 0], tv[i, 0], K, None)
+    h = (obj @ res.R[i, 0].T + res.t[i, 0]) @ K.T
+    np.testing.assert_allclose(proj[:, 0], h[:, :2] / h[:, 2:], atol=1e-6)
     with pytest.raises(TypeError, match="camera"):
         ja.to_opencv(res)

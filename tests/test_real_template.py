@@ -6,11 +6,9 @@ within 0.5° of OpenCV's findHomography + IPPE + LM pose."""
 
 import pathlib
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-
-import jaxaffine as ja
+from _programs import names
+from _programs import perspective as PS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = np.load(ROOT / "notebooks" / "data" / "ippe-planar-template" / "matches.npz")
@@ -27,27 +25,20 @@ def _padded(name_fmt):
 
 
 def test_real_photos_against_opencv():
+    """The perspective family's RANSAC program (512 hypotheses, the photos padded with
+    zero-weight rows)."""
     X, w = _padded("X_{}")
     Y, _ = _padded("Y_{}")
-    K = jnp.asarray(DATA["K"])
-    thr = float(DATA["threshold"])
-    keys = jax.random.split(jax.random.key(0), len(X))
-    res = jax.jit(
-        jax.vmap(
-            lambda X, Y, w, k: ja.ransac_resection(
-                X, Y, k, model="perspective", threshold=thr, K=K, weights=w, hypotheses=512
-            )
-        )
-    )(jnp.asarray(X), jnp.asarray(Y), jnp.asarray(w), keys)
-    assert bool(jnp.all(res.result == ja.RESULTS.successful))
+    res, _ = PS.ransac(X, Y, w, DATA["K"], np.arange(len(X)), float(DATA["threshold"]))
+    assert set(names(res.result)) == {"successful"}
     for i, p in enumerate(DATA["photos"]):
         n = int(w[i].sum())
-        ours = np.asarray(res.inliers[i, :n])
+        ours = res.inliers[i, :n]
         ref = DATA[f"inliers_{p}"]
         jac = np.sum(ours & ref) / np.sum(ours | ref)
-        R = np.asarray(res.camera.R[i])
+        R = res.camera.R[i]
         c = (np.trace(R.T @ DATA[f"R_{p}"]) - 1) / 2
         angle = np.degrees(np.arccos(np.clip(c, -1, 1)))
         assert jac >= 0.9, (p, jac)
         assert angle <= 0.5, (p, angle)
-        assert not np.any(np.asarray(res.inliers[i, n:]))  # padding is never an inlier
+        assert not np.any(res.inliers[i, n:])  # padding is never an inlier

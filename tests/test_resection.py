@@ -1,49 +1,33 @@
 """Weak-perspective and paraperspective planar resection (Bartoli & Collins, JMIV 2018, §5): optimality
 against stored brute-force minima, stationarity, recovery, degeneracies, padding,
-gradients, dtypes."""
+gradients, dtypes.
 
-import pathlib
+The solves go through the family's programs (tests/_programs/resection.py): one padded
+shape (50 points, zero weights) for the three solvers, a gradient program, the
+generator, and the eager programs of one problem."""
 
 import jax
-import jax.numpy as jnp
 import jaxtyping
 import numpy as np
 import pytest
-from _reference import pose_loss as _pose_loss
-from _reference import table8
-from jax.test_util import check_grads
+from _programs import names
+from _programs import resection as RS
+from _reference import np_rotation_angle_deg, np_spread, table8
 
 import jaxaffine as ja
-from jaxaffine import synth
 
-REF = np.load(pathlib.Path(__file__).parent / "data" / "resection_reference.npz")
 MODELS = ("weak_perspective", "paraperspective")
 
 
-def _solver(model):
-    if model == "weak_perspective":
-        return lambda X, Y, d, w: ja.resect_weak_perspective(X, Y, w)
-    return lambda X, Y, d, w: ja.resect_paraperspective(X, Y, d, w)
-
-
-SOLVE = {m: jax.jit(jax.vmap(_solver(m))) for m in MODELS}
-
-
 def _ref(model):
-    sel = REF["model"] == model
-    return {k: REF[k][sel] for k in REF.files}
-
-
-def _by_m(ref):
-    """Unpadded groups of equal m."""
-    for m in np.unique(ref["m"]):
-        sel = ref["m"] == m
-        yield m, sel, ref["X"][sel][:, :m], ref["Y"][sel][:, :m], ref["d"][sel], ref["w"][sel][:, :m]
+    ref, out = RS.reference()
+    sel = ref["model"] == model
+    return {k: v[sel] for k, v in ref.items()}, out[model]
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_reference_covers_the_required_cases(model):
-    ref = _ref(model)
+    ref, _ = _ref(model)
     assert len(ref["m"]) >= 1000
     assert set(np.unique(ref["m"])) == {3, 4, 5, 10, 50}
     assert set(np.unique(ref["group"])) >= {"tilt_0_80", "tilt_0_2", "frontal"}
@@ -52,60 +36,40 @@ def test_reference_covers_the_required_cases(model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_cost_is_the_brute_force_global_minimum(model):
-    ref = _ref(model)
-    for m, sel, X, Y, d, w in _by_m(ref):
-        res = SOLVE[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(d), jnp.asarray(w))
-        cost = np.asarray(res.cost)
-        bf = ref["cost_bf"][sel]
-        scale = np.sum((Y - Y.mean(1, keepdims=True)) ** 2, axis=(1, 2))
-        tol = 1e-9 * bf + 1e-13 * scale
-        assert np.all(cost[:, 0] <= bf + tol), (m, np.max((cost[:, 0] - bf) / scale))
-        assert np.all(np.abs(cost[:, 0] - bf) <= tol), (m, np.max(np.abs(cost[:, 0] - bf) / scale))
-        # both solutions have the same cost
-        np.testing.assert_allclose(cost[:, 1], cost[:, 0], rtol=1e-9, atol=1e-12 * scale.max())
-        assert np.all(np.asarray(res.valid))
+    ref, out = _ref(model)
+    res = out["results"][model]
+    cost, bf = res.cost, ref["cost_bf"]
+    scale = np_spread(ref["Y"], ref["w"])
+    tol = 1e-9 * bf + 1e-13 * scale
+    assert np.all(cost[:, 0] <= bf + tol), np.max((cost[:, 0] - bf) / scale)
+    assert np.all(np.abs(cost[:, 0] - bf) <= tol), np.max(np.abs(cost[:, 0] - bf) / scale)
+    # both solutions have the same cost
+    np.testing.assert_allclose(cost[:, 1], cost[:, 0], rtol=1e-9, atol=1e-12 * scale.max())
+    assert np.all(res.valid)
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_both_solutions_are_stationary_points(model):
-    ref = _ref(model)
-    loss = _pose_loss(model)
-    grad = jax.jit(jax.vmap(jax.grad(loss), in_axes=(None, 0)))
-    for _m, _sel, X, Y, d, w in _by_m(ref):
-        res = SOLVE[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(d), jnp.asarray(w))
-        scale = np.sum((Y - Y.mean(1, keepdims=True)) ** 2, axis=(1, 2))
-        for i in range(2):
-            data = (
-                res.R[:, i],
-                res.t[:, i],
-                res.scale[:, i],
-                jnp.asarray(X),
-                jnp.asarray(Y),
-                jnp.asarray(w),
-                jnp.asarray(d),
-                jnp.ones(len(X)),
-            )
-            g = np.asarray(grad(jnp.zeros(6), data))
-            # relative to the cost's natural scale: rotation gradients ~ Σ|y'|², t ~ √(Σ|y'|²)
-            assert np.max(np.abs(g[:, :3]) / scale[:, None]) < 1e-8
-            assert np.max(np.abs(g[:, 3:]) / np.sqrt(scale)[:, None]) < 1e-7
+    ref, out = _ref(model)
+    g = out["stationarity"][model]  # (n, 2, 6): the pose loss' gradient at both solutions
+    scale = np_spread(ref["Y"], ref["w"])
+    # relative to the cost's natural scale: rotation gradients ~ Σ|y'|², t ~ √(Σ|y'|²)
+    assert np.max(np.abs(g[:, :, :3]) / scale[:, None, None]) < 1e-8
+    assert np.max(np.abs(g[:, :, 3:]) / np.sqrt(scale)[:, None, None]) < 1e-7
 
 
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("general_plane", [False, True])
 def test_noise_free_ground_truth_is_recovered(model, general_plane):
-    pb = synth.batch(
-        synth.resection_problem, jax.random.key(4), 400, m=7, model=model, min_tilt_deg=5.0, general_plane=general_plane
-    )
-    d = pb.camera.d if model == "paraperspective" else jnp.zeros((400, 2))
-    res = SOLVE[model](pb.X, pb.Y, d, jnp.ones((400, 7)))
-    err = np.stack([np.asarray(ja.rotation_angle_deg(res.R[:, i], pb.camera.R)) for i in range(2)])
+    pb = RS.generate(4, 400, model, min_tilt_deg=5.0, general_plane=general_plane)
+    d = pb.camera.d if model == "paraperspective" else None
+    res = RS.results(pb.X, pb.Y, d=d)[model]
+    err = np.stack([np_rotation_angle_deg(res.R[:, i], pb.camera.R) for i in range(2)])
     best = np.argmin(err, axis=0)
     assert np.max(err.min(0)) < 1e-8
-    t_best = np.asarray(res.t)[np.arange(400), best]
-    np.testing.assert_allclose(t_best, np.asarray(pb.camera.t), atol=1e-8)
-    np.testing.assert_allclose(np.asarray(res.scale[:, 0]), np.asarray(pb.camera.scale), rtol=1e-11)
-    assert np.all(np.asarray(res.result == ja.RESULTS.successful))
+    np.testing.assert_allclose(res.t[np.arange(400), best], pb.camera.t, atol=1e-8)
+    np.testing.assert_allclose(res.scale[:, 0], pb.camera.scale, rtol=1e-11)
+    assert set(names(res.result)) == {"successful"}
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -113,56 +77,38 @@ def test_frontal_views_give_coinciding_solutions(model):
     """The branches meet when the plane is fronto-parallel in the aligned frame: facing the
     optical axis (weak-perspective), facing the projection direction (-d, 1)
     (paraperspective: R = R_d Rz, paper Table 8)."""
-    pb = synth.batch(synth.resection_problem, jax.random.key(5), 100, m=6, model=model, max_tilt_deg=0.0)
+    pb = RS.generate(5, 100, model, max_tilt_deg=0.0)
     R_true, X, Y = pb.camera.R, pb.X, pb.Y
-    d = pb.camera.d if model == "paraperspective" else jnp.zeros((100, 2))
+    d = pb.camera.d if model == "paraperspective" else None
     if model == "paraperspective":
-        R_true = jax.vmap(lambda d, R: table8(d)[2] @ R)(d, pb.camera.R)
-        cams = jax.vmap(ja.ParaperspectiveCamera)(R_true, pb.camera.t, pb.camera.scale, d)
-        Y = jax.vmap(lambda c, X: c.project(X))(cams, X)
-    res = SOLVE[model](X, Y, d, jnp.ones((100, 6)))
+        R_true = np.stack([table8(di, xp=np)[2] @ Ri for di, Ri in zip(d, pb.camera.R)])
+        Y = np.stack(
+            [RS.project(model, R, t, s, di, x) for R, t, s, di, x in zip(R_true, pb.camera.t, pb.camera.scale, d, X)]
+        )
+    res = RS.results(X, Y, d=d)[model]
     # they coincide to the conditioning of the problem at a frontal view (√eps): the
     # tilt is the square root of a rounding-level gap, so the error is a few tens of
     # √eps radians (worst of 2,000 such problems: 3.3e-5°, with the first-wave
     # implementation and with this one alike)
-    assert np.max(np.abs(np.asarray(res.R[:, 0] - res.R[:, 1]))) < 1e-6
-    assert np.max(np.asarray(ja.rotation_angle_deg(res.R[:, 0], R_true))) < 5e-5
+    assert np.max(np.abs(res.R[:, 0] - res.R[:, 1])) < 1e-6
+    assert np.max(np_rotation_angle_deg(res.R[:, 0], R_true)) < 5e-5
 
 
 # ---------------------------------------------------------------------------------
 # degenerate input, padding
 
 
-def _result_names(res):
-    return ja.result_names(res.result)
-
-
-def _solve_and_grad(model):
-    solve = _solver(model)
-
-    def f(X, Y, d, w):
-        res = solve(X, Y, d, w)
-        g = jax.grad(lambda Y: jnp.sum(solve(X, Y, d, w).R) + jnp.sum(solve(X, Y, d, w).t))(Y)
-        return res, g
-
-    return jax.jit(f)
-
-
-SOLVE_AND_GRAD = {m: _solve_and_grad(m) for m in MODELS}
-
-
-@pytest.mark.parametrize("model", MODELS)
-def test_degenerate_input_gives_result_codes_and_finite_outputs(model):
-    pb = synth.resection_problem(jax.random.key(6), m=6, model=model, sigma=0.5)
-    X, Y = np.asarray(pb.X), np.asarray(pb.Y)
-    d = np.asarray(pb.camera.d) if model == "paraperspective" else np.zeros(2)
-    ones = np.ones(6)
-    cases = {}
-    cases["two_effective"] = (X, Y, np.array([1.0, 1.0, 0, 0, 0, 0]))
+def _degenerate_cases(model, seed):
+    pb = RS.generate(seed, 1, model, sigma=0.5)
+    X, Y = pb.X[0], pb.Y[0]
+    m = len(X)
+    d = pb.camera.d[0] if model == "paraperspective" else np.zeros(2)
+    ones = np.ones(m)
+    cases = {"two_effective": (X, Y, np.r_[1.0, 1.0, np.zeros(m - 2)])}
     col = X.copy()
     col[:, 1] = 2 * col[:, 0]
     cases["colinear"] = (col, Y, ones)
-    cases["coincident"] = (np.tile(X[:1], (6, 1)), Y, ones)
+    cases["coincident"] = (np.tile(X[:1], (m, 1)), Y, ones)
     nan = Y.copy()
     nan[2, 0] = np.nan
     cases["nan_image"] = (X, nan, ones)
@@ -172,29 +118,42 @@ def test_degenerate_input_gives_result_codes_and_finite_outputs(model):
     badw = ones.copy()
     badw[3] = np.nan
     cases["nan_weight"] = (X, Y, badw)
-    expect = {
-        "two_effective": "degenerate_points",
-        "colinear": "degenerate_points",
-        "coincident": "degenerate_points",
-        "nan_image": "nonfinite_input",
-        "inf_model": "nonfinite_input",
-        "nan_weight": "nonfinite_input",
-    }
-    for name, (Xc, Yc, w) in cases.items():
-        res, g = SOLVE_AND_GRAD[model](jnp.asarray(Xc), jnp.asarray(Yc), jnp.asarray(d), jnp.asarray(w))
-        assert _result_names(res) == [expect[name]], name
-        for leaf in (res.R, res.t, res.scale, res.cost, g):
-            assert np.all(np.isfinite(np.asarray(leaf))), name
-        assert not np.any(np.asarray(res.valid)), name
-    # fewer than three points at all
-    res = _solver(model)(jnp.asarray(X[:2]), jnp.asarray(Y[:2]), jnp.asarray(d), None)
-    assert _result_names(res) == ["degenerate_points"]
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in (res.R, res.t, res.scale, res.cost))
     # a NaN in a zero-weight (absent) point is ignored
     w = ones.copy()
     w[2] = 0.0
-    res, _ = SOLVE_AND_GRAD[model](jnp.asarray(X), jnp.asarray(nan), jnp.asarray(d), jnp.asarray(w))
-    assert _result_names(res) == ["successful"]
+    cases["nan_in_padding"] = (X, nan, w)
+    return cases, d
+
+
+EXPECT = {
+    "two_effective": "degenerate_points",
+    "colinear": "degenerate_points",
+    "coincident": "degenerate_points",
+    "nan_image": "nonfinite_input",
+    "inf_model": "nonfinite_input",
+    "nan_weight": "nonfinite_input",
+    "nan_in_padding": "successful",
+}
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_degenerate_input_gives_result_codes_and_finite_outputs(model):
+    cases, d = _degenerate_cases(model, 6)
+    X, Y, w = (np.stack(z) for z in zip(*cases.values()))
+    res = RS.results(X, Y, w, d)[model]
+    # the gradient of Σ R + Σ t with respect to the image points, for every case
+    problems = [RS.grad_problem(*c[:2], d, c[2]) for c in cases.values()]
+    ones = [(np.ones((2, 3, 3)), np.ones((2, 2)), np.zeros(2), np.zeros(2), 0.0, 0.0)] * len(problems)
+    g = RS.grads().evaluate({model: problems}, cotangents={model: ones}).outputs(model)["vjp"][1]
+    for i, case in enumerate(cases):
+        assert names(res.result)[i] == EXPECT[case], case
+        for leaf in (res.R[i], res.t[i], res.scale[i], res.cost[i], g[i]):
+            assert np.all(np.isfinite(leaf)), case
+        assert np.any(res.valid[i]) == (EXPECT[case] == "successful"), case
+    # fewer than three rows at all (an array of two points)
+    two = RS.two_rows()(X[:1, :2], Y[:1, :2], np.broadcast_to(d, (1, 2)))[model]
+    assert names(two.result) == ["degenerate_points"]
+    assert all(np.all(np.isfinite(x)) for x in (two.R, two.t, two.scale, two.cost))
 
 
 def test_shape_errors_name_the_argument(without_jaxtyping):
@@ -211,75 +170,62 @@ def test_shape_errors_name_the_argument(without_jaxtyping):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_padding_with_zero_weight_points_changes_nothing(model):
-    ref = _ref(model)
-    sel = (ref["m"] == 5)[:60]
-    idx = np.where(ref["m"] == 5)[0][:60]
+    """Stored problems of 10 points: unpadded (the eager program of 10 rows) against padded
+    to 50 rows with zero weights, and with junk (huge values, NaN) in the padding."""
+    ref, _ = _ref(model)
+    idx = np.where(ref["m"] == RS.M_EAGER)[0][:60]
+    assert len(idx) == 60
     X, Y, d, w = ref["X"][idx], ref["Y"][idx], ref["d"][idx], ref["w"][idx]  # padded to 50
-    padded = SOLVE[model](jnp.asarray(X), jnp.asarray(Y), jnp.asarray(d), jnp.asarray(w))
-    # junk in the padding must not matter either
-    Xj = X.copy()
-    Yj = Y.copy()
-    Xj[:, 5:] = 1e6 * np.random.default_rng(0).normal(size=Xj[:, 5:].shape)
-    Yj[:, 5:] = np.nan
-    junk = SOLVE[model](jnp.asarray(Xj), jnp.asarray(Yj), jnp.asarray(d), jnp.asarray(w))
-    plain = SOLVE[model](jnp.asarray(X[:, :5]), jnp.asarray(Y[:, :5]), jnp.asarray(d), jnp.asarray(w[:, :5]))
-    for a in (padded, junk):
-        np.testing.assert_allclose(np.asarray(a.R), np.asarray(plain.R), atol=1e-10)
-        np.testing.assert_allclose(np.asarray(a.t), np.asarray(plain.t), atol=1e-8)
-        np.testing.assert_allclose(np.asarray(a.cost), np.asarray(plain.cost), rtol=1e-9, atol=1e-9)
-    assert sel.sum() >= 0
+    padded = RS.results(X, Y, w, d)[model]
+    Xj, Yj = X.copy(), Y.copy()
+    Xj[:, 10:] = 1e6 * np.random.default_rng(0).normal(size=Xj[:, 10:].shape)
+    Yj[:, 10:] = np.nan
+    junk = RS.results(Xj, Yj, w, d)[model]
+    for i in range(len(idx)):
+        plain = RS.eager(model, X[i, :10], Y[i, :10], d[i])
+        for a in (padded, junk):
+            np.testing.assert_allclose(a.R[i], np.asarray(plain.R), atol=1e-10)
+            np.testing.assert_allclose(a.t[i], np.asarray(plain.t), atol=1e-8)
+            np.testing.assert_allclose(a.cost[i], np.asarray(plain.cost), rtol=1e-9, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------
 # gradients, jit / vmap, float32
 
 
-def _branch(model, slot):
-    if model == "weak_perspective":
-        return lambda X, Y, d: (lambda r: (r.R[slot], r.t[slot], r.scale[slot]))(ja.resect_weak_perspective(X, Y))
-    return lambda X, Y, d: (lambda r: (r.R[slot], r.t[slot], r.scale[slot]))(ja.resect_paraperspective(X, Y, d))
-
-
-BRANCH = {(m, k): jax.jit(_branch(m, k)) for m in MODELS for k in (0, 1)}
-
-
 @pytest.mark.parametrize("model", MODELS)
 def test_check_grads_on_each_branch(model):
+    """check_grads of both solutions' (R, t, scale, cost) with respect to the model and
+    image points, the direction and the weights, in general position (on z = 0 and on a
+    general plane)."""
+    problems = []
     for seed, general in [(1, False), (2, True)]:
-        pb = synth.resection_problem(
-            jax.random.key(seed), m=6, model=model, sigma=1.0, min_tilt_deg=20.0, general_plane=general
-        )
-        d = pb.camera.d if model == "paraperspective" else jnp.zeros(2)
-        for slot in (0, 1):
-            check_grads(
-                BRANCH[model, slot], (pb.X, pb.Y, d), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-5, rtol=1e-5
-            )
+        pb = RS.generate(seed, 1, model, sigma=1.0, min_tilt_deg=20.0, general_plane=general)
+        d = pb.camera.d[0] if model == "paraperspective" else None
+        # the ambiguity losses against the true pose (their target; the identity would tie the slots)
+        w = np.linspace(0.5, 1.5, RS.M_GEN)
+        problems.append(RS.grad_problem(pb.X[0], pb.Y[0], d, w, R_true=pb.camera.R[0], t_true=pb.camera.t[0]))
+    RS.grads().evaluate({model: problems}, eps=1e-6).check(model, atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_gradients_finite_at_frontal_views(model):
-    pb = synth.resection_problem(jax.random.key(3), m=5, model=model, max_tilt_deg=0.0)
-    d = pb.camera.d if model == "paraperspective" else jnp.zeros(2)
-    jacs = jax.jit(
-        lambda X, Y, d: (
-            jax.jacfwd(_branch(model, 0), argnums=(0, 1))(X, Y, d),
-            jax.jacrev(_branch(model, 1), argnums=(0, 1))(X, Y, d),
-        )
-    )
-    J = jacs(pb.X, pb.Y, d)
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(J))
+    pb = RS.generate(3, 1, model, max_tilt_deg=0.0)
+    d = pb.camera.d[0] if model == "paraperspective" else None
+    out = RS.grads().evaluate({model: [RS.grad_problem(pb.X[0], pb.Y[0], d)]}).outputs(model)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves((out["jvp"], out["vjp"])))
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_jit_eager_and_vmap_loop_agree(model):
-    pb = synth.batch(synth.resection_problem, jax.random.key(8), 6, m=5, model=model, sigma=1.0)
-    d = pb.camera.d if model == "paraperspective" else jnp.zeros((6, 2))
-    batched = SOLVE[model](pb.X, pb.Y, d, jnp.ones((6, 5)))
+    pb = RS.generate(8, 6, model, sigma=1.0)
+    d = pb.camera.d if model == "paraperspective" else np.zeros((6, 2))
+    batched = RS.results(pb.X, pb.Y, d=d)[model]
     for i in range(6):
-        eager = _solver(model)(pb.X[i], pb.Y[i], d[i], None)
-        np.testing.assert_allclose(np.asarray(eager.R), np.asarray(batched.R[i]), atol=1e-11)
-        np.testing.assert_allclose(np.asarray(eager.t), np.asarray(batched.t[i]), atol=1e-9)
-        np.testing.assert_allclose(np.asarray(eager.cost), np.asarray(batched.cost[i]), rtol=1e-10)
+        eager = RS.eager(model, pb.X[i], pb.Y[i], d[i])
+        np.testing.assert_allclose(np.asarray(eager.R), batched.R[i], atol=1e-11)
+        np.testing.assert_allclose(np.asarray(eager.t), batched.t[i], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(eager.cost), batched.cost[i], rtol=1e-10)
 
 
 FLOAT32_TOL_DEG = 2e-3  # rotation difference float32 vs float64, tilt ≥ 5° (README)
@@ -287,57 +233,66 @@ FLOAT32_TOL_DEG = 2e-3  # rotation difference float32 vs float64, tilt ≥ 5° (
 
 @pytest.mark.parametrize("model", MODELS)
 def test_float32_within_documented_tolerance(model):
-    pb = synth.batch(synth.resection_problem, jax.random.key(9), 300, m=10, model=model, sigma=1.0, min_tilt_deg=5.0)
-    d = pb.camera.d if model == "paraperspective" else jnp.zeros((300, 2))
-    r64 = SOLVE[model](pb.X, pb.Y, d, jnp.ones((300, 10)))
-
-    def f32(x):
-        return jnp.asarray(x, jnp.float32)
-
-    r32 = jax.jit(jax.vmap(_solver(model)))(f32(pb.X), f32(pb.Y), f32(d), jnp.ones((300, 10), jnp.float32))
-    assert r32.R.dtype == jnp.float32
-    err = np.asarray(ja.rotation_angle_deg(jnp.asarray(r32.R, jnp.float64), r64.R))
+    pb = RS.generate(9, 300, model, sigma=1.0, min_tilt_deg=5.0)
+    d = pb.camera.d if model == "paraperspective" else None
+    r64 = RS.results(pb.X, pb.Y, d=d)[model]
+    r32 = RS.results(pb.X, pb.Y, d=d, dtype=np.float32)[model]
+    assert r32.R.dtype == np.float32
+    err = np_rotation_angle_deg(r32.R.astype(np.float64), r64.R)
     assert np.max(err) < FLOAT32_TOL_DEG
-    np.testing.assert_allclose(np.asarray(r32.scale), np.asarray(r64.scale), rtol=1e-4)
+    np.testing.assert_allclose(r32.scale, r64.scale, rtol=1e-4)
 
 
-def test_best_returns_a_camera():
-    pb = synth.resection_problem(jax.random.key(1), m=5, model="paraperspective")
-    res = ja.resect_paraperspective(pb.X, pb.Y, pb.camera.d)
-    cam = res.best()
-    assert isinstance(cam, ja.ParaperspectiveCamera)
-    np.testing.assert_allclose(cam.project(pb.X), pb.Y, atol=1e-9)
-    assert isinstance(ja.resect_weak_perspective(pb.X, pb.Y).camera(1), ja.WeakPerspectiveCamera)
-
-
-def test_resect_dispatch_is_the_per_model_solvers():
+@pytest.fixture(scope="module")
+def planar():
+    """The solvers, ``ja.resect`` and the result's cameras on points on z = 0 (m, 2), one
+    call: problem 0 with non-uniform weights and an affine image, problem 1 a noise-free
+    paraperspective view."""
     rng = np.random.default_rng(3)
-    X = rng.normal(size=(6, 2))
-    Y = X @ np.array([[0.7, 0.2], [-0.1, 0.9]]).T + 0.01 * rng.normal(size=(6, 2))
-    w = rng.uniform(0.5, 1.0, size=6)
-    d = np.array([0.1, -0.2])
-    pairs = {
-        "orthographic": (ja.resect(X, Y, w, model="orthographic", scale=0.8), ja.resect_orthographic(X, Y, w, 0.8)),
-        "weak_perspective": (ja.resect(X, Y, w, model="weak_perspective"), ja.resect_weak_perspective(X, Y, w)),
-        "paraperspective": (ja.resect(X, Y, w, model="paraperspective", d=d), ja.resect_paraperspective(X, Y, d, w)),
-    }
+    X = rng.normal(size=(RS.M2, 2))
+    Y = X @ np.array([[0.7, 0.2], [-0.1, 0.9]]).T + 0.01 * rng.normal(size=(RS.M2, 2))
+    w = rng.uniform(0.5, 1.0, size=RS.M2)
+    pb = RS.generate(1, 1, "paraperspective")
+    assert RS.M_GEN == RS.M2 and np.all(pb.X[0, :, 2] == 0)
+    Xs, Ys = np.stack([X, pb.X[0, :, :2]]), np.stack([Y, pb.Y[0]])
+    d = np.stack([np.array([0.1, -0.2]), pb.camera.d[0]])
+    return Xs, Ys, RS.planar(Xs, Ys, np.stack([w, np.ones(RS.M2)]), d, 0.8)
+
+
+def _one(tree, i):
+    return jax.tree.map(lambda a: a[i], tree)
+
+
+def test_best_returns_a_camera(planar):
+    X, Y, out = planar
+    cam = _one(out["paraperspective"]["best"], 1)
+    assert isinstance(cam, ja.ParaperspectiveCamera)
+    r = _one(out["paraperspective"]["solver"], 1)
+    np.testing.assert_array_equal(cam.R, r.R[0])  # slot 0
+    np.testing.assert_allclose(out["paraperspective"]["projections"]["best"][1], Y[1], atol=1e-9)
+    assert isinstance(out["weak_perspective"]["camera_1"], ja.WeakPerspectiveCamera)
+
+
+def test_resect_dispatch_is_the_per_model_solvers(planar):
+    X, _, out = planar
     cameras = {
         "orthographic": ja.OrthographicCamera,
         "weak_perspective": ja.WeakPerspectiveCamera,
         "paraperspective": ja.ParaperspectiveCamera,
     }
-    for model, (a, b) in pairs.items():
+    for model, o in out.items():
+        a, b = o["resect"], o["solver"]
         assert a.model == b.model == model
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
-            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+            np.testing.assert_array_equal(x, y)
         # one camera constructor: camera(i), cameras() and camera_for agree
-        cam = ja.camera_for(model, a.R[1], a.t[1], a.scale[1], a.d)
-        assert type(cam) is type(a.camera(1)) is cameras[model]
-        both = a.cameras()
-        np.testing.assert_allclose(np.asarray(both.project(X)[1]), np.asarray(cam.project(X)), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(a.camera(1).project(X)), np.asarray(cam.project(X)), rtol=0, atol=1e-12)
+        assert type(o["camera_for"]) is type(o["camera_1"]) is cameras[model]
+        p = o["projections"]
+        np.testing.assert_allclose(p["cameras"][:, 1], p["camera_for"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(p["camera_1"], p["camera_for"], rtol=0, atol=1e-12)
+        assert names(a.result) == ["successful", "successful"]
     with pytest.raises(jaxtyping.TypeCheckError, match="model"):  # the Literal annotation, under the hook
-        ja.resect(X, Y, model="perspective")
+        ja.resect(X[0], X[0], model="perspective")
 
 
 def test_resect_dispatch_errors(without_jaxtyping):

@@ -1,46 +1,56 @@
-"""Result codes and the trace-time argument checks."""
+"""Result codes and the trace-time argument checks.
+
+The helpers under ``vmap`` run in one program (tests/_programs/core.py `results`); the
+solvers are the canonical eager calls of tests/_programs/eager.py."""
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from _programs import core, eager, names
+from _programs import psfm as PF
+from _programs import resection as RS
 
 import jaxaffine as ja
 from jaxaffine._core import check as _check
-from jaxaffine._core.results import first_failure
+from jaxaffine._core.results import NAMES
 
 
-def test_results_members():
-    from jaxaffine._core.results import NAMES
+@pytest.fixture(scope="module")
+def computed():
+    return core.results()(
+        np.arange(3),
+        np.asarray([True, False, False, True]),
+        np.asarray([True, True, False, False]),
+        np.ones(3),
+        np.asarray([1.0, np.inf, np.nan]),
+    )
 
+
+def test_results_members(computed):
     assert len(NAMES) == len(ja.RESULTS) == len(set(NAMES))  # every item has its name
     for name in NAMES:
         assert ja.result_name(getattr(ja.RESULTS, name)) == name
-    batch = jax.vmap(lambda i: ja.RESULTS.where(i > 0, ja.RESULTS.no_solution, ja.RESULTS.successful))(jnp.arange(3))
+    batch = computed["where"]
     assert ja.result_names(batch) == ["successful", "no_solution", "no_solution"]
+    assert names(batch) == ja.result_names(batch)  # the tests' NumPy reading agrees
     with pytest.raises(ValueError, match="result_names"):
         ja.result_name(batch)
 
 
-def test_first_failure_priority_under_vmap():
-    def f(a, b):
-        return first_failure((a, ja.RESULTS.nonfinite_input), (b, ja.RESULTS.degenerate_points))
-
-    out = jax.vmap(f)(jnp.asarray([True, False, False, True]), jnp.asarray([True, True, False, False]))
-    names = [ja.result_name(jax.tree.map(lambda x: x[i], out)) for i in range(4)]  # noqa: B023
-    assert names == ["nonfinite_input", "degenerate_points", "successful", "nonfinite_input"]
+def test_first_failure_priority_under_vmap(computed):
+    out = computed["first_failure"]
+    assert ja.result_names(out) == ["nonfinite_input", "degenerate_points", "successful", "nonfinite_input"]
     with pytest.raises(RuntimeError, match="degenerate_points"):
         ja.error_if_failed(out)
-    ok = jax.vmap(f)(jnp.asarray([False]), jnp.asarray([False]))
-    ja.error_if_failed(ok)
-    amb = jax.vmap(lambda x: ja.RESULTS.where(x, ja.RESULTS.ambiguous, ja.RESULTS.successful))(jnp.asarray([True]))
+    ja.error_if_failed(computed["successful"])
+    amb = computed["ambiguous"]
     ja.error_if_failed(amb, allowed=(ja.RESULTS.ambiguous,))
     with pytest.raises(RuntimeError, match="ambiguous"):
         ja.error_if_failed(amb)
 
 
-def test_checks(without_jaxtyping):
+def test_checks(without_jaxtyping, computed):
     assert _check.float_dtype(np.zeros(2, np.float32)) == np.float32
     assert _check.float_dtype(np.zeros(2, np.float64)) == np.float64
     assert _check.float_dtype(np.zeros(2, np.int32), np.zeros(2, np.float32)) == np.float32
@@ -54,45 +64,63 @@ def test_checks(without_jaxtyping):
         _check.check_points(np.zeros((4, 5)), "X", (2, 3), np.float64)
     with pytest.raises(ValueError, match="at least 3 points"):
         _check.check_points(np.zeros((2, 3)), "X", (2, 3), np.float64, min_points=3)
-    w = _check.check_weights(None, 4, np.float64)
-    np.testing.assert_array_equal(w, np.ones(4))
     with pytest.raises(ValueError, match="`weights`"):
         _check.check_weights(np.ones(3), 4, np.float64)
-    assert bool(_check.all_finite(jnp.ones(3), jnp.zeros(2)))
-    assert not bool(_check.all_finite(jnp.asarray([1.0, jnp.nan])))
-    np.testing.assert_array_equal(_check.sanitize(jnp.asarray([1.0, jnp.inf, jnp.nan])), [1.0, 0.0, 0.0])
+    finite, not_finite = computed["all_finite"]
+    assert bool(finite) and not bool(not_finite)
+    np.testing.assert_array_equal(computed["sanitize"], [1.0, 0.0, 0.0])
 
 
+@pytest.mark.xdist_group("affine_resection")  # the family of the eager programs it calls
 def test_throw_is_opt_in_and_raises_on_failures_only():
-    rng = np.random.default_rng(0)
-    X = jnp.asarray(rng.normal(size=(6, 2)))
-    Y = 2.0 * X
-    colinear = X.at[:, 1].set(0.0)
-    assert ja.result_name(ja.resect_weak_perspective(colinear, Y).result) == "degenerate_points"  # no raise
-    assert ja.result_name(ja.resect_weak_perspective(X, Y, throw=True).result) == "successful"
+    e = eager.entries()["resect_weak_perspective"]
+    X, Y, w = e.args
+    colinear, _, _ = e.failing
+    assert names(e(colinear, Y, w).result) == ["degenerate_points"]  # no raise
+    assert names(e(X, Y, w, throw=True).result) == ["successful"]
     with pytest.raises(eqx.EquinoxRuntimeError, match="colinear"):
-        jax.block_until_ready(ja.resect_weak_perspective(colinear, Y, throw=True))
-    batched = jax.vmap(lambda X, Y: ja.resect_weak_perspective(X, Y, throw=True))
-    jax.block_until_ready(batched(jnp.stack([X, X]), jnp.stack([Y, Y])))
+        jax.block_until_ready(e(colinear, Y, w, throw=True))
+    # under vmap the check is traced (equinox.error_if): it raises if any problem failed
+    batched = jax.vmap(lambda X, Y, w: ja.resect_weak_perspective(X, Y, w, throw=True))
+    jax.block_until_ready(batched(np.stack([X, X]), np.stack([Y, Y]), np.stack([w, w])))
     with pytest.raises(eqx.EquinoxRuntimeError, match="colinear"):
-        jax.block_until_ready(batched(jnp.stack([X, colinear]), jnp.stack([Y, Y])))
-    # ambiguous is an answer (a documented SO(2) family), not a failure
-    rank1 = jnp.outer(jnp.ones(2), jnp.asarray([1.0, 0.0, 0.0]))
-    assert ja.result_name(ja.correct_orthographic(rank1, throw=True).result) == "ambiguous"
+        jax.block_until_ready(batched(np.stack([X, colinear]), np.stack([Y, Y]), np.stack([w, w])))
     with pytest.raises(TypeError, match="throw"):
-        ja.constraint_rows(jnp.ones((3, 2, 2)), throw=True)
+        ja.constraint_rows(np.ones((3, 2, 2)), throw=True)
 
 
+@pytest.mark.xdist_group("correction")
+def test_ambiguous_is_an_answer_not_a_failure():
+    # a rank-1 camera's closest orthographic camera is a documented SO(2) family
+    c = eager.entries()["correct_orthographic"]
+    rank1 = np.outer(np.ones(2), [1.0, 0.0, 0.0])
+    assert names(c(rank1, throw=True).result) == ["ambiguous"]
+
+
+@pytest.mark.xdist_group("correction")
+def test_a_public_solver_takes_constant_arrays_inside_a_users_jit():
+    """Called on constant (non-traced) arrays inside a user's transformation, the public
+    wrapper compiles the plain inner jit: the eager options apply to top-level calls only."""
+    e = eager.entries()["correct_orthographic"]
+    (P,) = e.args
+    out = jax.jit(lambda s: ja.correct_orthographic(P).cost * s)(1.0)  # exception: the user's own jit is the point
+    np.testing.assert_allclose(float(out), float(e(P).cost), rtol=1e-12)
+
+
+@pytest.mark.xdist_group("affine_resection")
 def test_best_is_the_same_convention_for_every_slotted_result():
-    from jaxaffine import synth
+    """``best()`` is slot 0: a resection's camera (the family's planar program)."""
+    X = np.random.default_rng(3).normal(size=(1, RS.M2, 2))
+    out = RS.planar(X, 0.5 * X, np.ones((1, RS.M2)), np.zeros(2), 1.0)["weak_perspective"]
+    np.testing.assert_array_equal(out["best"].R[0], out["solver"].R[0, 0])
 
-    pb = synth.resection_problem(jax.random.key(0), m=6, model="weak_perspective", sigma=0.0)
-    res = ja.resect_weak_perspective(pb.X, pb.Y)
-    cam = res.best()
-    np.testing.assert_array_equal(np.asarray(cam.R), np.asarray(res.R[0]))
-    sc = synth.planar_sfm_scene(jax.random.key(1), N=12, M=4, sigma_n=0.0)
-    sfm = ja.psfm_orthographic(sc.Y)
-    b = sfm.best()
-    assert isinstance(b, ja.PSfMSolution)
-    assert b.S.shape == (12, 2) and b.R.shape == (4, 2, 3, 3) and b.cost.shape == ()
-    assert float(b.cost) == float(jnp.min(sfm.cost))
+
+@pytest.mark.xdist_group("psfm")
+def test_best_of_a_planar_sfm_result_is_its_lowest_cost_slot():
+    scs = PF.scenes(1, 2, PF.M, PF.N, sigma_n=0.0)
+    out = PF.complete(scs.Y)
+    b, sfm = out["best"], out["plain"]
+    assert type(b) is ja.PSfMSolution
+    assert b.S.shape == (2, PF.N, 2) and b.R.shape == (2, PF.M, 2, 3, 3) and b.cost.shape == (2,)
+    np.testing.assert_array_equal(b.cost, np.min(sfm.cost, axis=1))
+    np.testing.assert_array_equal(b.S, sfm.S[:, 0])

@@ -17,6 +17,11 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
+# starts other processes: the slow tier
+pytestmark = pytest.mark.slow
+
 SCRIPTS = pathlib.Path(__file__).parent / "scripts"
 
 

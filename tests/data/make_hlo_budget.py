@@ -1,7 +1,7 @@
 """Write tests/data/hlo_budget.json: the optimized HLO instruction count of every public
-entry point at the shapes of tests/_programs.py, and its budget (the count plus 5 %,
-rounded up to a multiple of 10). Run after a change that shrinks or deliberately grows
-a program:
+entry point's eager program at its canonical problem (tests/_programs/eager.py), and its
+budget (the count plus 5 %, rounded up to a multiple of 10). Run after a change that
+shrinks or deliberately grows a program:
 
     python tests/data/make_hlo_budget.py
 
@@ -18,16 +18,19 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import jax  # noqa: E402
-from _programs import entries, hlo_instructions  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)  # the tests' setting: the canonical problems are float64
+
+from _programs import eager  # noqa: E402
 
 
 def main():
     rows = {}
-    for name in entries():
-        n = hlo_instructions(name)
+    for name, entry in eager.entries().items():
+        n = eager.hlo_instructions(entry)
         rows[name] = {"hlo_instructions": n, "budget": int(math.ceil(1.05 * n / 10) * 10)}
         print(f"{name:45s} {n:7d}  budget {rows[name]['budget']}", flush=True)
-    payload = {"jax": jax.__version__, "dtype": "float32", "entries": rows}
+    payload = {"jax": jax.__version__, "dtype": "float64", "entries": rows}
     (HERE / "hlo_budget.json").write_text(json.dumps(payload, indent=1) + "\n")
 
 
