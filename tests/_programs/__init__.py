@@ -225,13 +225,14 @@ class GradCheck:
 
         self.program = _Unbatched(one)
 
-    def evaluate(self, problems, *, eps=1e-4, cotangents=None, tangents=None):
-        """Run the program on ``problems`` (name -> list of argument tuples; a name left
-        out gets its example). ``eps``: a step, or name -> step. ``cotangents`` /
-        ``tangents``: name -> list of cotangent / tangent tuples, instead of
-        check_grads' random ones (to read a gradient, or a Jacobian's columns; ``None``
-        keeps check_grads' own)."""
-        rows, n = {}, 1
+    def lowered(self):
+        """The lowered gradient program at the examples' shapes (``.compile()`` reuses the
+        executable an evaluation compiled)."""
+        ev_rows = self._rows({}, 1e-4, None, None)
+        return self.program.jitted.lower({k: r[0] for k, r in ev_rows.items()})
+
+    def _rows(self, problems, eps, cotangents, tangents):
+        rows = {}
         for k in self.fns:
             step = eps[k] if isinstance(eps, dict) else eps
             given = problems.get(k) or [self.examples[k]]
@@ -249,7 +250,16 @@ class GradCheck:
                     cot = tuple(np.asarray(c, s.dtype) for c, s in zip(cotangents[k][j], self.shapes[k]))
                 pos, neg = _shifted(p, tangent, step, np.add), _shifted(p, tangent, step, np.subtract)
                 rows[k].append((p, pos, neg, tangent, cot, data))
-            n = max(n, len(rows[k]))
+        return rows
+
+    def evaluate(self, problems, *, eps=1e-4, cotangents=None, tangents=None):
+        """Run the program on ``problems`` (name -> list of argument tuples; a name left
+        out gets its example). ``eps``: a step, or name -> step. ``cotangents`` /
+        ``tangents``: name -> list of cotangent / tangent tuples, instead of
+        check_grads' random ones (to read a gradient, or a Jacobian's columns; ``None``
+        keeps check_grads' own)."""
+        rows = self._rows(problems, eps, cotangents, tangents)
+        n = max(len(r) for r in rows.values())
         stacked = {}
         for k, r in rows.items():
             r = r + [r[0]] * (n - len(r))
