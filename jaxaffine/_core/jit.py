@@ -65,11 +65,12 @@ def _with_throw_doc(doc: str) -> str:
     return doc.rstrip() + "\n\n    **Arguments:**\n\n" + _THROW_DOC
 
 
+_ALLOWED = (RESULTS.successful, RESULTS.ambiguous)  # a valid answer: never raised on
+
+
 def _failed(result):
-    return ~(jnp.asarray(result == RESULTS.successful) | jnp.asarray(result == RESULTS.ambiguous))
-
-
-_ALLOWED = (RESULTS.successful, RESULTS.ambiguous)
+    ok = [jnp.asarray(result == item) for item in _ALLOWED]
+    return ~functools.reduce(jnp.logical_or, ok)
 
 
 def raise_on_failure(out):
@@ -130,18 +131,16 @@ def public(fn=None, *, arrays: tuple[str, ...] = (), validate=None):
     throws = _returns_result(fn)
 
     def prepare(args, kwargs):
+        if validate is None and not arrays:
+            return args, kwargs
+        bound = sig.bind(*args, **kwargs)
+        bound.apply_defaults()  # a default and the same value passed share one program
         if validate is not None:
-            given = sig.bind(*args, **kwargs)
-            given.apply_defaults()
-            validate(given.arguments)
-        if arrays:
-            bound = sig.bind(*args, **kwargs)
-            bound.apply_defaults()  # a default and the same value passed share one program
-            for name in arrays:
-                if name in bound.arguments:
-                    bound.arguments[name] = _as_array(bound.arguments[name])
-            args, kwargs = bound.args, bound.kwargs
-        return args, kwargs
+            validate(dict(bound.arguments))
+        for name in arrays:
+            if name in bound.arguments:
+                bound.arguments[name] = _as_array(bound.arguments[name])
+        return bound.args, bound.kwargs
 
     def lower(*args, **kwargs):
         """The ``jax.stages.Lowered`` of the program an eager call with these arguments

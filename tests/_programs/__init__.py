@@ -41,6 +41,11 @@ def numpy_tree(tree):
     return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
+def stacked(trees):
+    """Trees of the same structure, their leaves stacked on a new leading axis (NumPy)."""
+    return jax.tree.map(lambda *xs: np.stack(xs), *trees)
+
+
 def _leading(leaves):
     sizes = {np.shape(a)[0] for a in leaves}
     if len(sizes) != 1:
@@ -96,8 +101,7 @@ class Looped:
         leaves, treedef = jax.tree.flatten(args)
         leaves = [np.asarray(a) for a in leaves]
         n = _leading(leaves)
-        outs = [numpy_tree(self.fn(*treedef.unflatten([a[i] for a in leaves]))) for i in range(n)]
-        return jax.tree.map(lambda *xs: np.stack(xs), *outs)
+        return stacked([numpy_tree(self.fn(*treedef.unflatten([a[i] for a in leaves]))) for i in range(n)])
 
     def one(self, *args):
         """One problem (no leading axis)."""
@@ -109,8 +113,7 @@ def generated(generator, seed, n, **options):
     stacked as NumPy: eager calls (one program per shape; the float options are traced,
     so that another value reuses it)."""
     base = jax.random.key(seed)
-    out = [numpy_tree(generator(jax.random.fold_in(base, i), **options)) for i in range(n)]
-    return jax.tree.map(lambda *xs: np.stack(xs), *out)
+    return stacked([numpy_tree(generator(jax.random.fold_in(base, i), **options)) for i in range(n)])
 
 
 class Single:
@@ -149,19 +152,14 @@ def _same(xs, ys):
     )
 
 
-class _Unbatched:
+class _Unbatched(Looped):
     """``jax.jit(fn)`` of one problem, run problem by problem over the leading axis of
     its arguments (a gradient program compiles faster without a batch axis), results
     stacked as NumPy."""
 
     def __init__(self, fn):
         self.jitted = jax.jit(fn)
-
-    def __call__(self, *args):
-        leaves, treedef = jax.tree.flatten(args)
-        n = _leading(leaves)
-        outs = [numpy_tree(self.jitted(*treedef.unflatten([a[i] for a in leaves]))) for i in range(n)]
-        return jax.tree.map(lambda *xs: np.stack(xs), *outs)
+        super().__init__(self.jitted)
 
 
 class GradCheck:
@@ -260,18 +258,15 @@ class GradCheck:
         keeps check_grads' own)."""
         rows = self._rows(problems, eps, cotangents, tangents)
         n = max(len(r) for r in rows.values())
-        stacked = {}
-        for k, r in rows.items():
-            r = r + [r[0]] * (n - len(r))
-            stacked[k] = jax.tree.map(lambda *xs: np.stack(xs), *r)
-        out = self.program(stacked)
+        inputs = {k: stacked(r + [r[0]] * (n - len(r))) for k, r in rows.items()}
+        out = self.program(inputs)
         for k in self.eager:
             vals = {"f": [], "pos": [], "neg": []}
             for p, pos, neg, _, _, data in rows[k]:
                 for key, a in (("f", p), ("pos", pos), ("neg", neg)):
                     vals[key].append(numpy_tree(self.fns[k](*a, *data)))
             for key, v in vals.items():
-                out[k][key] = jax.tree.map(lambda *xs: np.stack(xs), *v)
+                out[k][key] = stacked(v)
         counts = {k: len(problems.get(k) or []) for k in self.fns}
         return Evaluation(rows, out, counts, eps)
 

@@ -23,7 +23,7 @@ import jaxaffine as ja
 from jaxaffine import synth
 from jaxaffine._patches import spanning_forest_labels
 
-from . import GradCheck, Looped, Single, numpy_tree
+from . import GradCheck, Looped, Single, numpy_tree, stacked
 
 GRID = (12, 12)
 P = GRID[0] * GRID[1]
@@ -38,8 +38,7 @@ def sheets(seeds, surface, camera, bend_deg=5.0, sigma=0.0, tilt_deg=40.0):
     """Sheets of ``synth.deformed_sheet(key(seed), grid=GRID, m=M, ...)``, one per seed, as
     NumPy: eager calls (one program per surface and camera, the float options traced)."""
     kw = dict(grid=GRID, m=M, surface=surface, camera=camera, bend_deg=bend_deg, sigma=sigma, tilt_deg=tilt_deg)
-    out = [numpy_tree(synth.deformed_sheet(jax.random.key(int(s)), folds=FOLDS, **kw)) for s in seeds]
-    return jax.tree.map(lambda *xs: np.stack(xs), *out)
+    return stacked([numpy_tree(synth.deformed_sheet(jax.random.key(int(s)), folds=FOLDS, **kw)) for s in seeds])
 
 
 def _patches(X, Y, nb, prior, direction, min_sep, d, scale):
