@@ -14,7 +14,12 @@ general plane):
   at batch 2·10⁵ (orthographic 5·10⁴) and the three corrections at 10⁵;
 * the rows of ``gradients.py`` at batch 10⁴ and 10⁵ (``--batches``; float32 and float64): forward,
   ``jvp``, ``vjp`` and the gradient of a batch loss, and their ratios to the forward;
-* ``refine_resection`` (vmapped LM, batch 2,000).
+* ``refine_resection`` (vmapped LM, batch 2,000);
+* the structured Levenberg–Marquardt refinements: ``resect_perspective`` (m = 10, batch
+  20,000), the missing-data ``affine_factorization`` (M = 8, N = 50, 30 % missing, batch
+  200), ``psfm_orthographic(refine=True)`` (M = 8, N = 50, batch 200) and
+  ``bundle_adjust`` of orthographic cameras from a perturbed start (M = 8, N = 50, batch
+  200).
 
 Reports ``new / ref`` for every throughput and every derivative ratio. Writes
 results/side_by_side.json.
@@ -87,10 +92,13 @@ def main():
     ap.add_argument("ref", help="the git commit to compare the working tree with")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--only", default="", help="only rows whose solver name contains this")
+    ap.add_argument("--only", default="", help="only rows whose solver name contains one of these (comma-separated)")
     ap.add_argument("--batches", default="10000,100000", help="batch sizes of the derivative rows")
     a = ap.parse_args()
     repeats = a.repeats or (5 if a.quick else 9)
+
+    def wanted(name):
+        return any(part in name for part in a.only.split(","))
     sys.path.insert(0, export_ref(a.ref))
     ref = importlib.import_module("jaxaffine_ref")
     import jaxaffine as new
@@ -108,7 +116,7 @@ def main():
     n_fwd = 20_000 if a.quick else 200_000
     pb = synth.batch(synth.perspective_resection_problem, jax.random.key(1), n_fwd, m=10, sigma=1.0)
     for name in resections:
-        if a.only not in name:
+        if not wanted(name):
             continue
         n = n_fwd if name != "resect_orthographic" else n_fwd // 4
         for dims in (2, 3):
@@ -132,7 +140,7 @@ def main():
     P = jax.random.normal(jax.random.key(7), (n_corr, 2, 3))
     d = jax.random.normal(jax.random.key(8), (n_corr, 2))
     for name in corrections:
-        if a.only not in name:
+        if not wanted(name):
             continue
         fa, fb = jax.jit(jax.vmap(correction_fns(ref, name))), jax.jit(jax.vmap(correction_fns(new, name)))
         ta, tb = interleaved(fa, fb, (P, d), repeats)
@@ -174,7 +182,7 @@ def main():
             for name in corrections:
                 cases.append((name, None, correction_fns, 2 if name == "correct_paraperspective" else 1, (Pc, dc)))
             for name, dims, maker, n_diff, args in cases:
-                if a.only not in name:
+                if not wanted(name):
                     continue
                 pa = derivative_programs(maker(ref, name), n_diff, args, jax.random.key(0))
                 pn = derivative_programs(maker(new, name), n_diff, args, jax.random.key(0))
@@ -188,7 +196,7 @@ def main():
                     row[f"{k}_ratio_ref"], row[f"{k}_ratio_new"] = ra, rb
                 report(row)
     # LM refinement
-    if a.only in "refine_resection":
+    if wanted("refine_resection"):
         n = 500 if a.quick else 2000
         pbl = synth.batch(synth.resection_problem, jax.random.key(3), n, m=10, model="weak_perspective", sigma=1.0)
         dR = new.so3_exp(0.17 * jax.random.normal(jax.random.key(4), (n, 3)) / jnp.sqrt(3.0))
@@ -204,6 +212,52 @@ def main():
             dict(
                 kind="throughput",
                 solver="refine_resection",
+                batch=n,
+                dtype="float64",
+                ref_per_s=n / ta,
+                new_per_s=n / tb,
+                new_over_ref=ta / tb,
+            )
+        )
+    # the structured Levenberg–Marquardt refinements
+    n_p = 4_000 if a.quick else 20_000
+    pp = synth.batch(synth.perspective_resection_problem, jax.random.key(5), n_p, m=10, sigma=1.0)
+    n_s = 50 if a.quick else 200
+    keys = jax.random.split(jax.random.key(6), n_s)
+    sc = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=50, M=8, sigma_n=1.0))(keys)
+    scm = jax.vmap(lambda k: synth.planar_sfm_scene(k, N=50, M=8, sigma_n=1.0, missing=0.3))(keys)
+    Ym = jnp.where(scm.visible[..., None], scm.Y, 0)
+    S0 = sc.S + 3.0 * jax.random.normal(jax.random.key(9), sc.S.shape)
+    t3 = jnp.concatenate([sc.t, jnp.zeros_like(sc.t[..., :1])], -1)[..., :2]
+
+    def bundle(pkg):
+        return lambda S0, R, t, k, Y: pkg.bundle_adjust(S0, pkg.OrthographicCamera(R, t, k), Y).cost
+
+    structured = [
+        (
+            "resect_perspective",
+            n_p,
+            lambda pkg: lambda X, Y, K: pkg.resect_perspective(X, Y, K).cost,
+            (pp.X, pp.Y, pp.camera.K),
+        ),
+        (
+            "affine_factorization_missing",
+            n_s,
+            lambda pkg: lambda Y, V: pkg.affine_factorization(Y, V).residual,
+            (Ym, scm.visible),
+        ),
+        ("psfm_orthographic_refine", n_s, lambda pkg: lambda Y: pkg.psfm_orthographic(Y, refine=True).cost, (sc.Y,)),
+        ("bundle_adjust", n_s, bundle, (S0, sc.R, t3, sc.k, sc.Y)),
+    ]
+    for name, n, make, args in structured:
+        if not wanted(name):
+            continue
+        fa, fb = jax.jit(jax.vmap(make(ref))), jax.jit(jax.vmap(make(new)))
+        ta, tb = interleaved(fa, fb, args, max(3, repeats // 3))
+        report(
+            dict(
+                kind="throughput",
+                solver=name,
                 batch=n,
                 dtype="float64",
                 ref_per_s=n / ta,

@@ -1,36 +1,56 @@
-"""The Levenberg–Marquardt core shared by refinement and factorization (optimistix),
-with a LAPACK-free linear solver.
+"""The solver engine: one Levenberg–Marquardt driver, one implicit-function derivative,
+and optimistix's Levenberg–Marquardt with a LAPACK-free linear solver as the reference.
 
-`least_squares` runs optimistix's Levenberg–Marquardt, then a few undamped
-Gauss–Newton steps in one compiled loop, and returns the solution with optimistix's
-implicit adjoint (exact forward- and reverse-mode derivatives of the solution, not of
-the iterations).
+`levenberg_marquardt` is the loop of the structured refinements (the missing-data affine
+refinement, the block-sparse bundle adjustment, the polish of the optimistix solution):
+a caller contributes its cost, its damped normal-equation solve and its parameter
+update; the driver owns the damping policy, the acceptance test, the stopping tests and
+the undamped polish, in one loop body compiled once. (The perspective pose runs its own
+fixed loop of closed-form steps, `jaxaffine._resection.perspective`: written through
+this driver it ran 0.7× as fast under ``vmap``, the carry of one vector and its
+stacked outputs being what keeps XLA:CPU from recomputing the step in every consumer.)
 
-Every linear solve — the damped step ``[J; √λ I] δ = [r; 0]`` and the Gauss–Newton
-step on the normal equations (``lineax.Normal``), the adjoint's symmetric ``H x = b``
-directly — goes through `ClosedCholesky`: the matrices are tiny (5–7 parameters for a resection),
-and a Cholesky factorization written as a fixed loop of elementwise updates replaces
-LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny matrices, and
-jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under sharding or the
-concurrent scheduler, they can deadlock the backend.
+`implicit_minimizer` attaches to a minimizer the tangent of the implicit function
+theorem, ``H dθ = -∂_data ∇_θ E · d(data)``, from the caller's stationarity condition
+and Hessian solve: the minimum does not depend on how it was reached, so no derivative
+flows through the iterations.
 
-This module imports nothing of the package except the result codes and the fixed-loop
-Cholesky of `jaxaffine._numerics.linalg`.
+`least_squares` runs optimistix's Levenberg–Marquardt (the reference of the structured
+solvers, with its implicit adjoint for the derivatives), then the driver's polish.
+Every linear solve goes through `ClosedCholesky`: the matrices are tiny (5–7 parameters
+for a resection), and a Cholesky factorization written as a fixed loop of elementwise
+updates replaces LAPACK's ``potrf`` / ``geqrf``. Batched LAPACK kernels are slow on tiny
+matrices, and jaxlib 0.10.x runs them on the CPU's shared intra-op pool where, under
+sharding or the concurrent scheduler, they can deadlock the backend.
 """
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.flatten_util as jfu
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 import optimistix as optx
+from jaxtyping import Array
 
+from .._numerics import tolerances as tol
 from .._numerics.linalg import cho_solve, cholesky
 from .results import RESULTS
 
-POLISH_STEPS = 3
+POLISH_STEPS = 2
+"""Undamped Newton steps after the damped ones (`levenberg_marquardt`): the damped loop
+stops with the cost converged to `flat_decrease` and the parameters ~``eps^(5/16)`` from
+the minimum; two quadratically convergent steps take them to rounding."""
+
+MU0 = 1e-3
+"""The initial damping (relative to the diagonal of the Gauss–Newton matrix); at or
+below it, after a kept step, a damped step may use the full Hessian (`levenberg_marquardt`)."""
+
+GN_STEPS = 2
+"""The first damped steps of `levenberg_marquardt`, which use the Gauss–Newton matrix
+(positive semi-definite: robust far from the minimum) whatever the damping."""
 
 # ----------------------------------------------------------------------------------
 # a LAPACK-free Cholesky solver for lineax
@@ -95,44 +115,261 @@ def _lm_solver(rtol, atol):
 
 
 def tolerances(dtype, rtol, atol):
-    """Default tolerances: 1e-12 in float64, 1e-5 in float32."""
-    default = 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-5
+    """``(rtol, atol)``, each `solver_tolerance` of ``dtype`` where not given."""
+    default = tol.solver_tolerance(dtype)
     return (default if rtol is None else rtol), (default if atol is None else atol)
 
 
-def _gauss_newton_polish(fn, y, args, steps):
-    """``steps`` undamped Gauss–Newton steps from ``y`` in one compiled loop body: the
-    Jacobian by forward mode (one pass per parameter, vmapped), the normal equations by
-    [`cholesky`][jaxaffine.linalg.cholesky]. Primal only: the caller attaches the derivatives."""
-    flat, unravel = jfu.ravel_pytree(y)
+# ----------------------------------------------------------------------------------
+# the Levenberg–Marquardt driver
 
-    def res(p):
-        return fn(unravel(p), args)
 
-    def step(_, p):
-        r, pull = jax.linearize(res, p)
+class LMState(eqx.Module):
+    """The state of the loop of [`levenberg_marquardt`][jaxaffine._core.lm.levenberg_marquardt].
+
+    **Fields:**
+
+    - `x`: the parameters (the caller's pytree) of the kept point.
+    - `cost`: ``()`` the cost ``E`` at `x`.
+    - `side`: the caller's by-product of the cost evaluation at `x` (a pytree, or None).
+    - `mu`: ``()`` the damping.
+    - `nu`: ``()`` Nielsen's factor by which a rejected step multiplies the damping.
+    - `steps`: ``()`` int, the damped steps taken before a stopping test passed.
+    - `converged`: ``()`` bool, a stopping test has passed (no more damped steps).
+    - `i`: ``()`` int, the loop index: damped steps while ``i < steps``, then the polish.
+    """
+
+    x: Any
+    cost: Array
+    side: Any
+    mu: Array
+    nu: Array
+    steps: Array
+    converged: Array
+    i: Array
+
+
+class Step(NamedTuple):
+    """A caller's damped step (`levenberg_marquardt`'s ``solve``).
+
+    - `delta`: the step, a pytree that ``update`` applies.
+    - `g_delta`: ``()`` ``gᵀ δ``, ``g`` the gradient of ``E / 2``.
+    - `d_delta`: ``()`` ``δᵀ (diag H + floor) δ``, the damping's quadratic form.
+    - `norm`: ``()`` the step's size, compared with ``atol + rtol · size(x)``.
+    """
+
+    delta: Any
+    g_delta: Array
+    d_delta: Array
+    norm: Array
+
+
+def levenberg_marquardt(x, cost, solve, update, size, steps: int, polish: int = POLISH_STEPS, *, rtol, atol):
+    """Minimize ``E(x) = Σ r(x)²`` from ``x``: at most ``steps`` damped steps, then
+    ``polish`` undamped Newton steps, in one loop body compiled once.
+
+    The caller supplies:
+
+    - ``cost(x) -> (E, side)``: the cost and any by-product of its pass over the data;
+    - ``solve(x, mu, newton) -> Step``: the step ``δ`` solving
+      ``(H + μ (diag H_GN + floor)) δ = -g``, ``g`` the gradient of ``E / 2``, ``H`` the
+      Gauss–Newton matrix ``H_GN``, or the full Hessian where the traced bool ``newton``
+      is set;
+    - ``update(x, δ) -> x``: the step applied (a vector sum, or a retraction);
+    - ``size(x) -> ()``: the parameters' scale for the step-size test.
+
+    The policy (Marquardt's diagonal scaling, Nielsen's damping update): the first
+    `GN_STEPS` damped steps, and every step after a rejected one or at a damping above
+    `MU0`, use the Gauss–Newton matrix (positive semi-definite: robust far from the
+    minimum); the others the full Hessian (quadratic convergence, also with large
+    residuals and where two minima merge, where Gauss–Newton is only linear). A damped
+    step is kept where it lowers ``E``; ``μ`` then scales by ``max(1/3, 1 - (2ρ - 1)³)``, ``ρ`` the
+    ratio of the actual to the predicted decrease ``μ δᵀDδ - gᵀδ``, else ``μ ← ν μ``,
+    ``ν ← 2 ν``. The damped steps stop at a small step (``|δ| ≤ atol + rtol · size``),
+    a flat cost (the kept decrease, or a non-negative predicted one, below
+    `flat_decrease` of ``E``), a
+    damping past `STUCK_DAMPING`, or ``E`` at 0. A polish step is kept where ``E`` is not
+    higher by more than that band (the cost's rounding hides the last decreases, the
+    derivatives need the parameters converged).
+
+    Under ``vmap`` every lane runs until the slowest has finished (a finished lane
+    changes nothing); a single problem leaves the loop at its own stopping test.
+
+    **Returns:**
+
+    The final [`LMState`][jaxaffine._core.lm.LMState].
+    """
+    c0, side0 = cost(x)
+    dtype = c0.dtype
+    tiny = tol.tiny(dtype)
+    flat_tol = tol.flat_decrease(dtype)
+
+    def body(state: LMState) -> LMState:
+        polishing = state.i >= steps
+        done = state.converged & ~polishing
+        c, nu = state.cost, state.nu
+        mu = jnp.where(polishing, 0, state.mu).astype(dtype)
+        newton = polishing | ((state.steps >= GN_STEPS) & (nu <= 2) & (state.mu <= MU0))
+        st = solve(state.x, mu, newton)
+        x_new = update(state.x, st.delta)
+        c_new, side_new = cost(x_new)
+        pred = mu * st.d_delta - st.g_delta  # the quadratic model's decrease of E
+        rho = (c - c_new) / jnp.maximum(pred, tiny)
+        accept = jnp.isfinite(c_new) & jnp.where(polishing, c_new <= c * (1 + flat_tol), (c_new < c) & ~done)
+        mu_kept = mu * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3)
+        mu = jnp.where(polishing, state.mu, jnp.where(accept, mu_kept, jnp.where(done, mu, mu * nu)))
+        nu = jnp.where(polishing | done, nu, jnp.where(accept, 2.0, 2 * nu)).astype(dtype)
+        small = st.norm <= atol + rtol * size(state.x)
+        ftol = flat_tol * c
+        flat = (accept & (c - c_new <= ftol)) | ((pred >= 0) & (pred <= ftol) & (mu < 1))
+        stuck = ~(mu < tol.STUCK_DAMPING)
+        pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
+        x, side, c = pick(x_new, state.x), pick(side_new, state.side), jnp.where(accept, c_new, c)
+        converged = state.converged | ((small | flat | stuck | (c <= tiny)) & ~polishing)
+        taken = state.steps + jnp.where(done | polishing, 0, 1)
+        i = jnp.where(converged & (state.i < steps), steps, state.i + 1)
+        return LMState(x, c, side, mu, nu, taken, converged, i)
+
+    zero = jnp.asarray(0)
+    init = LMState(x, c0, side0, jnp.asarray(MU0, dtype), jnp.asarray(2.0, dtype), zero, c0 <= tiny, zero)
+    init = eqx.tree_at(lambda s: s.i, init, jnp.where(init.converged, steps, 0))
+
+    # the loop carries its whole state as one vector (counters and flags as floats, exact):
+    # XLA:CPU then writes the body's outputs from one fusion, instead of one fusion per
+    # output, each with its own copy of the shared computation (the step, the tests)
+    def flat(s: LMState):
+        return (s.x, s.cost, s.side, s.mu, s.nu, s.steps.astype(dtype), s.converged.astype(dtype), s.i.astype(dtype))
+
+    pack, unpack = _packing(flat(init))
+
+    def state_of(vec):
+        x, c, side, mu, nu, k, conv, i = unpack(vec)
+        return LMState(x, c, side, mu, nu, k.astype(init.steps.dtype), conv > 0, i.astype(init.i.dtype))
+
+    out = jax.lax.while_loop(
+        lambda v: unpack(v)[-1] < steps + polish, lambda v: pack(flat(body(state_of(v)))), pack(flat(init))
+    )
+    return state_of(out)
+
+
+def _packing(tree):
+    """``(pack, unpack)``: a pytree of float arrays (of one dtype) as one vector, scalars
+    stacked in groups of at most 8 (XLA:CPU fuses no wider concatenation)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    shapes = [jnp.shape(a) for a in leaves]
+    sizes = [int(np.prod(s)) for s in shapes]
+    dtype = jnp.result_type(*leaves)
+
+    def pack(tree):
+        pieces, group = [], []
+        for a in jax.tree.leaves(tree):
+            a = jnp.asarray(a, dtype)
+            if a.ndim == 0:
+                group.append(a)
+                if len(group) == 8:
+                    pieces.append(jnp.stack(group))
+                    group = []
+                continue
+            if group:
+                pieces.append(jnp.stack(group))
+                group = []
+            pieces.append(a.reshape(-1))
+        if group:
+            pieces.append(jnp.stack(group))
+        return jnp.concatenate(pieces)
+
+    def unpack(vec):
+        out, at = [], 0
+        for shape, n in zip(shapes, sizes):
+            out.append(vec[at : at + n].reshape(shape))
+            at += n
+        return jax.tree.unflatten(treedef, out)
+
+    return pack, unpack
+
+
+# ----------------------------------------------------------------------------------
+# the implicit-function derivative
+
+
+def implicit_minimizer(x, data, aux, gradient, solve, tangent):
+    """``x``, a minimizer of ``E(·; data)``, with the tangent of the implicit function
+    theorem at it: the stationarity condition ``∇_θ E(x; data) = 0`` in the caller's local
+    parameters ``θ`` differentiated in ``data`` gives ``H dθ = -∂_data ∇_θ E · d(data)``.
+
+    **Arguments:**
+
+    - `x`: the minimizer (a pytree of arrays); its value passes through.
+    - `data`: the data ``E`` depends on (a pytree of float arrays: points, weights,
+      visibility, intrinsics). Every leaf's tangent counts: weights and visibility are
+      data like any other.
+    - `aux`: arrays that select the problem's structure without a derivative (the
+      held parameters of a gauge), or None.
+    - `gradient(x, data, aux)`: the stationarity residual ``∇_θ E / 2`` at ``x``.
+    - `solve(x, data, aux, b)`: ``dθ`` solving ``H dθ = b``, ``H`` the full Hessian of
+      ``E / 2`` in ``θ`` at ``x`` (its gradient's derivative in ``θ``).
+    - `tangent(x, data, aux, dθ, ddata)`: the tangent of ``x`` itself, from the local
+      one (a retraction's derivative; outputs that depend on the data directly, such as
+      the cost, take ``ddata`` too).
+
+    The derivative does not depend on how ``x`` was found (the iterations carry none).
+    """
+
+    @jax.custom_jvp
+    def attach(x, data, aux):
+        return x
+
+    @attach.defjvp
+    def attach_jvp(primals, tangents):
+        x, data, aux = primals
+        ddata = tangents[1]
+        _, db = jax.jvp(lambda d: gradient(x, d, aux), (data,), (ddata,))
+        dtheta = solve(x, data, aux, jax.tree.map(jnp.negative, db))
+        return x, tangent(x, data, aux, dtheta, ddata)
+
+    return attach(x, data, aux)
+
+
+# ----------------------------------------------------------------------------------
+# optimistix, then the polish
+
+
+def _dense_polish(fn, args):
+    """`levenberg_marquardt`'s pieces for the undamped polish of a dense problem
+    ``r = fn(p, args)`` on the flat parameters ``p`` (``steps = 0``: ``μ`` is always 0):
+    the Jacobian by forward mode (one pass per parameter, vmapped), the Gauss–Newton
+    normal equations by [`cholesky`][jaxaffine.linalg.cholesky] (the full Hessian is not
+    formed: from the optimistix solution the polish converges linearly, at the rate of the
+    residual curvature)."""
+
+    def cost(p):
+        r = fn(p, args)
+        return jnp.sum(r * r), None
+
+    def solve(p, mu, newton):
+        del mu, newton
+        r, pull = jax.linearize(lambda q: fn(q, args), p)
         J = jax.vmap(pull, out_axes=1)(jnp.eye(p.shape[0], dtype=p.dtype))  # (m, n)
-        A = J.T @ J
-        L = cholesky(A)
-        d = cho_solve(L, -(J.T @ r))
-        return jnp.where(jnp.all(jnp.isfinite(d)), p + d, p)
+        g = J.T @ r
+        delta = cho_solve(cholesky(J.T @ J), -g)
+        zero = jnp.zeros((), p.dtype)
+        return Step(delta, jnp.sum(g * delta), zero, zero)
 
-    return unravel(jax.lax.fori_loop(0, steps, step, flat))
+    return cost, solve
 
 
 def least_squares(fn, y0, args, rtol, atol, max_steps):
-    """LM, then up to ``POLISH_STEPS`` undamped Gauss–Newton steps; returns
-    ``(y, num_steps, result)``.
+    """optimistix's Levenberg–Marquardt, then ``POLISH_STEPS`` undamped Gauss–Newton
+    steps of `levenberg_marquardt`; returns ``(y, num_steps, result)``.
 
     With non-zero residuals LM's gain-ratio test compares cost decreases that fall
     below the cost's rounding error once the parameters are within ~sqrt(eps) of the
-    optimum; the damping then grows and LM stops there. Gauss–Newton steps do not test
-    the cost, so they carry the parameters to rounding accuracy (needed for
-    derivatives by finite differences and for agreement with the closed forms). The
-    polished point is kept only if its cost is not higher (to rounding) than LM's.
-    The derivatives are optimistix's implicit adjoint of the LM solution (the
-    optimality conditions, with the LAPACK-free solver); the polish moves the value by
-    ~sqrt(eps) relative and carries no derivative of its own."""
+    optimum; the damping then grows and LM stops there. The polish steps carry the
+    parameters to rounding accuracy (needed for derivatives by finite differences and
+    for agreement with the closed forms); each is kept only where the cost is not
+    higher, to rounding. The derivatives are optimistix's implicit adjoint of the LM
+    solution (the optimality conditions, with the LAPACK-free solver); the polish moves
+    the value by ~sqrt(eps) relative and carries no derivative of its own."""
     # the adjoint's operator is the (symmetric) Hessian of the cost at the solution:
     # solved directly, without squaring its condition number in normal equations
     adjoint = optx.ImplicitAdjoint(linear_solver=ClosedCholesky())
@@ -141,13 +378,9 @@ def least_squares(fn, y0, args, rtol, atol, max_steps):
     )
     y_lm = sol.value
     y_fix, a_fix = jax.lax.stop_gradient((y_lm, args))
-    y_pol = _gauss_newton_polish(fn, y_fix, a_fix, POLISH_STEPS)
-
-    def cost(y):
-        r = fn(y, a_fix)
-        return jnp.sum(r * r)
-
-    c0, c1 = cost(y_fix), cost(y_pol)
-    ok = jnp.isfinite(c1) & (c1 <= c0 * (1 + 64 * jnp.finfo(c0.dtype).eps))
-    y = jax.tree.map(lambda a, b: a + jax.lax.stop_gradient(jnp.where(ok, b - a, 0)), y_lm, y_pol)
+    flat, unravel = jfu.ravel_pytree(y_fix)
+    cost, solve = _dense_polish(lambda p, a: fn(unravel(p), a), a_fix)
+    final = levenberg_marquardt(flat, cost, solve, jnp.add, lambda p: 0.0, 0, rtol=0.0, atol=0.0)
+    y_pol = unravel(final.x)
+    y = jax.tree.map(lambda a, b: a + jax.lax.stop_gradient(b - a), y_lm, y_pol)
     return y, sol.stats["num_steps"], map_result(sol.result)

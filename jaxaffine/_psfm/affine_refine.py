@@ -24,8 +24,8 @@ parameters from LM's stopping point (the cost converged to rounding, the paramet
 ~sqrt(eps)) to rounding accuracy; a polished point is kept only if its cost is not
 higher.
 
-Derivatives (custom JVP): the implicit-function tangent at the minimum,
-``H (dF, dS) = -∂_Y ∇E · dY``, with the full Hessian ``H`` (Gauss–Newton blocks plus the
+Derivatives (`jaxaffine._core.lm.implicit_minimizer`): the implicit-function tangent at the
+minimum, ``H (dF, dS) = -∂_(Y, w) ∇E · (dY, dw)``, with the full Hessian ``H`` (Gauss–Newton blocks plus the
 residual terms ``r_ija ∂²r/∂F_i∂s_j``), solved by the same Schur complement with the
 same camera held; exact for every gauge-invariant output (for the affine cameras and
 points themselves it is the tangent in that gauge).
@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from .._core.lm import implicit_minimizer
+from .._numerics import tolerances as tol
 from .._numerics.linalg import cho_solve, cholesky, inv2
 
 _MU0 = 1e-3
@@ -84,7 +86,7 @@ def _floor(F, S, w):
         w2 * jnp.sum(F[:, :, :2] ** 2, axis=(1, 2))[:, None]
     )
     n = 6 * F.shape[0] + 2 * S.shape[0]
-    return jnp.finfo(F.dtype).eps * diag / n + jnp.finfo(F.dtype).tiny
+    return tol.damping_floor(F.dtype) * diag / n + tol.tiny(F.dtype)
 
 
 def _fix(Sc, rhs, fixed):
@@ -191,10 +193,9 @@ class _LMState(eqx.Module):
 
 def _lm(F, S, Y, w, max_steps: int, rtol):
     dtype = F.dtype
-    tiny = jnp.finfo(dtype).tiny
+    tiny = tol.tiny(dtype)
     fixed = fixed_cameras(F, w)
-
-    FLAT_TOLERANCE = jnp.finfo(dtype).eps ** 0.625
+    flat_tol = tol.flat_decrease(dtype)
 
     def cost(F, S):
         r = residuals(F, S, Y, w)
@@ -221,9 +222,9 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         # little left to gain: the accepted decrease, or the model's predicted one, is below
         # eps^(5/8) of the cost (1.6e-10 in float64); the Newton polish below takes the
         # parameters from there (~eps^(5/16) relative) to rounding in two steps
-        ftol = FLAT_TOLERANCE * c
+        ftol = flat_tol * c
         flat = (accept & (c - cn <= ftol)) | ((pred <= ftol) & (mu < 1))
-        stuck = ~(mu < 1e20)  # no decrease in any damped direction: a minimum to rounding
+        stuck = ~(mu < tol.STUCK_DAMPING)  # no decrease in any damped direction: a minimum to rounding
         F = jnp.where(accept, Fn, F)
         S = jnp.where(accept, Sn, S)
         c = jnp.where(accept, cn, c)
@@ -250,7 +251,7 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         dF, dS, _, _ = _schur_solve(C, P, W, gF, gS, 0.0, _floor(F, S, w), fixed, w)
         Fn, Sn = F + dF, S + dS
         cn = cost(Fn, Sn)
-        ok = jnp.isfinite(cn) & (cn <= c * (1 + 64 * jnp.finfo(dtype).eps))
+        ok = jnp.isfinite(cn) & (cn <= c * (1 + tol.cost_rounding(dtype)))
         return jnp.where(ok, Fn, F), jnp.where(ok, Sn, S), jnp.where(ok, cn, c)
 
     F, S, c = jax.lax.fori_loop(0, POLISH_STEPS, polish, (F, S, c))
@@ -259,31 +260,34 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
 
 def refine_affine(F0, S0, Y, w, max_steps: int, rtol):
     """LM from ``(F0 (M, 2, 3), S0 (N, 2))`` on ``Y`` (M, N, 2) with weights ``w`` (M, N).
-    Returns ``(F, S, steps, converged)``; differentiable w.r.t. ``Y`` (implicit JVP)."""
+    Returns ``(F, S, steps, converged)``; differentiable w.r.t. ``Y`` and ``w`` (implicit
+    JVP)."""
     return _refine(F0, S0, Y, w, max_steps, rtol)
 
 
 def _refine(F0, S0, Y, w, max_steps, rtol):
-    F, S, k, converged = _lm(
-        jax.lax.stop_gradient(F0), jax.lax.stop_gradient(S0), jax.lax.stop_gradient(Y), w, max_steps, rtol
-    )
-    F, S = _attach(F, S, Y, w)
+    F, S, k, converged = _lm(*jax.lax.stop_gradient((F0, S0, Y, w)), max_steps, rtol)
+    F, S = implicit_minimizer((F, S), (Y, w), None, _stationarity, _hessian_solve, _identity)
     return F, S, k, converged
 
 
-@jax.custom_jvp
-def _attach(F, S, Y, w):
-    """Identity on the minimizer ``(F, S)``; its JVP is the implicit-function tangent."""
-    return F, S
+def _stationarity(x, data, aux):
+    del aux
+    gF, gS, _ = _gradient(x[0], x[1], *data)
+    return gF, gS
 
 
-@_attach.defjvp
-def _attach_jvp(primals, tangents):
-    F, S, Y, w = primals
-    _, _, dY, _ = tangents
-    (_, (dgF, dgS, _)) = jax.jvp(lambda Y_: _gradient(F, S, Y_, w), (Y,), (dY,))
+def _hessian_solve(x, data, aux, b):
+    """``H (dF, dS) = b`` with the full Hessian, by the Schur complement on the points,
+    the gauge's camera held."""
+    del aux
+    (F, S), (Y, w) = x, data
     r = residuals(F, S, Y, w)
     C, P, W = _blocks(F, S, w, r)
-    floor = _floor(F, S, w)
-    dF, dS, _, _ = _schur_solve(C, P, W, dgF, dgS, 0.0, floor, fixed_cameras(F, w), w)
-    return (F, S), (dF, dS)
+    dF, dS, _, _ = _schur_solve(C, P, W, -b[0], -b[1], 0.0, _floor(F, S, w), fixed_cameras(F, w), w)
+    return dF, dS
+
+
+def _identity(x, data, aux, dtheta, ddata):
+    del x, data, aux, ddata
+    return dtheta

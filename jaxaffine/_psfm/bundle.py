@@ -27,6 +27,7 @@ from .._core.check import check_shape, float_dtype
 from .._core.jit import public
 from .._core.lm import least_squares, tolerances
 from .._core.results import RESULTS
+from .._numerics.linalg import safe_sqrt
 from .sparse_bundle import sparse_bundle_adjust
 
 DEFAULT_STEPS = 30
@@ -99,7 +100,7 @@ def _dense(S0, cameras, Y, visible, max_steps, rtol, atol) -> BundleResult:
     G = _gauge_basis(jax.lax.stop_gradient(S0), not isinstance(cams0, OrthographicCamera))
     params0 = {"dS": jnp.zeros_like(S0), "cams": jax.vmap(zero_increments)(cams0)}
     fn = lambda p, a: _ba_residuals(p, a)[0]  # noqa: E731
-    args = (cams0, jax.lax.stop_gradient(S0), G, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V))
+    args = (cams0, jax.lax.stop_gradient(S0), G, jnp.where(V[..., None] > 0, Y, 0), safe_sqrt(V))
     rtol, atol = tolerances(dtype, rtol, atol)
     y, steps, result = least_squares(fn, params0, args, rtol, atol, max_steps)
     r, S, cams = _ba_residuals(y, args)
@@ -132,9 +133,10 @@ def bundle_adjust(
     Solver: for the affine cameras (orthographic, weak-perspective, paraperspective) a
     block-sparse Levenberg–Marquardt (`jaxaffine._psfm.sparse_bundle`): the 2 × 2 point
     blocks are eliminated by the Schur complement and the reduced camera system (5 or 6
-    parameters per view) is solved by a block elimination without LAPACK; ``max_steps``
-    steps in a fixed loop (every problem of a batch runs them all; a converged problem
-    is left unchanged), then two Gauss–Newton polishing steps. ``O(M² N)`` per step.
+    parameters per view) is solved by a block elimination without LAPACK; at most
+    ``max_steps`` damped steps (a problem stops at its convergence test; under ``vmap``
+    a converged problem is left unchanged while the others finish), then two undamped
+    Newton steps on the full Hessian. ``O(M² N)`` per step.
     Perspective cameras use the dense optimistix Levenberg–Marquardt (``max_steps`` an
     upper bound).
 
@@ -170,7 +172,7 @@ def bundle_adjust(
     rtol, atol = tolerances(dtype, rtol, atol)
     finite = jnp.all(jnp.isfinite(S0)) & jnp.all(jnp.isfinite(jnp.where(V[..., None] > 0, Y, 0)))
     S, cams, cost, steps, converged = sparse_bundle_adjust(
-        S0, cams0, jnp.where(V[..., None] > 0, Y, 0), jnp.sqrt(V), max_steps, rtol, atol
+        S0, cams0, jnp.where(V[..., None] > 0, Y, 0), safe_sqrt(V), max_steps, rtol, atol
     )
     result = RESULTS.where(converged, RESULTS.successful, RESULTS.max_steps_reached)
     result = RESULTS.where(jnp.isfinite(cost), result, RESULTS.solver_failed)

@@ -11,14 +11,14 @@ the residual ``F_i h_j - y_ij`` (``h_j = (s_j, 1)``) is bilinear in ``(F_i, s_j)
 Jacobian of view ``i``'s parameters is ``D_i h_j`` with ``D_i = ∂F_i/∂c_i`` (2 × 3 × p,
 by forward mode on one view).
 
-One Levenberg–Marquardt step (Marquardt's diagonal scaling, Nielsen's damping update):
-the 2 × 2 point blocks ``P_j = Σ_i w_ij² A_iᵀ A_i`` are inverted in closed form, the
+One step of the package's Levenberg–Marquardt driver
+(`jaxaffine._core.lm.levenberg_marquardt`: Marquardt's diagonal scaling, Nielsen's damping
+update): the 2 × 2 point blocks ``P_j = Σ_i w_ij² A_iᵀ A_i`` are inverted in closed form, the
 Schur complement ``U - W P⁻¹ Wᵀ`` is formed on the affine matrices (6M × 6M, the
 Kronecker form ``W_ij = w_ij² h_j ⊗ A_i`` of `jaxaffine._psfm.affine_refine`) and
 projected onto the pose parameters, ``Dᵀ (U - W P⁻¹ Wᵀ) D`` (pM × pM), which the
 block elimination `jaxaffine._numerics.linalg.spd_block_solve` solves (no LAPACK); the points
-follow by back-substitution. ``O(M² N)`` per step, every lane of a ``vmap`` running the
-same fixed number of steps (a step after convergence changes nothing).
+follow by back-substitution. ``O(M² N)`` per step.
 
 Gauge. Planar reconstruction is defined up to an in-plane motion of the plane for
 orthographic cameras; for weak-/paraperspective cameras, whose planar matrices
@@ -39,12 +39,12 @@ With ``c⁰_j, c_j`` the centred initial and refined points, ``a = Σ c⁰·c``,
 the constraints for ``(p, q) ∝ (a, -b)``, scaled to ``|(p, q)| = 1`` (orthographic) or
 by ``Σ|c⁰|² / (a² + b²)``.
 
-After the LM steps, ``POLISH_STEPS`` undamped Newton steps (the same loop body with
-``μ = 0`` and the residual terms ``Σ r ∂²r`` of the full Hessian switched on) carry the
-parameters from LM's stopping test to rounding accuracy; a polished point is kept only
-if its cost is not higher.
+The driver's undamped Newton steps (the same step with ``μ = 0`` and the residual terms
+``Σ r ∂²r`` of the full Hessian switched on) carry the parameters from LM's stopping
+test to rounding accuracy.
 
-Derivatives (custom JVP, implicit function theorem at the minimum): the tangent of
+Derivatives (`jaxaffine._core.lm.implicit_minimizer`, implicit function theorem at the
+minimum): the tangent of
 ``(c, S)`` solves ``H (δc, δS) = -∂_(Y, w) ∇E · (dY, dw)`` with the full Hessian by the same
 Schur complement, the reference view held; the gauge map above is differentiated as it
 is, so the tangents are those of the returned gauge.
@@ -54,13 +54,11 @@ import equinox as eqx
 import jax
 import jax.flatten_util as jfu
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
 
 from .._core.cameras import OrthographicCamera, camera_from_increments, zero_increments
+from .._core.lm import Step, implicit_minimizer, levenberg_marquardt
+from .._numerics import tolerances as tol
 from .._numerics.linalg import inv2, spd_block_solve
-
-_MU0 = 1e-3
-POLISH_STEPS = 2
 
 
 def _h(S):
@@ -200,55 +198,51 @@ def _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature=None):
     return dc, dS, dCc, dP, floor
 
 
-def _newton_solve(F, D, D2, S, w, r, gF, gS, bF, bS, held):
-    """Solve ``H (δc, δS) = -(Dᵀ bF, bS)`` with the full Hessian ``H`` at ``(F, S)``: the
+def _hessian_solve(x, data, held, b):
+    """Solve ``H (δc, δS) = b`` with the full Hessian ``H`` at ``x = (cams, S)``: the
     Gauss–Newton blocks plus the residual terms ``Σ_a r_ija ∂²r_ija`` (``∂²F_i/∂c_i²``
-    contracted with the F-gradient ``gF``; ``r_ija D_i[a, b]`` in the coupling).
+    contracted with the F-gradient; ``r_ija D_i[a, b]`` in the coupling).
 
     Where ``H`` is not positive definite — the loop stopped short of a minimum, where the
     implicit function theorem does not apply — the Gauss–Newton matrix (positive
     semi-definite) is used instead, so that the tangents, and the reverse-mode
     derivatives through them, stay finite. The choice is made on the primal values
     (one extra factorization), before the solve that the tangents go through."""
-    bc = jnp.einsum("maqk,maq->mk", D, bF)
-    tiny = jnp.finfo(F.dtype).tiny
+    (cams, S), (Y, w) = x, data
+    F = _affine(cams)
+    D = jax.vmap(_view_D)(cams)
+    gF, _, r = _gradient(F, S, Y, w)
+    curvature = (gF, jax.vmap(_view_D2)(cams), r)
 
     def solve(b_c, b_S, on):
         Cc, P, Wc = _blocks(F, D, S, w)
-        Cc, Wc = _with_curvature(Cc, Wc, D, w, gF, D2, r, on)
-        return _solve(Cc, P, Wc, b_c, b_S, 0.0, tiny, held, w)
+        Cc, Wc = _with_curvature(Cc, Wc, D, w, *curvature, on)
+        return _solve(Cc, P, Wc, -b_c, -b_S, 0.0, tol.tiny(S.dtype), held, w)
 
-    pivot = jax.lax.stop_gradient(solve(jnp.zeros_like(bc), jnp.zeros_like(bS), 1.0)[-1])
-    dc, dS, _, _, _ = solve(bc, bS, (pivot > 0).astype(F.dtype))
+    pivot = jax.lax.stop_gradient(solve(jnp.zeros_like(b[0]), jnp.zeros_like(b[1]), 1.0)[-1])
+    dc, dS, _, _, _ = solve(*b, (pivot > 0).astype(S.dtype))
     return dc, dS
+
+
+def _stationarity(x, data, held):
+    """The gradient of ``E / 2`` in the local parameters: ``(Dᵀ g_F, g_S)``."""
+    del held
+    cams, S = x
+    gF, gS, _ = _gradient(_affine(cams), S, *data)
+    return jnp.einsum("maqk,maq->mk", jax.vmap(_view_D)(cams), gF), gS
+
+
+def _tangent(x, data, held, dtheta, ddata):
+    del data, held, ddata
+    cams, _ = x
+    dc, dS = dtheta
+    _, dcams = jax.jvp(lambda d: _update(cams, d), (jnp.zeros_like(dc),), (dc,))
+    return dcams, dS
 
 
 def _update(cams, dc):
     _, unravel = _unravel(jax.tree.map(lambda a: a[0], cams))
     return jax.vmap(lambda c, d: camera_from_increments(c, unravel(d)))(cams, dc)
-
-
-class _LMState(eqx.Module):
-    """The state of the fixed Levenberg–Marquardt loop of `_lm`.
-
-    **Fields:**
-
-    - `cams`: the cameras (batched module, leading axis M).
-    - `S`: (N, 2) the points.
-    - `cost`: () ``E`` at ``(cams, S)``.
-    - `mu`: () the damping.
-    - `nu`: () Nielsen's factor by which a rejected step multiplies the damping.
-    - `steps`: () int, the steps taken before convergence.
-    - `converged`: () bool, a stopping test has passed (later steps change nothing).
-    """
-
-    cams: eqx.Module
-    S: Float[Array, "N 2"]
-    cost: Float[Array, ""]
-    mu: Float[Array, ""]
-    nu: Float[Array, ""]
-    steps: Int[Array, ""]
-    converged: Bool[Array, ""]
 
 
 def _cost(cams, S, Y, w):
@@ -257,80 +251,38 @@ def _cost(cams, S, Y, w):
 
 
 def _lm(cams, S, Y, w, steps: int, rtol, atol):
+    """`levenberg_marquardt` on ``(cams, S)``: the damped steps on the Gauss–Newton
+    blocks, the polish with the residual terms of the full Hessian switched on."""
     dtype = S.dtype
-    eps = jnp.finfo(dtype).eps
-    tiny = jnp.finfo(dtype).tiny
     held = _held(cams, reference_view(_affine(cams), w), jnp.any(w > 0, axis=1))
     n_par = held.size + S.size
-    FLAT_TOLERANCE = eps**0.625
 
     def floor_fn(Cc, P):
         trace = jnp.sum(jnp.diagonal(Cc, axis1=1, axis2=2)) + jnp.sum(jnp.diagonal(P, axis1=1, axis2=2))
-        return eps * trace / n_par + tiny
+        return tol.damping_floor(dtype) * trace / n_par + tol.tiny(dtype)
 
-    def body(i, state: _LMState) -> _LMState:
-        # steps 0 … steps-1: Levenberg–Marquardt (Gauss–Newton blocks); then POLISH_STEPS
-        # undamped Newton steps (μ = 0, the full Hessian: LM stops with the parameters
-        # ~sqrt(eps) from the optimum and Gauss–Newton converges only linearly with
-        # non-zero residuals), kept where the cost is not higher to rounding — one body
-        polishing = i >= steps
-        cams, S, c, nu = state.cams, state.S, state.cost, state.nu
-        done = state.converged & ~polishing
-        mu = jnp.where(polishing, 0, state.mu)
+    def solve(x, mu, newton):
+        cams, S = x
         F = _affine(cams)
         D = jax.vmap(_view_D)(cams)
         gF, gS, r = _gradient(F, S, Y, w)
         gc = jnp.einsum("maqk,maq->mk", D, gF)
-        on = polishing.astype(dtype)
-        curvature = (gF, jax.vmap(_view_D2)(cams), r, on)
+        curvature = (gF, jax.vmap(_view_D2)(cams), r, newton.astype(dtype))
         dc, dS, dCc, dP, floor = _gn_step(F, D, S, w, gc, gS, mu, floor_fn, held, curvature)
-        cams_n, S_n = _update(cams, dc), S + dS
-        cn = _cost(cams_n, S_n, Y, w)
-        # predicted decrease of E by the Gauss–Newton model: δᵀ (μ D δ - g)
         Dd = jnp.sum(dc * dc * (dCc + floor)) + jnp.sum(dS * dS * (dP + floor))
-        pred = mu * Dd - jnp.sum(dc * gc) - jnp.sum(dS * gS)
-        rho = (c - cn) / jnp.maximum(pred, tiny)
-        accept = jnp.isfinite(cn) & jnp.where(polishing, cn <= c * (1 + 64 * eps), (cn < c) & ~done)
-        mu_acc = mu * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3)
-        mu_next = jnp.where(accept, mu_acc, jnp.where(done, mu, mu * nu))
-        mu = jnp.where(polishing, state.mu, mu_next)
-        nu = jnp.where(polishing | done, nu, jnp.where(accept, 2.0, 2 * nu)).astype(dtype)
         dF = jnp.einsum("maqk,mk->maq", D, dc)
-        step = jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS))
-        size = jnp.sqrt(jnp.sum(F * F) + jnp.sum(S * S))
-        small = accept & (step <= atol + rtol * size)
-        ftol = FLAT_TOLERANCE * c
-        flat = (accept & (c - cn <= ftol)) | ((pred <= ftol) & (mu < 1))
-        stuck = ~(mu < 1e20)  # no decrease in any damped direction: a minimum to rounding
-        pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
-        cams, S, c = pick(cams_n, cams), pick(S_n, S), jnp.where(accept, cn, c)
-        converged = state.converged | ((small | flat | stuck | (c <= tiny)) & ~polishing)
-        taken = state.steps + jnp.where(done | polishing, 0, 1)
-        return _LMState(cams, S, c, mu, nu, taken, converged)
+        return Step((dc, dS), jnp.sum(dc * gc) + jnp.sum(dS * gS), Dd, jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS)))
 
-    c0 = _cost(cams, S, Y, w)
-    init = _LMState(cams, S, c0, jnp.asarray(_MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), c0 <= tiny)
-    final = jax.lax.fori_loop(0, steps + POLISH_STEPS, body, init)
-    return final.cams, final.S, final.steps, final.converged, held
+    def size(x):
+        F = _affine(x[0])
+        return jnp.sqrt(jnp.sum(F * F) + jnp.sum(x[1] * x[1]))
 
+    def cost(x):
+        return _cost(*x, Y, w), None
 
-@jax.custom_jvp
-def _attach(cams, S, Y, w, held):
-    """Identity on the minimizer ``(cams, S)``; its JVP is the implicit-function tangent."""
-    return cams, S
-
-
-@_attach.defjvp
-def _attach_jvp(primals, tangents):
-    cams, S, Y, w, held = primals
-    _, _, dY, dw, _ = tangents
-    F = _affine(cams)
-    (gF, gS, r), (dgF, dgS, _) = jax.jvp(lambda Y_, w_: _gradient(F, S, Y_, w_), (Y, w), (dY, dw))
-    D = jax.vmap(_view_D)(cams)
-    D2 = jax.vmap(_view_D2)(cams)
-    dc, dS = _newton_solve(F, D, D2, S, w, r, gF, gS, dgF, dgS, held)
-    _, dcams = jax.jvp(lambda d: _update(cams, d), (jnp.zeros_like(dc),), (dc,))
-    return (cams, S), (dcams, dS)
+    update = lambda x, d: (_update(x[0], d[0]), x[1] + d[1])  # noqa: E731
+    final = levenberg_marquardt((cams, S), cost, solve, update, size, steps, rtol=rtol, atol=atol)
+    return final.x[0], final.x[1], final.steps, final.converged, held
 
 
 def _to_dense_gauge(cams, S, S0, with_scale: bool):
@@ -365,13 +317,13 @@ def _to_dense_gauge(cams, S, S0, with_scale: bool):
 
 def sparse_bundle_adjust(S0, cams0, Y, w, steps: int, rtol, atol):
     """The block-sparse bundle adjustment of affine cameras from ``(S0 (N, 2), cams0)``
-    on ``Y`` (M, N, 2) with weights ``w`` (M, N): ``steps`` LM steps (a fixed loop) and
-    ``POLISH_STEPS`` Newton steps. Returns ``(S, cams, cost, num_steps, converged)``;
+    on ``Y`` (M, N, 2) with weights ``w`` (M, N): at most ``steps`` LM steps and the
+    driver's Newton polish. Returns ``(S, cams, cost, num_steps, converged)``;
     differentiable w.r.t. ``Y`` and ``w`` (implicit JVP), the gauge that of the dense
     bundle adjustment at ``S0``."""
     S0 = jax.lax.stop_gradient(S0)
     cams0 = jax.lax.stop_gradient(cams0)
     cams, S, k, converged, held = _lm(cams0, S0, jax.lax.stop_gradient(Y), jax.lax.stop_gradient(w), steps, rtol, atol)
-    cams, S = _attach(cams, S, Y, w, held)
+    cams, S = implicit_minimizer((cams, S), (Y, w), held, _stationarity, _hessian_solve, _tangent)
     cams, S = _to_dense_gauge(cams, S, S0, not isinstance(cams0, OrthographicCamera))
     return S, cams, _cost(cams, S, Y, w), k, converged

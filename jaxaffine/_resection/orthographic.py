@@ -54,7 +54,7 @@ from .core import (
 )
 
 ROOT_ITERATIONS = 16
-POLISH_STEPS = 3
+ROOT_POLISH_STEPS = 3
 
 # ----------------------------------------------------------------------------------
 # the sextic p₃ of §4.5.7 / Table 2, re-derived from eqs. 28–30 in the invariants of B₀
@@ -322,7 +322,7 @@ def _polish_terms(Q, Zn, W):
     return J, jnp.stack(g), jnp.stack([jnp.stack(row) for row in H])
 
 
-def _polish(Q, Zn, sn, steps: int = POLISH_STEPS):
+def _polish(Q, Zn, sn, steps: int = ROOT_POLISH_STEPS):
     """Safeguarded Newton steps on ``J(ω) = ||[Q exp([ω]×)]₂ₓ₂ W - Z||²`` (exact
     gradient and Hessian in closed form); a step is kept only if it lowers the cost.
 

@@ -59,8 +59,10 @@ from .._core.check import (
     sanitize,
 )
 from .._core.jit import public
+from .._core.lm import implicit_minimizer
 from .._core.results import RESULTS, first_failure
 from .._core.rotations import hat
+from .._numerics import tolerances as tol
 from .._numerics.lists import (
     l_add,
     l_adj_sym3,
@@ -312,7 +314,7 @@ def _damped_solve(H, Hgn, g, mu):
     """``(H + μ (diag H_GN + floor)) δ = -g`` (`_solve6`); ``floor`` a relative ``eps``
     of the trace (so a rank-deficient ``H`` still gives a step)."""
     dH = [Hgn[i][i] for i in range(6)]
-    floor = jnp.finfo(g[0].dtype).eps * sum(dH) / 6 + jnp.finfo(g[0].dtype).tiny
+    floor = tol.damping_floor(g[0].dtype) * sum(dH) / 6 + tol.tiny(g[0].dtype)
     Hd = [[H[i][k] + (mu * (dH[i] + floor) if i == k else 0.0) for k in range(6)] for i in range(6)]
     return _solve6(Hd, [-x for x in g])
 
@@ -324,7 +326,7 @@ def _lm(R, t, dt: _Data, max_steps: int):
     The first ``_GN_STEPS`` steps use the Gauss–Newton matrix (positive semi-definite:
     robust far from the minimum), the later ones the full Hessian (quadratic
     convergence). A step is kept if it does not raise ``E`` beyond its rounding
-    (``64 eps E``: near the minimum the decrease is below the cost's rounding while the
+    (`cost_rounding`: near the minimum the decrease is below the cost's rounding while the
     parameters still move, and the derivatives need them converged). The damping ``μ``
     is divided by 10 when a step is kept (down to 1e-4) and multiplied by 16 when it is
     rejected.
@@ -334,7 +336,7 @@ def _lm(R, t, dt: _Data, max_steps: int):
     pose and the cost at the candidate; iteration 0 evaluates the start. Returns ``(R, t,
     E, in_front)``."""
     dtype = t.dtype
-    eps = jnp.finfo(dtype).eps
+    slack = tol.cost_rounding(dtype)
 
     def unpack(state):
         e = [state[i] for i in range(15)]
@@ -350,7 +352,7 @@ def _lm(R, t, dt: _Data, max_steps: int):
         delta = [jnp.where(k > 0, d, 0) for d in _damped_solve(Hk, Hgn, g, mu)]
         Rn, tn = _update(Rl, tl, delta)
         En, nb = _cost_behind(Rn, tn, dt)
-        keep = jnp.isfinite(En) & (En <= E * (1 + 64 * eps))
+        keep = jnp.isfinite(En) & (En <= E * (1 + slack))
         mu = jnp.where(keep & (k > 0), jnp.maximum(mu * _MU_DOWN, _MU_MIN), jnp.where(keep, mu, mu * _MU_UP))
         # stacked in groups of at most 8 (XLA:CPU fuses no wider concatenation)
         new = jnp.concatenate([jnp.stack(Rn[0]), jnp.stack(Rn[1]), jnp.stack(Rn[2]), jnp.stack(tn + [En])])
@@ -365,35 +367,32 @@ def _lm(R, t, dt: _Data, max_steps: int):
 # implicit derivatives at the minimum
 
 
-def _half_gradient(R, t, X3, Y, w, K):
+def _stationarity(x, data, aux):
     """``∇_θ E / 2`` at ``θ = 0`` as a function of the data (closed form)."""
-    return jnp.stack(_system(l_from_array(R), [t[i] for i in range(3)], _data(X3, Y, w, K))[2])
+    del aux
+    R, t, _ = x
+    return jnp.stack(_system(l_from_array(R), [t[i] for i in range(3)], _data(*data))[2])
 
 
-@jax.custom_jvp
-def _attach(R, t, E, X3, Y, w, K):
-    """Identity on a minimizer ``(R, t)`` and its cost ``E``; its JVP is the
-    implicit-function tangent of ``(R, t)`` and the cost's total derivative."""
-    return R, t, E
-
-
-@_attach.defjvp
-def _attach_jvp(primals, tangents):
-    R, t, E, X3, Y, w, K = primals
-    _, _, _, dX3, dY, dw, dK = tangents
-    _, dg = jax.jvp(lambda X3_, Y_, w_, K_: _half_gradient(R, t, X3_, Y_, w_, K_), (X3, Y, w, K), (dX3, dY, dw, dK))
-    _, H, _, _ = _system(l_from_array(R), [t[i] for i in range(3)], _data(X3, Y, w, K))
+def _hessian_solve(x, data, aux, b):
+    """``H dθ = b``, ``H`` the closed-form Hessian with a relative `implicit_ridge` (so a
+    minimum where ``H`` is singular to rounding keeps finite tangents)."""
+    del aux
+    R, t, _ = x
+    _, H, _, _ = _system(l_from_array(R), [t[i] for i in range(3)], _data(*data))
     tr = sum(H[i][i] for i in range(6))
-    ridge = 24 * jnp.finfo(t.dtype).eps * jnp.maximum(tr, jnp.finfo(t.dtype).tiny) / 6
+    ridge = tol.implicit_ridge(t.dtype) * jnp.maximum(tr, tol.tiny(t.dtype)) / 6
     H = [[H[i][k] + (ridge if i == k else 0.0) for k in range(6)] for i in range(6)]
-    dtheta = jnp.stack(_solve6(H, [-dg[i] for i in range(6)]))
+    return jnp.stack(_solve6(H, [b[i] for i in range(6)]))
+
+
+def _tangent(x, data, aux, dtheta, ddata):
+    """``dR = [dω]× R``, ``dt = dδt`` and the cost's total derivative."""
+    del aux
+    R, t, _ = x
     dR, dt = hat(dtheta[:3]) @ R, dtheta[3:]
-    _, dE = jax.jvp(
-        lambda R_, t_, X3_, Y_, w_, K_: _cost(R_, t_, _data(X3_, Y_, w_, K_)),
-        (R, t, X3, Y, w, K),
-        (dR, dt, dX3, dY, dw, dK),
-    )
-    return (R, t, E), (dR, dt, dE)
+    _, dE = jax.jvp(lambda R_, t_, d_: _cost(R_, t_, _data(*d_)), (R, t, data), (dR, dt, ddata))
+    return dR, dt, dE
 
 
 def refine_perspective(R0, t0, X3, Y, w, K, max_steps: int, with_side: bool = False):
@@ -403,7 +402,7 @@ def refine_perspective(R0, t0, X3, Y, w, K, max_steps: int, with_side: bool = Fa
     positive depth, if ``with_side``); ``E`` differentiable."""
     sg = jax.lax.stop_gradient
     R, t, E, in_front = _lm(sg(R0), sg(t0), _data(sg(X3), sg(Y), sg(w), sg(K)), max_steps)
-    R, t, E = _attach(R, t, E, X3, Y, w, K)
+    R, t, E = implicit_minimizer((R, t, E), (X3, Y, w, K), None, _stationarity, _hessian_solve, _tangent)
     return (R, t, E, in_front) if with_side else (R, t, E)
 
 

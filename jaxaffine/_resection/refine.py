@@ -32,6 +32,7 @@ from .._core.check import check_points, check_shape, check_weights, float_dtype
 from .._core.jit import public
 from .._core.lm import least_squares, tolerances
 from .._core.results import RESULTS
+from .._numerics.linalg import safe_sqrt
 
 # ----------------------------------------------------------------------------------
 # resection refinement
@@ -96,7 +97,7 @@ def refine_resection(camera, X, Y, weights=None, *, max_steps: int = 200, rtol=N
     Y = check_shape(Y, "Y", (m, 2), dtype)
     w = jnp.maximum(check_weights(weights, m, dtype), 0)
     cam0 = jax.tree.map(lambda a: jax.lax.stop_gradient(jnp.asarray(a, dtype)), camera)
-    sw = jnp.sqrt(w)
+    sw = safe_sqrt(w)
     args = (cam0, X, Y, sw)
     rtol, atol = tolerances(dtype, rtol, atol)
     y, steps, result = least_squares(_resection_residuals, zero_increments(cam0), args, rtol, atol, max_steps)
