@@ -99,6 +99,7 @@ def main():
 
     def wanted(name):
         return any(part in name for part in a.only.split(","))
+
     sys.path.insert(0, export_ref(a.ref))
     ref = importlib.import_module("jaxaffine_ref")
     import jaxaffine as new
