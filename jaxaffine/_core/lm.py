@@ -45,12 +45,8 @@ stops with the cost converged to `flat_decrease` and the parameters ~``eps^(5/16
 the minimum; two quadratically convergent steps take them to rounding."""
 
 MU0 = 1e-3
-"""The initial damping (relative to the diagonal of the Gauss–Newton matrix); at or
-below it, after a kept step, a damped step may use the full Hessian (`levenberg_marquardt`)."""
-
-GN_STEPS = 2
-"""The first damped steps of `levenberg_marquardt`, which use the Gauss–Newton matrix
-(positive semi-definite: robust far from the minimum) whatever the damping."""
+"""The initial damping, relative to the diagonal of the Gauss–Newton matrix
+(`levenberg_marquardt`)."""
 
 # ----------------------------------------------------------------------------------
 # a LAPACK-free Cholesky solver for lineax
@@ -164,7 +160,9 @@ class Step(NamedTuple):
     norm: Array
 
 
-def levenberg_marquardt(x, cost, solve, update, size, steps: int, polish: int = POLISH_STEPS, *, rtol, atol):
+def levenberg_marquardt(
+    x, cost, solve, update, size, steps: int, polish: int = POLISH_STEPS, *, rtol, atol, newton_solve=None
+):
     """Minimize ``E(x) = Σ r(x)²`` from ``x``: at most ``steps`` damped steps, then
     ``polish`` undamped Newton steps, in one loop body compiled once.
 
@@ -173,24 +171,28 @@ def levenberg_marquardt(x, cost, solve, update, size, steps: int, polish: int = 
     - ``cost(x) -> (E, side)``: the cost and any by-product of its pass over the data;
     - ``solve(x, mu, newton) -> Step``: the step ``δ`` solving
       ``(H + μ (diag H_GN + floor)) δ = -g``, ``g`` the gradient of ``E / 2``, ``H`` the
-      Gauss–Newton matrix ``H_GN``, or the full Hessian where the traced bool ``newton``
-      is set;
+      Gauss–Newton matrix ``H_GN`` in the damped steps, the full Hessian in the polish
+      (where the traced bool ``newton`` is set, and ``μ = 0``);
     - ``update(x, δ) -> x``: the step applied (a vector sum, or a retraction);
-    - ``size(x) -> ()``: the parameters' scale for the step-size test.
+    - ``size(x) -> ()``: the parameters' scale for the step-size test;
+    - optionally ``newton_solve(x) -> Step``, the undamped full-Hessian step, where it has
+      another structure than the damped one (which then ignores ``newton``): the polish
+      then runs as a second loop after the damped one, so that neither step is computed
+      where the other is used (under ``vmap`` a branch on a traced flag computes both).
 
-    The policy (Marquardt's diagonal scaling, Nielsen's damping update): the first
-    `GN_STEPS` damped steps, and every step after a rejected one or at a damping above
-    `MU0`, use the Gauss–Newton matrix (positive semi-definite: robust far from the
-    minimum); the others the full Hessian (quadratic convergence, also with large
-    residuals and where two minima merge, where Gauss–Newton is only linear). A damped
-    step is kept where it lowers ``E``; ``μ`` then scales by ``max(1/3, 1 - (2ρ - 1)³)``, ``ρ`` the
-    ratio of the actual to the predicted decrease ``μ δᵀDδ - gᵀδ``, else ``μ ← ν μ``,
-    ``ν ← 2 ν``. The damped steps stop at a small step (``|δ| ≤ atol + rtol · size``),
-    a flat cost (the kept decrease, or a non-negative predicted one, below
-    `flat_decrease` of ``E``), a
-    damping past `STUCK_DAMPING`, or ``E`` at 0. A polish step is kept where ``E`` is not
-    higher by more than that band (the cost's rounding hides the last decreases, the
-    derivatives need the parameters converged).
+    The policy (Marquardt's diagonal scaling, Nielsen's damping update): the damped steps
+    use the Gauss–Newton matrix (positive semi-definite: robust far from the minimum). A
+    damped step is kept where it lowers ``E``; ``μ`` then scales by
+    ``max(1/3, 1 - (2ρ - 1)³)``, ``ρ`` the ratio of the actual to the predicted decrease
+    ``μ δᵀDδ - gᵀδ``, else ``μ ← ν μ``, ``ν ← 2 ν``. The damped steps stop at a small step
+    (``|δ| ≤ atol + rtol · size``), a flat cost (the kept decrease, or a non-negative
+    predicted one, below `flat_decrease` of ``E``), a damping past `STUCK_DAMPING`, or
+    ``E`` at 0: the cost has converged to rounding, the parameters only to ~``eps^(5/16)``
+    (Gauss–Newton converges linearly with non-zero residuals). The undamped Newton steps
+    of the polish on the full Hessian (quadratic convergence) carry them to rounding; a
+    polish step is kept where ``E`` is not higher by more than `flat_decrease` (below
+    that band the cost's rounding no longer tells points apart, while the steps still
+    converge the stationarity condition that the derivatives need).
 
     Under ``vmap`` every lane runs until the slowest has finished (a finished lane
     changes nothing); a single problem leaves the loop at its own stopping test.
@@ -204,13 +206,12 @@ def levenberg_marquardt(x, cost, solve, update, size, steps: int, polish: int = 
     tiny = tol.tiny(dtype)
     flat_tol = tol.flat_decrease(dtype)
 
-    def body(state: LMState) -> LMState:
+    def body(state: LMState, solve=solve) -> LMState:
         polishing = state.i >= steps
         done = state.converged & ~polishing
         c, nu = state.cost, state.nu
         mu = jnp.where(polishing, 0, state.mu).astype(dtype)
-        newton = polishing | ((state.steps >= GN_STEPS) & (nu <= 2) & (state.mu <= MU0))
-        st = solve(state.x, mu, newton)
+        st = solve(state.x, mu, polishing)
         x_new = update(state.x, st.delta)
         c_new, side_new = cost(x_new)
         pred = mu * st.d_delta - st.g_delta  # the quadratic model's decrease of E
@@ -246,9 +247,11 @@ def levenberg_marquardt(x, cost, solve, update, size, steps: int, polish: int = 
         x, c, side, mu, nu, k, conv, i = unpack(vec)
         return LMState(x, c, side, mu, nu, k.astype(init.steps.dtype), conv > 0, i.astype(init.i.dtype))
 
-    out = jax.lax.while_loop(
-        lambda v: unpack(v)[-1] < steps + polish, lambda v: pack(flat(body(state_of(v)))), pack(flat(init))
-    )
+    end = steps + (polish if newton_solve is None else 0)
+    out = jax.lax.while_loop(lambda v: unpack(v)[-1] < end, lambda v: pack(flat(body(state_of(v)))), pack(flat(init)))
+    if newton_solve is not None:
+        polish_body = lambda _, v: pack(flat(body(state_of(v), lambda x, mu, newton: newton_solve(x))))  # noqa: E731
+        out = jax.lax.fori_loop(0, polish, polish_body, out)
     return state_of(out)
 
 

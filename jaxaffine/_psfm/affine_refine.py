@@ -6,10 +6,10 @@ Minimizes the masked affine reprojection error over the affine cameras ``F_i = [
 
     E(F, S) = Σ_ij w_ij² ||A_i s_j + b_i - y_ij||²        (w_ij = 1 seen, 0 missing)
 
-by Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's damping update) in a
-bounded ``while`` loop. The Jacobian is block-sparse (views × points), so the dense
-``2MN × (6M + 2N)`` system is never formed: the 2 × 2 point blocks are eliminated and
-the reduced camera system (6M × 6M, the Schur complement
+by the package's Levenberg–Marquardt driver (`jaxaffine._core.lm.levenberg_marquardt`:
+Marquardt's diagonal scaling, Nielsen's damping update). The Jacobian is block-sparse
+(views × points), so the dense ``2MN × (6M + 2N)`` system is never formed: the 2 × 2
+point blocks are eliminated and the reduced camera system (6M × 6M, the Schur complement
 ``U - W V⁻¹ Wᵀ``) is factorized by a fixed-loop Cholesky (no LAPACK). One step costs
 ``O(M² N)``.
 
@@ -19,10 +19,10 @@ used view with the largest ``|det A_i|``) is held fixed, and so are padding view
 reduced system is then positive definite without a ridge. Outputs of planar SfM are
 invariant to the gauge.
 
-After the LM loop, ``POLISH_STEPS`` undamped Newton steps on the full Hessian carry the
-parameters from LM's stopping point (the cost converged to rounding, the parameters to
-~sqrt(eps)) to rounding accuracy; a polished point is kept only if its cost is not
-higher.
+The damped steps use the Gauss–Newton blocks (their Kronecker structure halves the
+work); the driver's undamped Newton steps on the full Hessian then carry the parameters
+from LM's stopping point (the cost converged to rounding, the parameters to ~sqrt(eps))
+to rounding accuracy.
 
 Derivatives (`jaxaffine._core.lm.implicit_minimizer`): the implicit-function tangent at the
 minimum, ``H (dF, dS) = -∂_(Y, w) ∇E · (dY, dw)``, with the full Hessian ``H`` (Gauss–Newton blocks plus the
@@ -31,17 +31,12 @@ same camera held; exact for every gauge-invariant output (for the affine cameras
 points themselves it is the tangent in that gauge).
 """
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
 
-from .._core.lm import implicit_minimizer
+from .._core.lm import Step, implicit_minimizer, levenberg_marquardt
 from .._numerics import tolerances as tol
 from .._numerics.linalg import cho_solve, cholesky, inv2
-
-_MU0 = 1e-3
-POLISH_STEPS = 2
 
 
 def _h(S):
@@ -168,94 +163,41 @@ def fixed_cameras(F, w):
     return ~used | (jnp.arange(F.shape[0]) == ref)
 
 
-class _LMState(eqx.Module):
-    """The state of the Levenberg–Marquardt loop of `_lm`.
-
-    **Fields:**
-
-    - `F`: (M, 2, 3) the affine cameras.
-    - `S`: (N, 2) the points.
-    - `cost`: () the masked reprojection cost ``Σ r²`` at ``(F, S)``.
-    - `mu`: () the damping.
-    - `nu`: () Nielsen's factor by which a rejected step multiplies the damping.
-    - `steps`: () int, the iterations taken.
-    - `converged`: () bool, a stopping test has passed (the loop ends).
-    """
-
-    F: Float[Array, "M 2 3"]
-    S: Float[Array, "N 2"]
-    cost: Float[Array, ""]
-    mu: Float[Array, ""]
-    nu: Float[Array, ""]
-    steps: Int[Array, ""]
-    converged: Bool[Array, ""]
-
-
 def _lm(F, S, Y, w, max_steps: int, rtol):
-    dtype = F.dtype
-    tiny = tol.tiny(dtype)
+    """`levenberg_marquardt` on ``(F, S)``: the damped steps on the Gauss–Newton blocks
+    (`_solve_gn`), then the Newton polish on the full Hessian (`_schur_solve`)."""
     fixed = fixed_cameras(F, w)
-    flat_tol = tol.flat_decrease(dtype)
 
-    def cost(F, S):
-        r = residuals(F, S, Y, w)
-        return jnp.sum(r * r)
+    def cost(x):
+        r = residuals(*x, Y, w)
+        return jnp.sum(r * r), None
 
-    def body(state: _LMState) -> _LMState:
-        F, S, c, mu, nu, done = state.F, state.S, state.cost, state.mu, state.nu, state.converged
-        gF, gS, _ = _gradient(F, S, Y, w)
-        floor = _floor(F, S, w)
-        dF, dS, dC, dP = _solve_gn(F, S, w, gF, gS, mu, floor, fixed)
-        Fn, Sn = F + dF, S + dS
-        cn = cost(Fn, Sn)
-        # predicted decrease of the Gauss–Newton model: ½ δᵀ (μ D δ - g)
+    def step(x, dF, dS, dC, dP, floor, gF, gS):
+        # δᵀ (diag H + floor) δ for the model's predicted decrease μ δᵀDδ - gᵀδ
         Dd = jnp.sum(dF * dF * (dC[:, None, :] + floor)) + jnp.sum(dS * dS * (dP + floor))
-        pred = mu * Dd - jnp.sum(dF * gF) - jnp.sum(dS * gS)  # of Σ r² (twice that of ½ Σ r²)
-        rho = (c - cn) / jnp.maximum(pred, tiny)
-        accept = jnp.isfinite(cn) & (cn < c) & ~done
-        mu_acc = mu * jnp.maximum(1 / 3, 1 - (2 * rho - 1) ** 3)
-        mu = jnp.where(accept, mu_acc, jnp.where(done, mu, mu * nu))
-        nu = jnp.where(accept, 2.0, jnp.where(done, nu, 2 * nu)).astype(dtype)
-        step = jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS))
-        size = jnp.sqrt(jnp.sum(F * F) + jnp.sum(S * S))
-        small = step <= rtol * (size + rtol)
-        # little left to gain: the accepted decrease, or the model's predicted one, is below
-        # eps^(5/8) of the cost (1.6e-10 in float64); the Newton polish below takes the
-        # parameters from there (~eps^(5/16) relative) to rounding in two steps
-        ftol = flat_tol * c
-        flat = (accept & (c - cn <= ftol)) | ((pred <= ftol) & (mu < 1))
-        stuck = ~(mu < tol.STUCK_DAMPING)  # no decrease in any damped direction: a minimum to rounding
-        F = jnp.where(accept, Fn, F)
-        S = jnp.where(accept, Sn, S)
-        c = jnp.where(accept, cn, c)
-        converged = done | small | flat | stuck | (c <= tiny)
-        return _LMState(F, S, c, mu, nu, state.steps + 1, converged)
+        norm = jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS))
+        return Step((dF, dS), jnp.sum(dF * gF) + jnp.sum(dS * gS), Dd, norm)
 
-    def cond(state: _LMState):
-        return (~state.converged) & (state.steps < max_steps)
+    def solve(x, mu, newton):
+        del newton  # the damped steps stay on the Gauss–Newton blocks
+        gF, gS, _ = _gradient(*x, Y, w)
+        floor = _floor(*x, w)
+        return step(x, *_solve_gn(*x, w, gF, gS, mu, floor, fixed), floor, gF, gS)
 
-    c0 = cost(F, S)
-    init = _LMState(F, S, c0, jnp.asarray(_MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), c0 <= tiny)
-    final = jax.lax.while_loop(cond, body, init)
-    F, S, c, k, converged = final.F, final.S, final.cost, final.steps, final.converged
-
-    # Newton polish: LM stops once cost decreases fall below the cost's rounding, with
-    # the parameters still ~sqrt(eps) from the optimum; undamped Newton steps on the full
-    # Hessian (quadratic convergence; Gauss–Newton is only linear with non-zero
-    # residuals) carry them to rounding accuracy (the derivatives need it).
-    # A polished point is kept only if its cost is not higher, to rounding.
-    def polish(_, state):
-        F, S, c = state
+    def newton_solve(x):
+        F, S = x
         gF, gS, r = _gradient(F, S, Y, w)
-        C, P, W = _blocks(F, S, w, r)
-        dF, dS, _, _ = _schur_solve(C, P, W, gF, gS, 0.0, _floor(F, S, w), fixed, w)
-        Fn, Sn = F + dF, S + dS
-        cn = cost(Fn, Sn)
-        ok = jnp.isfinite(cn) & (cn <= c * (1 + tol.cost_rounding(dtype)))
-        return jnp.where(ok, Fn, F), jnp.where(ok, Sn, S), jnp.where(ok, cn, c)
+        floor = _floor(F, S, w)
+        return step(x, *_schur_solve(*_blocks(F, S, w, r), gF, gS, 0.0, floor, fixed, w), floor, gF, gS)
 
-    F, S, c = jax.lax.fori_loop(0, POLISH_STEPS, polish, (F, S, c))
-    return F, S, k, converged
+    def size(x):
+        return jnp.sqrt(jnp.sum(x[0] * x[0]) + jnp.sum(x[1] * x[1]))
+
+    update = lambda x, d: (x[0] + d[0], x[1] + d[1])  # noqa: E731
+    final = levenberg_marquardt(
+        (F, S), cost, solve, update, size, max_steps, rtol=rtol, atol=rtol * rtol, newton_solve=newton_solve
+    )
+    return final.x[0], final.x[1], final.steps, final.converged
 
 
 def refine_affine(F0, S0, Y, w, max_steps: int, rtol):
