@@ -31,7 +31,6 @@ import jax
 import jax.flatten_util as jfu
 import jax.numpy as jnp
 import lineax as lx
-import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
@@ -127,7 +126,6 @@ class LMState(eqx.Module):
 
     - `x`: the parameters (the caller's pytree) of the kept point.
     - `cost`: ``()`` the cost ``E`` at `x`.
-    - `side`: the caller's by-product of the cost evaluation at `x` (a pytree, or None).
     - `mu`: ``()`` the damping.
     - `nu`: ``()`` Nielsen's factor by which a rejected step multiplies the damping.
     - `steps`: ``()`` int, the damped steps taken before a stopping test passed.
@@ -137,7 +135,6 @@ class LMState(eqx.Module):
 
     x: Any
     cost: Array
-    side: Any
     mu: Array
     nu: Array
     steps: Array
@@ -168,7 +165,7 @@ def levenberg_marquardt(
 
     The caller supplies:
 
-    - ``cost(x) -> (E, side)``: the cost and any by-product of its pass over the data;
+    - ``cost(x) -> E``: the cost;
     - ``solve(x, mu, newton) -> Step``: the step ``δ`` solving
       ``(H + μ (diag H_GN + floor)) δ = -g``, ``g`` the gradient of ``E / 2``, ``H`` the
       Gauss–Newton matrix ``H_GN`` in the damped steps, the full Hessian in the polish
@@ -201,7 +198,7 @@ def levenberg_marquardt(
 
     The final [`LMState`][jaxaffine._core.lm.LMState].
     """
-    c0, side0 = cost(x)
+    c0 = cost(x)
     dtype = c0.dtype
     tiny = tol.tiny(dtype)
     flat_tol = tol.flat_decrease(dtype)
@@ -213,7 +210,7 @@ def levenberg_marquardt(
         mu = jnp.where(polishing, 0, state.mu).astype(dtype)
         st = solve(state.x, mu, polishing)
         x_new = update(state.x, st.delta)
-        c_new, side_new = cost(x_new)
+        c_new = cost(x_new)
         pred = mu * st.d_delta - st.g_delta  # the quadratic model's decrease of E
         rho = (c - c_new) / jnp.maximum(pred, tiny)
         accept = jnp.isfinite(c_new) & jnp.where(polishing, c_new <= c * (1 + flat_tol), (c_new < c) & ~done)
@@ -225,70 +222,19 @@ def levenberg_marquardt(
         flat = (accept & (c - c_new <= ftol)) | ((pred >= 0) & (pred <= ftol) & (mu < 1))
         stuck = ~(mu < tol.STUCK_DAMPING)
         pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, old)  # noqa: E731
-        x, side, c = pick(x_new, state.x), pick(side_new, state.side), jnp.where(accept, c_new, c)
+        x, c = pick(x_new, state.x), jnp.where(accept, c_new, c)
         converged = state.converged | ((small | flat | stuck | (c <= tiny)) & ~polishing)
         taken = state.steps + jnp.where(done | polishing, 0, 1)
         i = jnp.where(converged & (state.i < steps), steps, state.i + 1)
-        return LMState(x, c, side, mu, nu, taken, converged, i)
+        return LMState(x, c, mu, nu, taken, converged, i)
 
-    zero = jnp.asarray(0)
-    init = LMState(x, c0, side0, jnp.asarray(MU0, dtype), jnp.asarray(2.0, dtype), zero, c0 <= tiny, zero)
-    init = eqx.tree_at(lambda s: s.i, init, jnp.where(init.converged, steps, 0))
-
-    # the loop carries its whole state as one vector (counters and flags as floats, exact):
-    # XLA:CPU then writes the body's outputs from one fusion, instead of one fusion per
-    # output, each with its own copy of the shared computation (the step, the tests)
-    def flat(s: LMState):
-        return (s.x, s.cost, s.side, s.mu, s.nu, s.steps.astype(dtype), s.converged.astype(dtype), s.i.astype(dtype))
-
-    pack, unpack = _packing(flat(init))
-
-    def state_of(vec):
-        x, c, side, mu, nu, k, conv, i = unpack(vec)
-        return LMState(x, c, side, mu, nu, k.astype(init.steps.dtype), conv > 0, i.astype(init.i.dtype))
-
-    end = steps + (polish if newton_solve is None else 0)
-    out = jax.lax.while_loop(lambda v: unpack(v)[-1] < end, lambda v: pack(flat(body(state_of(v)))), pack(flat(init)))
+    mu0, nu0, zero = jnp.asarray(MU0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0)
+    init = LMState(x, c0, mu0, nu0, zero, c0 <= tiny, jnp.where(c0 <= tiny, steps, zero))
+    out = jax.lax.while_loop(lambda s: s.i < steps + (polish if newton_solve is None else 0), body, init)
     if newton_solve is not None:
-        polish_body = lambda _, v: pack(flat(body(state_of(v), lambda x, mu, newton: newton_solve(x))))  # noqa: E731
+        polish_body = lambda _, s: body(s, lambda x, mu, newton: newton_solve(x))  # noqa: E731
         out = jax.lax.fori_loop(0, polish, polish_body, out)
-    return state_of(out)
-
-
-def _packing(tree):
-    """``(pack, unpack)``: a pytree of float arrays (of one dtype) as one vector, scalars
-    stacked in groups of at most 8 (XLA:CPU fuses no wider concatenation)."""
-    leaves, treedef = jax.tree.flatten(tree)
-    shapes = [jnp.shape(a) for a in leaves]
-    sizes = [int(np.prod(s)) for s in shapes]
-    dtype = jnp.result_type(*leaves)
-
-    def pack(tree):
-        pieces, group = [], []
-        for a in jax.tree.leaves(tree):
-            a = jnp.asarray(a, dtype)
-            if a.ndim == 0:
-                group.append(a)
-                if len(group) == 8:
-                    pieces.append(jnp.stack(group))
-                    group = []
-                continue
-            if group:
-                pieces.append(jnp.stack(group))
-                group = []
-            pieces.append(a.reshape(-1))
-        if group:
-            pieces.append(jnp.stack(group))
-        return jnp.concatenate(pieces)
-
-    def unpack(vec):
-        out, at = [], 0
-        for shape, n in zip(shapes, sizes):
-            out.append(vec[at : at + n].reshape(shape))
-            at += n
-        return jax.tree.unflatten(treedef, out)
-
-    return pack, unpack
+    return out
 
 
 # ----------------------------------------------------------------------------------
@@ -347,7 +293,7 @@ def _dense_polish(fn, args):
 
     def cost(p):
         r = fn(p, args)
-        return jnp.sum(r * r), None
+        return jnp.sum(r * r)
 
     def solve(p, mu, newton):
         del mu, newton

@@ -170,7 +170,7 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
 
     def cost(x):
         r = residuals(*x, Y, w)
-        return jnp.sum(r * r), None
+        return jnp.sum(r * r)
 
     def step(x, dF, dS, dC, dP, floor, gF, gS):
         # δᵀ (diag H + floor) δ for the model's predicted decrease μ δᵀDδ - gᵀδ

@@ -278,7 +278,7 @@ def _lm(cams, S, Y, w, steps: int, rtol, atol):
         return jnp.sqrt(jnp.sum(F * F) + jnp.sum(x[1] * x[1]))
 
     def cost(x):
-        return _cost(*x, Y, w), None
+        return _cost(*x, Y, w)
 
     update = lambda x, d: (_update(x[0], d[0]), x[1] + d[1])  # noqa: E731
     final = levenberg_marquardt((cams, S), cost, solve, update, size, steps, rtol=rtol, atol=atol)
