@@ -44,15 +44,9 @@ from ._core.check import AffineCamera, Direction, check_shape, float_dtype, sani
 from ._core.jit import public
 from ._core.results import RESULTS, first_failure
 from ._core.rotations import so3_exp
-from ._numerics.linalg import (
-    barrier,
-    cross3,
-    eps,
-    frob2,
-    safe_sqrt,
-    svd2x3_parts,
-)
+from ._numerics.linalg import barrier, cross3, frob2, safe_sqrt, svd2x3_parts
 from ._numerics.lists import l_from_array, l_from_array_split, l_inner, l_matmul, l_to_array_flat, l_transpose
+from ._numerics.tolerances import matrix_rank
 
 
 class CorrectionResult(eqx.Module):
@@ -262,7 +256,7 @@ def _correct(P, d, model: str) -> CorrectionResult:
     s, v1 = jax.lax.stop_gradient((s, v1))
     if spec.known_scale:
         alpha = jnp.ones((), dtype)
-    tol = 3 * eps(dtype) * s[0]
+    tol = matrix_rank(dtype) * s[0]
     rank = jnp.where(s[1] > tol, 2, jnp.where(s[0] > 0, 1, 0)).astype(jnp.int32)
     axis = jnp.where(rank == 2, jnp.zeros_like(v1), v1)
     Rbar = para_rows(R, d) if para else R[:2, :]

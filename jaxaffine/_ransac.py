@@ -47,6 +47,7 @@ from ._core.cameras import (
 from ._core.check import check_model_args, check_points, check_shape, check_weights, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
+from ._numerics.tolerances import tiny
 from ._resection import ResectionResult, resect
 from ._resection.perspective import MAX_STEPS, refine_perspective
 
@@ -136,7 +137,7 @@ def _direction(pb: _Problem, wv):
         return None
     if pb.d is not None:
         return pb.d
-    W = jnp.maximum(jnp.sum(wv), jnp.finfo(wv.dtype).tiny)
+    W = jnp.maximum(jnp.sum(wv), tiny(wv.dtype))
     if pb.perspective:
         return -jnp.sum(wv[:, None] * pb.Yfit, 0) / W
     return paraperspective_direction(jnp.sum(wv[:, None] * pb.Ys, 0) / W, pb.K)

@@ -18,6 +18,7 @@ import numpy as np
 from .. import synth
 from .._core.cameras import ParaperspectiveCamera
 from .._numerics import linalg as _linalg
+from .._numerics import tolerances as _tolerances
 
 
 def time_jitted(fn, *args, repeats: int = 5):
@@ -179,7 +180,7 @@ def _refine_rows(key, n, dtype):
     alg = jax.jit(jax.vmap(lambda X, Y: resect_orthographic(X, Y)))(pb.X, pb.Y)
     solve = jax.jit(jax.vmap(lambda c, X, Y: refine_resection(c, X, Y)))
     first, med, res = time_jitted(solve, alg.camera(0), pb.X, pb.Y, repeats=2)
-    gap = jnp.max((alg.cost[:, 0] - res.cost) / jnp.maximum(res.cost, jnp.finfo(dtype).tiny))
+    gap = jnp.max((alg.cost[:, 0] - res.cost) / jnp.maximum(res.cost, _tolerances.tiny(dtype)))
     return [
         Row(
             "LM refinement",

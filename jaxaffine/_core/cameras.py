@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .._numerics.linalg import safe_div
+from .._numerics.tolerances import tiny
 from .rotations import so3_cayley, so3_exp, so3_log
 
 
@@ -222,11 +223,11 @@ def lift_to_perspective(R, scale, X3, Yn, w, K):
 
     A [`PerspectiveCamera`][jaxaffine.PerspectiveCamera] with a leading slot axis ``s``.
     """
-    tiny = jnp.finfo(X3.dtype).tiny
-    W = jnp.maximum(jnp.sum(w), tiny)
+    smallest = tiny(X3.dtype)
+    W = jnp.maximum(jnp.sum(w), smallest)
     xbar = jnp.sum(w[:, None] * X3, 0) / W
     cbar = jnp.sum(w[:, None] * Yn, 0) / W
-    Z0 = 1 / jnp.maximum(scale, tiny)
+    Z0 = 1 / jnp.maximum(scale, smallest)
     ray = jnp.concatenate([cbar, jnp.ones((1,), X3.dtype)])
     t = Z0[:, None] * ray[None] - jnp.einsum("sij,j->si", R, xbar)
     return PerspectiveCamera(R, t, jnp.broadcast_to(K, R.shape[:-2] + (3, 3)))

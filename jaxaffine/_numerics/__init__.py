@@ -7,5 +7,6 @@
 * `.lists` — the scalar-list algebra the closed-form solvers are written in (nested
   lists of batch arrays, Python constants folded at trace time);
 * `.poly` — real roots of small polynomials (companion-free);
-* `.sums` — the weighted sums over points as one linear primitive.
+* `.sums` — the weighted sums over points as one linear primitive;
+* `.tolerances` — every threshold, a named function of the dtype.
 """

@@ -8,14 +8,14 @@ vectorize over any leading batch dimensions.
 
 Conventions: matrices are the last two axes (``(..., n, n)``); leading axes are batch
 axes. Singular values and eigenvalues are returned in **descending** order (λ₁ ≥ λ₂,
-as in the papers; note that numpy's and JAX's ``eigh`` are ascending). Thresholds derive from
-``jnp.finfo(dtype)``. Gradients are finite everywhere the value is finite; where the
+as in the papers; note that numpy's and JAX's ``eigh`` are ascending). Thresholds are the
+named tolerances of `tolerances`. Gradients are finite everywhere the value is finite; where the
 quantity is smooth at repeated singular / eigen values (polar factor, matrix square
 root, eigenvalues, the projector onto an eigen-subspace) the gradient is the correct
 one there too. Eigen- and singular *vectors* are not unique at repeated values, and
 there the returned gradient is finite but conventional.
 
-This module imports nothing from the package.
+This module imports only the tolerances.
 """
 
 import functools
@@ -23,18 +23,10 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from .tolerances import closed_form_rounding, eps, negligible, spd_ridge, tiny
+
 # ----------------------------------------------------------------------------------
-# dtype-aware constants and safe scalar functions
-
-
-def eps(dtype) -> float:
-    """Machine epsilon of ``dtype``."""
-    return float(jnp.finfo(dtype).eps)
-
-
-def tiny(dtype) -> float:
-    """Smallest positive normal number of ``dtype``."""
-    return float(jnp.finfo(dtype).tiny)
+# safe scalar functions
 
 
 @jax.custom_jvp
@@ -482,7 +474,7 @@ def svd2x3_parts(p1, p2):
     g = [cu * y - su * x for x, y in zip(p1, p2)]  # Pᵀ u₂, norm s₂
     big_x = jnp.abs(v1[0]) > jnp.abs(v1[2])
     w = [jnp.where(big_x, -v1[1], zero), jnp.where(big_x, v1[0], -v1[2]), jnp.where(big_x, zero, v1[1])]
-    tau = (eps(dtype) ** 2) * jnp.where(pos, s1, one)
+    tau = negligible(dtype) * jnp.where(pos, s1, one)
     g = [gi + tau * wi for gi, wi in zip(g, w)]
     for _ in range(2):
         h = _dot3(v1, g)
@@ -765,7 +757,7 @@ def _eigh_sym3_jvp(primals, tangents):
     dw = jnp.diagonal(Vt_dA_V, axis1=-2, axis2=-1)
     gap = w[..., None, :] - w[..., :, None]  # gap[i, j] = w_j - w_i
     scale = jnp.max(jnp.abs(w), axis=-1)[..., None, None]
-    thr = 64 * eps(A.dtype) * scale
+    thr = closed_form_rounding(A.dtype) * scale
     F = jnp.where(jnp.abs(gap) > thr, safe_div(1.0, gap), 0.0)
     dV = jnp.einsum("...ik,...kj->...ij", V, F * Vt_dA_V)
     return (w, V), (dw, dV)
@@ -803,8 +795,8 @@ def rank1_factor(M):
 
 def cholesky(A):
     """Lower Cholesky factor of a symmetric positive semi-definite matrix, as a fixed
-    loop over the columns (no LAPACK). A relative ridge ``n · eps · tr(A) / n`` is added
-    to the diagonal so that semi-definite (rank-deficient) matrices give a finite factor;
+    loop over the columns (no LAPACK). The ridge ``4 eps tr(A)`` (`spd_ridge`) is added to
+    the diagonal so that semi-definite (rank-deficient) matrices give a finite factor;
     pivots are floored at the smallest normal number.
 
     **Arguments:**
@@ -818,15 +810,15 @@ def cholesky(A):
     """
     n = A.shape[-1]
     dtype = A.dtype
-    tiny = jnp.finfo(dtype).tiny
-    ridge = 4 * n * jnp.finfo(dtype).eps * jnp.maximum(jnp.trace(A), tiny) / n
+    smallest = tiny(dtype)
+    ridge = n * spd_ridge(dtype) * jnp.maximum(jnp.trace(A), smallest) / n  # n × the mean diagonal
     A = 0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)
     idx = jnp.arange(n)
 
     def body(j, L):
         row = L[j]  # entries k < j are set, the rest are 0
         s = A[j, j] - jnp.sum(row * row)
-        d = jnp.sqrt(jnp.maximum(s, tiny))
+        d = jnp.sqrt(jnp.maximum(s, smallest))
         col = (A[:, j] - jnp.sum(L * row[None, :], axis=1)) / d
         col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0))
         return L.at[:, j].set(col)
@@ -875,7 +867,7 @@ def _spd_inverse_small(A):
     """`spd_inverse_small` and the smallest Cholesky pivot before its floor (``(...,)``:
     positive exactly when ``A`` is positive definite, to rounding)."""
     p = A.shape[-1]
-    tiny = jnp.finfo(A.dtype).tiny
+    smallest = tiny(A.dtype)
     a = [[0.5 * (A[..., i, j] + A[..., j, i]) for j in range(p)] for i in range(p)]
     L = [[None] * p for _ in range(p)]
     inv_d = [None] * p
@@ -885,7 +877,7 @@ def _spd_inverse_small(A):
         for k in range(j):
             s = s - L[j][k] * L[j][k]
         pivots.append(s)
-        d = jnp.sqrt(jnp.maximum(s, tiny))
+        d = jnp.sqrt(jnp.maximum(s, smallest))
         inv_d[j] = 1 / d
         for i in range(j + 1, p):
             s = a[i][j]
@@ -923,7 +915,7 @@ def spd_block_solve(A, b, block: int, *, with_pivot: bool = False):
     matrix for [`cholesky`][jaxaffine.linalg.cholesky] + [`cho_solve`][jaxaffine.linalg.cho_solve]:
     the solver of the reduced camera systems of bundle adjustment (``block`` = the
     parameters of one view, ``K`` = the views). The pivots of an SPD matrix are its Schur
-    complements, SPD as well; the relative ridge of
+    complements, SPD as well; the ridge ``4 eps tr(A)`` of
     [`cholesky`][jaxaffine.linalg.cholesky] keeps semi-definite matrices finite. No LAPACK.
 
     **Arguments:**
@@ -944,7 +936,7 @@ def spd_block_solve(A, b, block: int, *, with_pivot: bool = False):
     if K * p != n:
         raise ValueError(f"block size {p} does not divide the matrix size {n}")
     dtype = A.dtype
-    ridge = 4 * n * jnp.finfo(dtype).eps * jnp.maximum(jnp.trace(A), jnp.finfo(dtype).tiny) / n
+    ridge = n * spd_ridge(dtype) * jnp.maximum(jnp.trace(A), tiny(dtype)) / n  # n × the mean diagonal
     A = (0.5 * (A + A.T) + ridge * jnp.eye(n, dtype=dtype)).reshape(K, p, K, p)
     b = b.reshape(K, p)
     inv, rows, rhs, pivots = [], [], [], []
@@ -1005,7 +997,7 @@ def jacobi_svd(A, sweeps: int = JACOBI_SWEEPS):
     P = jnp.asarray([p for p, _ in pairs], jnp.int32)
     Q = jnp.asarray([q for _, q in pairs], jnp.int32)
     npairs = len(pairs)
-    e = jnp.finfo(dtype).eps
+    e = eps(dtype)
 
     def rotate(k, state):
         A, V = state

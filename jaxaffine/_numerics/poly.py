@@ -15,11 +15,13 @@ a simple root that is separated from its neighbors by more than the bracket tole
 handles a vanishing leading coefficient, and also returns the critical points of ``p``
 (the real parts of nearly real complex pairs are close to them).
 
-This module imports nothing from the package.
+This module imports only the tolerances.
 """
 
 import jax
 import jax.numpy as jnp
+
+from .tolerances import negligible
 
 
 def polyval(c, x):
@@ -142,8 +144,7 @@ def real_roots(c, lo, hi, iters: int = 24, tiny=None):
     (..., n-1), (..., n-1); ``roots`` is non-decreasing (an invalid slot holds the right
     end of its piece so the list stays sorted). A root at a piece boundary may appear
     twice. ``lo``/``hi`` are scalars or broadcast against the batch axes; ``tiny`` is
-    the smallest magnitude the geometric bisection resolves (default 1e-30, float32
-    1e-18).
+    the smallest magnitude the geometric bisection resolves (default `negligible`, ``eps²``).
     """
     n = c.shape[-1] - 1
     if n < 2:
@@ -158,7 +159,6 @@ def real_roots(c, lo, hi, iters: int = 24, tiny=None):
     crit, crit_valid, _, _ = real_roots(polyder(c), lo, hi, iters, tiny)
     shape = crit.shape[:-1] + (1,)
     pts = jnp.concatenate([jnp.broadcast_to(lo, shape), crit, jnp.broadcast_to(hi, shape)], axis=-1)
-    if tiny is None:  # roots closer to 0 than this are resolved only in absolute terms
-        tiny = 1e-30 if c.dtype == jnp.float64 else 1e-18
+    tiny = negligible(c.dtype) if tiny is None else tiny  # closer to 0: absolute accuracy only
     roots, valid = _solve_pieces(c, pts, iters, tiny)
     return roots, valid, crit, crit_valid

@@ -63,3 +63,96 @@ STUCK_DAMPING = 1e20
 """The damping above which no damped direction decreases the cost: the point is a minimum
 to rounding and the loop stops (``μ`` grows by at least 2 per rejected step, so this is
 reached after ~70 rejections from ``μ = 1e-3``; a dtype-free count, not a tolerance)."""
+
+
+# ----------------------------------------------------------------------------------
+# the closed-form solvers
+
+
+def closed_form_rounding(dtype) -> float:
+    """``64 eps``: the rounding of a closed form of a few terms, relative to its scale: below it two
+    eigenvalues are equal (`eigh_sym3`'s derivative), a discriminant is 0, a leading coefficient absent."""
+    return 64 * eps(dtype)
+
+
+def cancellation(dtype) -> float:
+    """``16 eps``: a difference of terms of size ``s`` (a Schur complement, ``w₁w₃ - w₂²``, ``σ² + β``) is
+    rounding below ``16 eps s``: pivots are floored there; `top_svd`'s nudge, meant to survive, has this size."""
+    return 16 * eps(dtype)
+
+
+def spd_ridge(dtype) -> float:
+    """``4 eps``: `cholesky` and `spd_block_solve` add ``4 eps tr(A)`` to the diagonal: finite pivots for a
+    semi-definite matrix, a change below the diagonal's rounding for a definite one."""
+    return 4 * eps(dtype)
+
+
+def spectrum_floor(dtype) -> float:
+    """``1e3 eps``: an eigenvalue (singular value) below this fraction of the largest is 0: a computed
+    spectrum's small end is accurate to ~``eps`` of its top; the factor covers the matrix's own sums."""
+    return 1e3 * eps(dtype)
+
+
+def negligible(dtype) -> float:
+    """``eps²``: below every rounding, even after dividing by a relative ``eps``: `svd2x3`'s perpendicular
+    (a unit ``v₂`` for rank-1 input), `real_roots`' floor of the geometric bisection."""
+    return eps(dtype) ** 2
+
+
+def colinear(dtype) -> float:
+    """``100 eps``: points whose scatter has ``λ₂ ≤ 100 eps λ₁`` are colinear (``λ₂`` is resolved to ~``eps λ₁``;
+    ``σ₂ ≤ 100 eps σ₁`` would miss exactly colinear points, whose computed ``σ₂`` is ``≈ √eps σ₁``)."""
+    return 100 * eps(dtype)
+
+
+def coordinate_floor(dtype) -> float:
+    """``(10 eps)²``: a point at ``|x̄|`` from the origin is known to ``eps |x̄|``, so a scatter eigenvalue
+    below ``(10 eps)² W |x̄|²`` (``W`` the total weight) is an unresolved off-line spread."""
+    return (10 * eps(dtype)) ** 2
+
+
+def matrix_rank(dtype) -> float:
+    """``3 eps``: numpy's ``matrix_rank`` tolerance ``max(m, n) eps σ₁`` for a 2×3 matrix."""
+    return 3 * eps(dtype)
+
+
+def design_conditioning(dtype) -> float:
+    """``1e4 eps``: a least-squares fit through its normal matrix needs ``λ_min > 1e4 eps λ_max``, so that the
+    solve's relative error, ``~eps λ_max / λ_min``, stays below 1e-4 in any dtype."""
+    return 1e4 * eps(dtype)
+
+
+def rank_tolerance(dtype) -> float:
+    """``1e3 eps^(3/4)``: ``σ_k ≤ rank_tolerance σ₁`` is rank-deficient for a matrix formed from computed
+    cameras, which carries a factorization's rounding above ``eps``: between ``eps`` and ``√eps``."""
+    return 1e3 * eps(dtype) ** 0.75
+
+
+def half_digits(dtype) -> float:
+    """``√eps``: the accuracy half the digits give (a double root; a converged iteration's residual without a
+    spectral gap): the scene predicates, `top_svd`'s Ritz check, the sextic's margin below ``β = -1``."""
+    return eps(dtype) ** 0.5
+
+
+def pole_margin(dtype) -> float:
+    """``eps^(3/4)``: roots are searched this far from the pole of ``β = 4x / (1 - 2x)`` or ``ν = 1/μ``: a
+    mapped root stays below ~``eps^(-3/4)`` (its 7th power fits float32), ~``eps^(3/4)`` from the limit."""
+    return eps(dtype) ** 0.75
+
+
+def stationary(dtype) -> float:
+    """``eps^(3/4)``: a polished candidate is stationary when ``||∇C||`` is below this fraction of the
+    gradient's scale: rounding leaves ~``eps``; ``eps^(-1/4)`` is the margin of a fixed polish."""
+    return eps(dtype) ** 0.75
+
+
+def same_minimum(dtype) -> float:
+    """``eps^(1/3)``: candidates closer than ``same_minimum (1 + ||w||)`` are one minimum: along a flat
+    direction a less converged copy is off by ``||∇C|| / λ_min``, well above ``√eps``."""
+    return eps(dtype) ** (1 / 3)
+
+
+def physical_slack(dtype) -> float:
+    """``1e3 √eps``: an upgrade is physical when ``det(M f(w) Mᵀ) ≤ 1 + slack`` in every view: exactly 1
+    for a noise-free view, known to the ``√eps`` of ``w`` along its flattest direction."""
+    return 1e3 * eps(dtype) ** 0.5

@@ -6,13 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .linalg import cho_solve, cholesky, jacobi_svd, safe_div
+from .tolerances import cancellation, eps, tiny
 
 SUBSPACE_ITERATIONS = 40
-RITZ_TOLERANCE = 1.0  # × sqrt(eps): the accuracy check of the truncated SVD
 _OVERSAMPLE = 2
 
 
-def _orthonormal_columns(Z, tiny):
+def _orthonormal_columns(Z, smallest):
     """Modified Gram–Schmidt on the (few, static) columns of ``Z``."""
     cols = []
     for i in range(Z.shape[1]):
@@ -20,7 +20,7 @@ def _orthonormal_columns(Z, tiny):
         for c in cols:
             z = z - jnp.sum(c * z) * c
         n = jnp.sqrt(jnp.sum(z * z))
-        cols.append(z / jnp.maximum(n, tiny))
+        cols.append(z / jnp.maximum(n, smallest))
     return jnp.stack(cols, axis=1)
 
 
@@ -30,22 +30,22 @@ def _top_svd_wide(A, k):
     m, n = A.shape
     dtype = A.dtype
     p = min(m, k + _OVERSAMPLE)
-    tiny = jnp.finfo(dtype).tiny
+    smallest = tiny(dtype)
     G = A @ A.T
-    G = G / jnp.maximum(jnp.trace(G), tiny)
+    G = G / jnp.maximum(jnp.trace(G), smallest)
     # a fixed start (no key: deterministic) and a rounding-size nudge along it at every
     # step, so that an exactly rank-deficient G keeps a full-rank block
     omega = jnp.asarray(np.random.default_rng(20261215).standard_normal((m, p)), dtype)
-    nudge = 16 * jnp.finfo(dtype).eps * omega
-    Z = _orthonormal_columns(G @ omega + omega * jnp.finfo(dtype).eps, tiny)
-    Z = jax.lax.fori_loop(0, SUBSPACE_ITERATIONS, lambda _, Z: _orthonormal_columns(G @ Z + nudge, tiny), Z)
+    nudge = cancellation(dtype) * omega
+    Z = _orthonormal_columns(G @ omega + omega * eps(dtype), smallest)
+    Z = jax.lax.fori_loop(0, SUBSPACE_ITERATIONS, lambda _, Z: _orthonormal_columns(G @ Z + nudge, smallest), Z)
     # Rayleigh–Ritz on A itself (one-sided Jacobi on the n × p matrix Aᵀ Z): the
     # singular values are not squared, so the small ones keep absolute accuracy eps·σ₁
     Vp, s, W = jacobi_svd(A.T @ Z)
     U = Z @ W
     U, s, V = U[:, :k], s[:k], Vp[:, :k]
     resid = jnp.sqrt(jnp.sum((A @ V - U * s[None, :]) ** 2, axis=0))
-    return U, s, V, jnp.max(resid) / jnp.maximum(s[0], tiny)
+    return U, s, V, jnp.max(resid) / jnp.maximum(s[0], smallest)
 
 
 def _fix_signs(U, V):

@@ -10,9 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._core.jit import public
-from .._numerics.linalg import adjugate_solve3, eigh_sym3_lists, eps, jacobi_svd, safe_div
+from .._numerics.linalg import adjugate_solve3, eigh_sym3_lists, jacobi_svd, safe_div
 from .._numerics.lists import l_adj_sym3
 from .._numerics.poly import polyval, real_roots
+from .._numerics.tolerances import pole_margin, same_minimum, spectrum_floor, stationary, tiny
 from .constraint import constraint_rows, grad_gram, grad_hess, grad_hess_rows, gram, hess_gram, is_pd, upgrade_cost
 from .exact import stable_quadratic
 
@@ -85,12 +86,12 @@ def lagrange_polynomial(B):
 def _poly_roots_all(p, dtype):
     """Real roots of a degree-7 polynomial over R: ``|ν| ≤ 1`` directly, ``|ν| > 1``
     through ``ν = 1/μ`` (reversed coefficients)."""
-    p = p / jnp.maximum(jnp.max(jnp.abs(p)), jnp.finfo(dtype).tiny)
+    p = p / jnp.maximum(jnp.max(jnp.abs(p)), tiny(dtype))
     # both intervals at once, on a leading axis of size 2 (one body, not a copy each)
     r, v, c, cv = real_roots(jnp.stack([p, p[::-1]]), -1.0, 1.0, iters=40)
     (r1, r2), (v1, v2), (c1, c2), (cv1, cv2) = r, v, c, cv
-    big = jnp.abs(r2) > 1e-12
-    bigc = jnp.abs(c2) > 1e-12
+    big = jnp.abs(r2) > pole_margin(dtype)
+    bigc = jnp.abs(c2) > pole_margin(dtype)
     nu = jnp.concatenate([r1, safe_div(1.0, r2), c1, safe_div(1.0, c2)])
     valid = jnp.concatenate([v1, v2 & big, cv1, cv2 & bigc])
     return nu, valid
@@ -127,7 +128,7 @@ def _candidates(B, dtype):
     ok = jnp.concatenate([ok, jnp.array([True])])
     w_a = xp[None, :3] + alpha[:, None] * z[None, :3]
     # Lemma 4: relaxed LS
-    inv_all = jnp.where(lam > 1e3 * eps(dtype) * lam[-1], 1 / jnp.where(lam > 0, lam, 1), 0)
+    inv_all = jnp.where(lam > spectrum_floor(dtype) * lam[-1], 1 / jnp.where(lam > 0, lam, 1), 0)
     w_ls = (U @ (inv_all * (U.T @ rhs)))[:3]
     W = jnp.concatenate([w_nu, w_a, w_ls[None]], axis=0)
     V = jnp.concatenate([v_nu, ok, jnp.array([True])])
@@ -225,15 +226,15 @@ def upgrade_minima(MA, used=None, slots: int = APPROXIMATE_SLOTS):
     W = jnp.stack(w, axis=-1)
     wnorm = jnp.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     jscale = 2 * jnp.sqrt(jnp.sum(Bs * Bs)) * (1 + wnorm) ** 2
-    gtol = eps(dtype) ** 0.75 * jscale * (1 + jnp.sqrt(C))
+    gtol = stationary(dtype) * jscale * (1 + jnp.sqrt(C))
     gn = jnp.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-    is_min = (lam[2] > 1e3 * eps(dtype) * hscale) & (gn <= gtol)
+    is_min = (lam[2] > spectrum_floor(dtype) * hscale) & (gn <= gtol)
     ok = V0 & is_min & is_pd(w, dtype)
     # dedupe: of a cluster of candidates at one minimum keep the best converged (smallest
     # gradient; ties by index) — along a flat direction a less converged copy can be off
     # by ||∇C|| / λ_min
     n = W.shape[0]
-    tol = eps(dtype) ** (1 / 3) * (1 + wnorm)
+    tol = same_minimum(dtype) * (1 + wnorm)
     dist = jnp.sqrt(jnp.sum((W[:, None] - W[None]) ** 2, axis=-1))
     idx = jnp.arange(n)
     better = (gn[None, :] < gn[:, None]) | ((gn[None, :] == gn[:, None]) & (idx[None, :] < idx[:, None]))

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 
 from .._core.jit import public
 from .._core.results import RESULTS, first_failure
-from .._numerics.linalg import cholesky, det2, eigh_sym3, eps, inv2, jacobi_svd
+from .._numerics.linalg import cholesky, det2, eigh_sym3, inv2, jacobi_svd
+from .._numerics.tolerances import rank_tolerance, spectrum_floor
 from .constraint import constraint_rows, upgrade_cost
 from .factorization import affine_factorization
 from .result import PSfMResult, assemble, resect_all, upgrade_result
@@ -127,7 +128,7 @@ def _rank3_factorization(Yv):
     s3 = jnp.zeros((3,), dtype).at[:k].set(s[:k])
     U3 = jnp.zeros((2 * M, 3), dtype).at[:, :k].set(U[:, :k])
     V3 = jnp.zeros((3, N), dtype).at[:k].set(V_[:, :k].T)
-    rank3 = s3[2] > 1e3 * eps(dtype) ** 0.75 * s3[0]
+    rank3 = s3[2] > rank_tolerance(dtype) * s3[0]
     rs = jnp.sqrt(s3)
     return (U3 * rs[None]).reshape(M, 2, 3), rs[:, None] * V3, rank3
 
@@ -162,11 +163,11 @@ def _tk_upgrade(Ma):
     # least squares by the SVD of the (3M, 6) design (one-sided Jacobi: no LAPACK, the
     # normal matrix's condition number is not squared)
     Ur, sr, Vr = jacobi_svd(rows)
-    inv = jnp.where(sr * sr > 1e3 * eps(dtype) * sr[0] * sr[0], 1 / jnp.where(sr > 0, sr, 1), 0)
+    inv = jnp.where(sr * sr > spectrum_floor(dtype) * sr[0] * sr[0], 1 / jnp.where(sr > 0, sr, 1), 0)
     z = Vr @ (inv * (Ur.T @ rhs))
     Z = jnp.array([[z[0], z[1], z[2]], [z[1], z[3], z[4]], [z[2], z[4], z[5]]])
     lz, _ = eigh_sym3(Z)
-    pd = lz[2] > 1e3 * eps(dtype) * jnp.abs(lz[0])
+    pd = lz[2] > spectrum_floor(dtype) * jnp.abs(lz[0])
     return cholesky(jnp.where(pd, Z, jnp.eye(3, dtype=dtype))), pd
 
 

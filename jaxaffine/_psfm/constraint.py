@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._core.jit import public
-from .._numerics.linalg import det2, eps, safe_sqrt
+from .._numerics.linalg import det2, safe_sqrt
+from .._numerics.tolerances import cancellation, physical_slack
 
 # ----------------------------------------------------------------------------------
 # the upgrade constraint
@@ -139,11 +140,11 @@ def w_to_X(w):
 
 def is_pd(w, dtype):
     s = w[0] * w[2] - w[1] * w[1]
-    return (w[0] > 0) & (w[2] > 0) & (s > 16 * eps(dtype) * w[0] * w[2])
+    return (w[0] > 0) & (w[2] > 0) & (s > cancellation(dtype) * w[0] * w[2])
 
 
 def physical(w, MA, used, dtype):
     """``det(M^A_i f(w) M^A_iᵀ) ≤ 1`` for every used view (the second half of λ₁ = 1)."""
     s = w[0] * w[2] - w[1] * w[1]
     d = det2(MA) ** 2 * s
-    return jnp.all(jnp.where(used, d <= 1 + 1e3 * eps(dtype) ** 0.5, True))
+    return jnp.all(jnp.where(used, d <= 1 + physical_slack(dtype), True))

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool
 
 from .._core.jit import public
-from .._numerics.linalg import eps, singular_values
+from .._numerics.linalg import singular_values
+from .._numerics.tolerances import half_digits, tiny
 from .constraint import constraint_rows
 
 # ----------------------------------------------------------------------------------
@@ -49,7 +50,7 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     - `S`: structure ``(N, 2)``.
     - `R`: rotations ``(M, 3, 3)``.
     - `tol`: the relative tolerance of the rank and equality decisions (default
-        ``eps**0.5``).
+        ``√eps``, `half_digits`).
 
     **Returns:**
 
@@ -58,10 +59,10 @@ def sfm_degeneracy(S, R, tol=None) -> SfMDegeneracy:
     S = jnp.asarray(S)
     R = jnp.asarray(R, S.dtype)
     dtype = S.dtype
-    tol = eps(dtype) ** 0.5 if tol is None else tol
+    tol = half_digits(dtype) if tol is None else tol
     Sc = S - jnp.mean(S, axis=0, keepdims=True)
     sv = singular_values(Sc)
-    collinear = sv[1] <= tol * jnp.maximum(sv[0], jnp.finfo(dtype).tiny)
+    collinear = sv[1] <= tol * jnp.maximum(sv[0], tiny(dtype))
     a = R[:, 2, :2]  # in-plane part of the projection direction (third row of R)
     sa = singular_values(a)
     critical = sa[1] <= tol * jnp.maximum(sa[0], 1.0) if sa.shape[0] >= 2 else jnp.asarray(True)

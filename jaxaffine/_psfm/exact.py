@@ -8,7 +8,8 @@ The 3×4 system ``B (w, s) = 1``'s one-parameter solution family meets the quadr
 import jax.numpy as jnp
 
 from .._core.jit import public
-from .._numerics.linalg import adjugate3, adjugate_solve3, eps, safe_div, safe_sqrt
+from .._numerics.linalg import adjugate3, adjugate_solve3, safe_div, safe_sqrt
+from .._numerics.tolerances import closed_form_rounding, eps, rank_tolerance
 from .constraint import constraint_rows, is_pd, physical
 
 EXACT_SLOTS = 2
@@ -30,10 +31,10 @@ def stable_quadratic(a, b, c, dtype):
     """Real roots of ``a α² + b α + c`` (two slots + valid); linear when ``a = 0``."""
     disc = b * b - 4 * a * c
     scale = jnp.maximum(b * b, jnp.abs(4 * a * c))
-    real = disc >= -64 * eps(dtype) * scale
+    real = disc >= -closed_form_rounding(dtype) * scale
     sq = safe_sqrt(jnp.maximum(disc, 0))
     q = -0.5 * (b + jnp.where(b >= 0, sq, -sq))
-    tiny_a = jnp.abs(a) <= 64 * eps(dtype) * (jnp.abs(b) + jnp.abs(c))
+    tiny_a = jnp.abs(a) <= closed_form_rounding(dtype) * (jnp.abs(b) + jnp.abs(c))
     r1 = safe_div(q, jnp.where(tiny_a, 1, a))
     r2 = safe_div(c, q)
     lin = safe_div(-c, b)
@@ -53,7 +54,7 @@ def _exact_family(B, dtype):
     c = xp[1] ** 2 + xp[3] - xp[0] * xp[2]
     alpha, ok = stable_quadratic(a, b, c, dtype)
     rows = jnp.prod(jnp.sqrt(jnp.sum(B * B, axis=1)))
-    full_rank = zn > 1e3 * eps(dtype) ** 0.75 * rows
+    full_rank = zn > rank_tolerance(dtype) * rows
     return z, xp, alpha, ok, full_rank
 
 

@@ -36,8 +36,9 @@ from .._core.check import check_shape, float_dtype, sanitize
 from .._core.jit import public
 from .._core.lm import tolerances
 from .._core.results import RESULTS, first_failure
-from .._numerics.linalg import adjugate_solve3, eigh_sym3, eps, jacobi_svd, safe_div
-from .._numerics.top_svd import RITZ_TOLERANCE, top_svd
+from .._numerics.linalg import adjugate_solve3, eigh_sym3, jacobi_svd, safe_div
+from .._numerics.tolerances import design_conditioning, half_digits, spectrum_floor
+from .._numerics.top_svd import top_svd
 from .affine_refine import refine_affine, residuals
 
 
@@ -116,7 +117,7 @@ def _inputs(Y, visible):
 
 
 def _degenerate_sv(sv, dtype):
-    return sv[1] <= 1e3 * eps(dtype) * sv[0]
+    return sv[1] <= spectrum_floor(dtype) * sv[0]
 
 
 def _normalize_gauge(MA, SA, view_used):
@@ -142,7 +143,7 @@ def _complete_data(Y, finite, dtype):
     result = first_failure(
         (~finite, RESULTS.nonfinite_input),
         (_degenerate_sv(s, dtype), RESULTS.degenerate_points),
-        (~(ritz <= RITZ_TOLERANCE * eps(dtype) ** 0.5), RESULTS.max_steps_reached),
+        (~(ritz <= half_digits(dtype)), RESULTS.max_steps_reached),
     )
     V_ = jnp.ones((M, N), bool)
     return AffineFactorization(MA, SA, t, residual, s, ones_v, jnp.ones((N,), bool), V_, result)
@@ -161,7 +162,7 @@ def _ls_affine(X, Yt, w):
     C = jnp.einsum("n,ni,nj->ij", w, Yt, D)  # (2, 3)
     F = adjugate_solve3(Nm, C.T)[0].T  # C Nm⁻¹ (Nm symmetric)
     cond = jnp.sqrt(safe_div(lam[0], jnp.maximum(lam[2], 0)))
-    ok = (lam[2] > 1e4 * eps(X.dtype) * lam[0]) & (jnp.sum(w > 0) >= 3)
+    ok = (lam[2] > design_conditioning(X.dtype) * lam[0]) & (jnp.sum(w > 0) >= 3)
     return F, jnp.where(ok, cond, jnp.inf), ok
 
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 from .._core.jit import public
 from .._core.results import RESULTS
-from .._numerics.linalg import eps
+from .._numerics.tolerances import rank_tolerance
 from .approximate import upgrade_minima
 from .baselines import mova_upgrade
 from .constraint import constraint_rows, upgrade_cost
@@ -20,7 +20,7 @@ from .result import PSfMResult, assemble, upgrade_result
 
 def _rank_b_at_least_3(s, dtype):
     """Theorem 1: ``rank B ≥ 3`` from the singular values ``s`` of ``B`` (descending)."""
-    return s[2] > 1e3 * eps(dtype) ** 0.75 * s[0]
+    return s[2] > rank_tolerance(dtype) * s[0]
 
 
 def _with_fallback(W, valid, Cw, fac, use_fallback):

@@ -26,7 +26,7 @@ from jaxtyping import Array, Bool, Float
 from .._core.cameras import camera_for
 from .._core.check import check_points, check_shape, check_weights, float_dtype, sanitize
 from .._core.results import RESULTS, first_failure
-from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists, eps
+from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists
 from .._numerics.lists import (
     l_as_array,
     l_det3,
@@ -39,6 +39,7 @@ from .._numerics.lists import (
     l_transpose,
 )
 from .._numerics.sums import multi_sum
+from .._numerics.tolerances import colinear, coordinate_floor
 from .implicit import PlaneMap, PoseMap, rotation_tangent
 
 # ----------------------------------------------------------------------------------
@@ -150,8 +151,7 @@ class PlaneFrame(eqx.Module):
     (m, 2) input); ``detU``; ``sigma`` [σ₁, σ₂]; ``Zraw = K U[:, :2]`` (2×2 nested lists),
     so that the paper's ``Z = det(U) Zraw diag(σ)⁻¹`` and ``B = Z W⁻¹ = det(U) Zraw
     diag(σ)⁻²``; ``degenerate``: fewer than 3 effective points, or colinear / coincident
-    ones to working precision (`degeneracy_floor`: ``λ₂ ≤ 100 eps λ₁ + floor`` or
-    ``λ₁ ≤ floor``).
+    ones to working precision (``λ₂ ≤ colinear λ₁ + floor`` or ``λ₁ ≤ floor``).
     """
 
     U: list
@@ -220,19 +220,11 @@ moments = jax.checkpoint(_moments, policy=jax.checkpoint_policies.nothing_saveab
 
 def degeneracy_floor(mo: Moments):
     """The scatter eigenvalue below which the model points are colinear (or coincident)
-    to working precision; ``+inf`` with fewer than 3 present points.
-
-    Two sources of rounding bound what a computed eigenvalue ``λ₂`` of the centered
-    scatter can resolve: the eigen-decomposition's own, about ``eps λ₁`` (compared in
-    `plane_frame` as ``λ₂ ≤ 100 eps λ₁``; comparing square roots ``σ₂ ≤ 100 eps σ₁``
-    instead, as the first wave did, misses exactly colinear points whose computed ``σ₂``
-    is ``≈ √eps σ₁``), and the coordinates' (a point at distance ``|x̄|`` from the origin
-    is known to ``eps |x̄|``, so an off-line spread under ``10 eps |x̄|`` is not
-    resolved): ``floor = (10 eps)² W |x̄|²``. No derivative flows through it.
-    """
-    e = eps(mo.W.dtype)
+    to working precision, ``coordinate_floor W |x̄|²`` (the eigen-decomposition's own
+    rounding is `plane_frame`'s ``colinear λ₁``); ``+inf`` with fewer than 3 present
+    points. No derivative flows through it."""
     r2 = sum(x * x for x in mo.x_mean if not isinstance(x, float))  # (m, 2) input: a Python 0
-    floor = jax.lax.stop_gradient((10 * e) ** 2 * mo.W * r2)
+    floor = jax.lax.stop_gradient(coordinate_floor(mo.W.dtype) * mo.W * r2)
     return jnp.where(mo.n_eff < 3, jnp.inf, floor)
 
 
@@ -258,7 +250,7 @@ def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
     Kl = [list(Ku[:k]), list(Ku[k:])]
     Zraw = l_matmul(Kl, [row[:2] for row in U[:k]])
     sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
-    degenerate = (lam[0] <= floor) | (lam[1] <= 100 * eps(dtype) * lam[0] + floor)
+    degenerate = (lam[0] <= floor) | (lam[1] <= colinear(dtype) * lam[0] + floor)
     return PlaneFrame(U, lam, detU, sigma, Zraw, degenerate & finite)
 
 

@@ -51,7 +51,6 @@ This module imports only the closed-form linear algebra and the scalar-list alge
 import jax
 import jax.numpy as jnp
 
-from .._numerics.linalg import eps
 from .._numerics.lists import (
     l_add,
     l_adj_sym3,
@@ -71,6 +70,7 @@ from .._numerics.lists import (
     l_trace,
     l_transpose,
 )
+from .._numerics.tolerances import spectrum_floor
 
 # ----------------------------------------------------------------------------------
 # the Hessian's bilinear term
@@ -100,26 +100,26 @@ def _mirror(d):
     return l_lincomb((1.0, l_eye(3)), (c, l_outer(m, m)))
 
 
-def pinv_psd3(S, rel: float = 1e3):
+def pinv_psd3(S):
     """Pseudo-inverse of a symmetric positive semi-definite 3×3 (nested lists of batch
     arrays), without an eigen-decomposition.
 
     On ``Sn = S / tr S`` (unit trace: no overflow below): where the smallest eigenvalue,
-    ``≈ det Sn / tr adj Sn``, exceeds ``rel · eps``, the exact inverse
-    ``adj(Sn) / det Sn``; otherwise the damped form ``(Sn² + μ² I)⁻¹ Sn``,
-    ``μ = rel · eps``, in which an eigenvalue ``λ ≫ μ`` gives ``1/λ`` and a null direction
-    gives 0 (as the eigen-decomposition pseudo-inverse that cuts eigenvalues below
-    ``rel · eps`` of the largest does), and which stays below ``1/(2μ)`` in between:
-    finite everywhere (``S = 0`` gives 0)."""
+    ``≈ det Sn / tr adj Sn``, exceeds ``μ = spectrum_floor``, the exact inverse
+    ``adj(Sn) / det Sn``; otherwise the damped form ``(Sn² + μ² I)⁻¹ Sn``, in which an
+    eigenvalue ``λ ≫ μ`` gives ``1/λ`` and a null direction gives 0 (as the
+    eigen-decomposition pseudo-inverse that cuts eigenvalues below ``μ`` of the largest
+    does), and which stays below ``1/(2μ)`` in between: finite everywhere (``S = 0``
+    gives 0)."""
     like = S[0][0]
-    e = eps(like.dtype)
+    mu = spectrum_floor(like.dtype)
     tr = S[0][0] + S[1][1] + S[2][2]
     pos = tr > 0
     inv_tr = jnp.where(pos, 1 / jnp.where(pos, tr, 1), 0)
     Sn = l_materialize([[x * inv_tr for x in row] for row in S], 1 + 0 * jax.lax.stop_gradient(inv_tr))
     adj, det = l_adj_sym3(Sn)
-    good = det > rel * e * (adj[0][0] + adj[1][1] + adj[2][2])
-    mu2 = (rel * e) ** 2
+    good = det > mu * (adj[0][0] + adj[1][1] + adj[2][2])
+    mu2 = mu**2
     S2 = l_matmul(Sn, Sn)
     S2 = [[S2[r][c] + (mu2 if r == c else 0.0) for c in range(3)] for r in range(3)]
     adj2, det2 = l_adj_sym3(S2)

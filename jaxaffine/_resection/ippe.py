@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from .._numerics.linalg import eigh_sym3_lists, safe_sqrt
 from .._numerics.lists import l_add, l_cross, l_lincomb, l_matmul, l_matvec, l_mul, l_transpose
 from .._numerics.sums import multi_sum
+from .._numerics.tolerances import cancellation, colinear, coordinate_floor, tiny
 from .core import _columns
 
 
@@ -62,13 +63,13 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
     present data.
     """
     dtype = X.dtype
-    e, tiny = jnp.finfo(dtype).eps, jnp.finfo(dtype).tiny
+    smallest = tiny(dtype)
     k = X.shape[-1]
     xr, yn = _columns(X), _columns(Yn)
     present = (w > 0).astype(dtype)
     # pass 1: the centroids
     s1 = multi_sum([w] + [w * x for x in xr] + [w * y for y in yn] + [present])
-    W = jnp.maximum(s1[0], tiny)
+    W = jnp.maximum(s1[0], smallest)
     iW = 1 / W  # one division, reused (XLA:CPU does not fuse a division into many consumers)
     xbar = [x * iW for x in s1[1 : 1 + k]] + [0.0] * (3 - k)
     ybar = [y * iW for y in s1[1 + k : 3 + k]]
@@ -97,11 +98,11 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
     # Hartley's normalization, applied to the sums: coordinates / sx (plane), / sy (image)
     tr2 = S[0] + S[2]
     det_m = S[0] * S[2] - S[1] * S[1]
-    floor = (10 * e) ** 2 * W * l_add(*[l_mul(x, x) for x in xbar])
-    degenerate = (n_eff < 3) | (det_m <= (100 * e * tr2 + floor) * tr2) | (tr2 <= floor)
-    ix = jax.lax.rsqrt(jnp.maximum(tr2, tiny) * iW)
-    iy = jax.lax.rsqrt(jnp.maximum(S[20], tiny) * iW)
-    sy = jnp.maximum(S[20], tiny) * iW * iy
+    floor = coordinate_floor(dtype) * W * l_add(*[l_mul(x, x) for x in xbar])
+    degenerate = (n_eff < 3) | (det_m <= (colinear(dtype) * tr2 + floor) * tr2) | (tr2 <= floor)
+    ix = jax.lax.rsqrt(jnp.maximum(tr2, smallest) * iW)
+    iy = jax.lax.rsqrt(jnp.maximum(S[20], smallest) * iW)
+    sy = jnp.maximum(S[20], smallest) * iW * iy
     pw = [ix * ix, ix * ix, ix * ix]  # the scales of (a², ab, b²)
     m2 = [S[i] * pw[i] for i in range(3)]
     scale5 = pw + [ix, ix]
@@ -125,17 +126,17 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
 
     Cu, Cv = cmat(Cu_), cmat(Cv_)
     det2 = m2[0] * m2[2] - m2[1] * m2[1]
-    idet2 = 1 / jnp.maximum(det2, tiny)
+    idet2 = 1 / jnp.maximum(det2, smallest)
     Minv = [[m2[2] * idet2, -m2[1] * idet2, 0.0], [-m2[1] * idet2, m2[0] * idet2, 0.0], [0.0, 0.0, iW]]
     MCu, MCv = l_matmul(Minv, Cu), l_matmul(Minv, Cv)
     Mbu, Mbv = l_matvec(Minv, bu), l_matvec(Minv, bv)
     CuT, CvT = l_transpose(Cu), l_transpose(Cv)
     Sc = l_lincomb((1.0, [[Q_[0], Q_[1]], [Q_[1], Q_[2]]]), (-1.0, l_matmul(CuT, MCu)), (-1.0, l_matmul(CvT, MCv)))
     rhs = [l_add(x, y, -z) for x, y, z in zip(l_matvec(CuT, Mbu), l_matvec(CvT, Mbv), q)]
-    ridge = 16 * e * (Sc[0][0] + Sc[1][1]) + tiny
+    ridge = cancellation(dtype) * (Sc[0][0] + Sc[1][1]) + smallest
     s00, s11, s01 = Sc[0][0] + ridge, Sc[1][1] + ridge, Sc[0][1]
     dets = s00 * s11 - s01 * s01
-    ok4 = (n_eff >= 4) & (dets > tiny)
+    ok4 = (n_eff >= 4) & (dets > smallest)
     idets = jnp.where(ok4, 1 / jnp.where(ok4, dets, 1), 0)  # fewer than 4 points: affine
     p = [(s11 * rhs[0] - s01 * rhs[1]) * idets, (s00 * rhs[1] - s01 * rhs[0]) * idets]
 
@@ -166,7 +167,7 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
     # the matrix [[W, 0, -su], [0, W, -sv], [-su, -sv, suu]] is an arrowhead: t'₂ from
     # its Schur complement, then t'₀, t'₁
     schur = suu - (su * su + sv * sv) * iW
-    ischur = 1 / jnp.maximum(schur, 16 * e * suu + tiny)
+    ischur = 1 / jnp.maximum(schur, cancellation(dtype) * suu + smallest)
     # the half-turn about the normal: F = I - 2 (U₁U₁ᵀ + U₂U₂ᵀ)
     P = [[l_add(l_mul(u1[i], u1[j]), l_mul(u2[i], u2[j])) for j in range(3)] for i in range(3)]
     F = [[(1.0 if i == j else 0.0) - 2 * P[i][j] for j in range(3)] for i in range(3)]
@@ -196,14 +197,14 @@ def ippe_start(X, Yn, w, affine_too: bool = False):
         vv = [v0, v1]
         B = [[Rv[i][j] - vv[i] * Rv[2][j] for j in range(2)] for i in range(2)]
         det = B[0][0] * B[1][1] - B[0][1] * B[1][0]
-        idet = 1 / jnp.where(jnp.abs(det) > tiny, det, 1)
+        idet = 1 / jnp.where(jnp.abs(det) > smallest, det, 1)
         Binv = [[B[1][1] * idet, -B[0][1] * idet], [-B[1][0] * idet, B[0][0] * idet]]
         A = l_matmul(Binv, J)
         p = A[0][0] * A[0][0] + A[0][1] * A[0][1]
         q = A[0][0] * A[1][0] + A[0][1] * A[1][1]
         r = A[1][0] * A[1][0] + A[1][1] * A[1][1]
         # 1 / γ, γ the largest singular value of A
-        ig = jax.lax.rsqrt(jnp.maximum(0.5 * (p + r + safe_sqrt((p - r) ** 2 + 4 * q * q)), tiny))
+        ig = jax.lax.rsqrt(jnp.maximum(0.5 * (p + r + safe_sqrt((p - r) ** 2 + 4 * q * q)), smallest))
         Rt = [[A[i][j] * ig for j in range(2)] for i in range(2)]
         h00 = 1 - Rt[0][0] * Rt[0][0] - Rt[1][0] * Rt[1][0]
         h01 = -Rt[0][0] * Rt[0][1] - Rt[1][0] * Rt[1][1]

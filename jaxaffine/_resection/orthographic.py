@@ -42,6 +42,7 @@ from .._core.rotations import FLIP, complete_rotation, so3_exp
 from .._numerics.linalg import adjugate_solve3, eigh_sym2_parts, hypot, mm, safe_sqrt, sign_nonneg, svd2
 from .._numerics.lists import l_from_array
 from .._numerics.poly import real_roots
+from .._numerics.tolerances import cancellation, half_digits, pole_margin, tiny
 from .core import (
     ResectionResult,
     as_pair,
@@ -178,9 +179,9 @@ def sextic_real_roots(c, iters: int = ROOT_ITERATIONS):
     # (constant, lower-triangular T: written out elementwise, no tiny matmul kernel)
     Pc = jnp.stack([sum(float(_T[j, k]) * c[..., k] for k in range(j + 1)) for j in range(7)], axis=-1)
     # normalize (the overall scale is arbitrary; keeps the iterates in range)
-    Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), jnp.finfo(c.dtype).tiny)
-    lo = -0.5 - 1e-7
-    hi = 0.5 * (1 - 1e-12)
+    Pc = Pc / jnp.maximum(jnp.max(jnp.abs(Pc), axis=-1, keepdims=True), tiny(c.dtype))
+    lo = -0.5 - half_digits(c.dtype)  # β = -1, less the accuracy of a double root
+    hi = 0.5 * (1 - pole_margin(c.dtype))  # β < ∞
     r, v, cr, cv = real_roots(Pc, lo, hi, iters)
     x = jnp.concatenate([r, cr], axis=-1)
     valid = jnp.concatenate([v, cv], axis=-1)
@@ -226,9 +227,8 @@ def _beta_candidates(Zn, sn, beta, valid):
     with the second), and their validity — kept as separate arrays (stacking them into
     candidate matrices costs more than the arithmetic)."""
     s = (jnp.ones_like(sn), sn)  # σ₁ = 1, σ₂ = sn (normalized units)
-    tiny = jnp.finfo(beta.dtype).eps * 16
     den = [sj * sj + beta for sj in s]
-    okd = [jnp.abs(dj) > tiny for dj in den]
+    okd = [jnp.abs(dj) > cancellation(beta.dtype) for dj in den]
     ok_den = okd[0] & okd[1]
     inv_den = [1 / jnp.where(o, dj, 1) for o, dj in zip(okd, den)]
     dj = [sj * i for sj, i in zip(s, inv_den)]  # σ_j / (σ_j² + β)
