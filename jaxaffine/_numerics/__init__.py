@@ -8,5 +8,5 @@
   lists of batch arrays, Python constants folded at trace time);
 * `.poly` — real roots of small polynomials (companion-free);
 * `.sums` — the weighted sums over points as one linear primitive;
-* `.tolerances` — the named tolerances, each derived from the dtype.
+* `.tolerances` — every threshold, a named function of the dtype.
 """

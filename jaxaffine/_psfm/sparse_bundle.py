@@ -293,7 +293,7 @@ def _to_dense_gauge(cams, S, S0, with_scale: bool):
     c0, c = S0 - m0[None], S - m[None]
     a = jnp.sum(c0 * c)
     b = jnp.sum(c0[:, 0] * c[:, 1] - c0[:, 1] * c[:, 0])
-    tiny = jnp.finfo(S.dtype).tiny
+    tiny = tol.tiny(S.dtype)
     n2 = jnp.maximum(a * a + b * b, tiny)
     if with_scale:
         k = jnp.sum(c0 * c0) / n2

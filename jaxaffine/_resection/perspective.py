@@ -178,7 +178,7 @@ def _project(Rl, tl, dt: _Data):
     [2], as (m,) columns."""
     q = [l_add(*[l_mul(Rl[i][k], dt.x[k]) for k in range(3)]) for i in range(3)]
     p = [q[i] + tl[i] for i in range(3)]
-    tiny = jnp.finfo(p[2].dtype).tiny
+    tiny = tol.tiny(p[2].dtype)
     iz = 1 / jnp.where(jnp.abs(p[2]) > tiny, p[2], tiny)
     n = [p[0] * iz, p[1] * iz]
     e0, e1 = n[0] - dt.yn[0], n[1] - dt.yn[1]
@@ -286,7 +286,7 @@ def _solve6(H, r):
     scaled to unit mean diagonal; two divisions in all, so that the whole solve is a few
     fused elementwise loops."""
     like = r[0]
-    tiny = jnp.finfo(like.dtype).tiny
+    tiny = tol.tiny(like.dtype)
     dw = jax.lax.rsqrt(jnp.maximum((H[0][0] + H[1][1] + H[2][2]) / 3, tiny))
     dtr = jax.lax.rsqrt(jnp.maximum((H[3][3] + H[4][4] + H[5][5]) / 3, tiny))
     d = [dw] * 3 + [dtr] * 3
@@ -412,10 +412,9 @@ def refine_perspective(R0, t0, X3, Y, w, K, max_steps: int, with_side: bool = Fa
 
 def _distinct(R0, R1):
     """The two slots are different poses: their rotations differ by more than
-    ``16 sqrt(eps)`` (Frobenius), the accuracy to which two refinements that reach the
-    same minimum agree."""
+    `tolerances.distinct_poses` (Frobenius)."""
     D = R0 - R1
-    return jnp.sum(D * D) > (16 * jnp.sqrt(jnp.finfo(R0.dtype).eps)) ** 2
+    return jnp.sum(D * D) > tol.distinct_poses(R0.dtype) ** 2
 
 
 @public(arrays=("ambiguity_ratio",))
@@ -526,7 +525,7 @@ def resect_perspective(
     key = jnp.where(valid, E, jnp.inf)
     swap = (key[1] < key[0]) | (valid[1] & ~valid[0])
     R, t, E, valid = (jnp.where(swap, x[::-1], x) for x in (R, t, E, valid))
-    floor = jnp.sum(w) * (jnp.finfo(dtype).eps * K[0, 0] / K[2, 2]) ** 2
+    floor = jnp.sum(w) * (tol.eps(dtype) * K[0, 0] / K[2, 2]) ** 2
     ambiguous = jnp.all(valid) & (E[1] <= ratio * E[0] + floor) & _distinct(R[0], R[1])
     result = first_failure((~finite, RESULTS.nonfinite_input), (bad, RESULTS.degenerate_points))
     return PerspectiveResult(sanitize(R), sanitize(t), K, sanitize(E), valid, ambiguous, result)
