@@ -44,7 +44,7 @@ from ._core.check import AffineCamera, Direction, check_shape, float_dtype, sani
 from ._core.jit import public
 from ._core.results import RESULTS, first_failure
 from ._core.rotations import so3_exp
-from ._numerics.linalg import barrier, cross3, frob2, safe_sqrt, svd2x3_parts
+from ._numerics.linalg import cross3, frob2, materialize, safe_sqrt, svd2x3_parts
 from ._numerics.lists import l_from_array, l_from_array_split, l_inner, l_matmul, l_to_array_flat, l_transpose
 from ._numerics.tolerances import matrix_rank
 
@@ -151,9 +151,8 @@ def _polar_tangent(R, P, d, dP, dd):
     Pl = l_from_array_split(P)
     # the input tangents pass a materialization point: in reverse mode their cotangents
     # are then computed once, not once per entry of the concatenated gradient
-    one = 1 + 0 * jax.lax.stop_gradient(R[..., 2, 2])
-    dPl = barrier(l_from_array_split(dP), one)
-    dd = None if dd is None else barrier(dd, one)
+    like = R[..., 2, 2]
+    dPl, dd = materialize((l_from_array_split(dP), dd), like)
     if d is None:
         A, dA = Pl, dPl
         nD2, dnD2 = 2.0, 0.0
@@ -185,7 +184,7 @@ def _polar_tangent(R, P, d, dP, dd):
     inv = jnp.where(ok, 1 / jnp.where(ok, det, 1), 0)
     # the coefficients of the linear map are materialized once (primal values; XLA would
     # otherwise recompute them inside every fusion of the pullback)
-    Mi = barrier([[c00 * inv, c01 * inv, c02 * inv], [c11 * inv, c12 * inv, c22 * inv]], one)
+    Mi = materialize([[c00 * inv, c01 * inv, c02 * inv], [c11 * inv, c12 * inv, c22 * inv]], like)
     (i00, i01, i02), (i11, i12, i22) = Mi
     b = [T[2][1] - T[1][2], T[0][2] - T[2][0], T[1][0] - T[0][1]]
     w = [
@@ -200,7 +199,7 @@ def _polar_tangent(R, P, d, dP, dd):
     ]
     AR = l_inner(A, Rl[:rows])
     dAR = l_inner(dA, Rl[:rows])
-    inv_nD2 = 1 / nD2 if d is None else barrier(1 / nD2, one)
+    inv_nD2 = materialize(1 / nD2, like)
     dalpha = (dAR - AR * inv_nD2 * dnD2) * inv_nD2
     return l_to_array_flat(dR), dalpha
 

@@ -54,7 +54,7 @@ from jaxtyping import Array, Float, Int
 from ._core.check import check_model_args, check_shape, float_dtype
 from ._core.jit import public
 from ._core.results import RESULTS
-from ._numerics.linalg import barrier
+from ._numerics.linalg import materialize
 from ._resection import ResectionResult, resect
 
 
@@ -104,7 +104,7 @@ def _edge_relations(N, nb, usable):
     delta = N[:, 0] - N[:, 1]  # (P, 3)
     # stored once: gathered per neighbor, it would otherwise be recomputed (with the
     # solver's last steps fused into it) at every gathered index
-    delta = barrier(delta, 1 + 0 * delta[:1, :1])
+    delta = materialize(delta, delta[:1, :1])
     diff = 2 * sum(delta[:, c : c + 1] * delta[:, c][nbs] for c in range(3))
     r = jnp.where(diff >= 0, 1, -1).astype(jnp.int32)
     w = jnp.where(present, jnp.abs(diff), -1.0)

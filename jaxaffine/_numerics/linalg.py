@@ -167,6 +167,37 @@ def _safe_atan2_jvp(primals, tangents):
     return safe_atan2(y, x), safe_div(x * dy - y * dx, r2)
 
 
+# ----------------------------------------------------------------------------------
+# materialization points
+
+
+def materialize(tree, like=None):
+    """``tree`` (a pytree; Python numbers pass through) computed once and stored: each array
+    leaf divided by a 1 that XLA cannot fold, computed at run time from ``like`` (or from
+    the leaf itself) as ``1 + 0·x`` (1 where ``x`` is not finite; no derivative). Exactly
+    the identity, value and derivative (IEEE division by 1 is exact). ``like`` must be a
+    primal where the leaves are tangents (a jvp rule's), which must stay linear.
+
+    XLA:CPU fuses cheap elementwise producers into each of their consumers: a deep scalar
+    graph read by many consumers (a loop's carried values, the coefficients of a
+    derivative map, the moments read by a per-point pass) is recomputed inside every one
+    of them. A division is not: it is a kernel of its own, and so is its transpose
+    ``ct / 1`` in reverse mode. ``lax.optimization_barrier`` does not help: XLA:CPU
+    removes it before fusion. Measured on the gradient of a batch loss of
+    ``resect_weak_perspective`` (10⁴ problems of 10 points on a general plane, float64,
+    2 CPU cores): 6 s for the first call and 6 ms per call with the materialization
+    points; with every one of them replaced by the identity, the first call had not
+    returned after 12 minutes.
+    """
+
+    def one(x):
+        x = jax.lax.stop_gradient(x)
+        return jnp.where(jnp.isfinite(x), 1 + 0 * x, 1)
+
+    shared = None if like is None else one(like)
+    return jax.tree.map(lambda a: a if isinstance(a, (int, float)) else a / (one(a) if like is None else shared), tree)
+
+
 def _freeze_leaf(a):
     a = jnp.asarray(a)
     pair = jnp.stack([a, jnp.zeros_like(a)])
@@ -174,18 +205,12 @@ def _freeze_leaf(a):
 
 
 def frozen(x):
-    """Materialize ``x`` so that every consumer sees the same bits.
-
-    XLA duplicates cheap elementwise producers into each fused consumer and may compile
-    the copies differently (with / without FMA contraction, vector body / scalar tail),
-    so one floating-point comparison can come out differently for different consumers.
-    A decision that selects *several* outputs (the components of a vector, the entries
-    of a matrix) must therefore be frozen, or a near-tie can mix the branches and return,
-    e.g., a non-orthogonal matrix (observed on 0.8 % of numerically triple-eigenvalue
-    matrices before this guard). ``lax.optimization_barrier`` does not help: XLA:CPU
-    removes it before fusion. A reduction is never duplicated, so ``x`` is passed through
-    an exact one (``x + 0``). Works on pytrees of arrays; the value and its derivative are
-    the identity.
+    """`materialize` for decisions (booleans too, forward only): ``x`` through an exact
+    reduction (``x + 0``), so that every consumer of a comparison sees the same bits.
+    XLA compiles the copies of a duplicated producer differently (FMA contraction, vector
+    body / scalar tail): a decision that selects several outputs (the entries of a matrix)
+    would mix branches at near-ties (non-orthogonal eigenvectors on 0.8 % of numerically
+    triple-eigenvalue matrices before this guard). The identity, value and derivative.
     """
     leaves, treedef = jax.tree_util.tree_flatten(x)
     leaves = [jnp.asarray(leaf) for leaf in leaves]
@@ -198,29 +223,13 @@ def frozen(x):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def barrier(x, one):
-    """The identity ``x / one`` for a runtime ``one`` (an array equal to 1 that XLA
-    cannot fold, e.g. ``1 + 0·W`` of some finite data ``W``), on pytrees of arrays:
-    a *materialization point* in forward and reverse mode.
-
-    XLA:CPU fuses cheap elementwise producers into their consumers; a deep per-problem
-    scalar graph that feeds a per-point computation (a broadcast over the points) is then
-    recomputed for every point. A division is an "expensive" operation that XLA does not
-    recompute through a broadcast, so the value is computed once and stored; its
-    transpose, ``ct / one``, is a division again, so the cotangent is stored too.
-    (`frozen` blocks only the forward pass; a reduction over a small stacked axis
-    blocks both but becomes a slow library call under vmap.) Value and derivative are
-    exactly the identity (IEEE division by 1 is exact)."""
-    return jax.tree.map(lambda a: a / one, x)
+# ----------------------------------------------------------------------------------
+# signs, vectors
 
 
 def sign_nonneg(x):
     """``+1`` for ``x >= 0`` and ``-1`` otherwise (never 0)."""
     return jnp.where(x >= 0, jnp.ones_like(x), -jnp.ones_like(x))
-
-
-# ----------------------------------------------------------------------------------
-# vectors
 
 
 def cross(a, b):

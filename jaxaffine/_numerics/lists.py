@@ -19,13 +19,10 @@ array routines of `.linalg` (``linalg.mm`` multiplies arrays, `l_matmul`
 nested lists). `.linalg`'s ``*_lists`` / ``*_parts`` routines and ``cross3`` take
 and return this layout too.
 
-This module imports only `.linalg` of the package.
+This module imports nothing of the package.
 """
 
-import jax
 import jax.numpy as jnp
-
-from .linalg import barrier
 
 # ----------------------------------------------------------------------------------
 # entries, with trace-time folding of Python 0 / 1 / -1
@@ -441,31 +438,6 @@ def l_to_array_flat(A):
     """
     flat = jnp.stack([x for r in A for x in r], axis=-1)
     return flat.reshape(flat.shape[:-1] + (len(A), len(A[0])))
-
-
-def l_materialize(tree, one):
-    """`barrier` on the array entries of nested lists
-    (Python constants pass through).
-
-    Materializes them once, so that XLA does not duplicate their producers into every
-    consumer (a deep, shared scalar graph duplicated into each of many consumer fusions
-    costs orders of magnitude more than the graph itself).
-
-    **Arguments:**
-
-    - `tree`: a pytree (nested lists, tuples) of entries.
-    - `one`: a runtime array equal to 1 (`barrier`).
-
-    **Returns:**
-
-    The same tree, its array entries divided by ``one`` (the identity, value and
-    derivative).
-    """
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    idx = [i for i, x in enumerate(leaves) if not l_is_const(x)]
-    for i, x in zip(idx, barrier([leaves[i] for i in idx], one)):
-        leaves[i] = x
-    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 def l_cross(a, b):

@@ -15,12 +15,13 @@ a simple root that is separated from its neighbors by more than the bracket tole
 handles a vanishing leading coefficient, and also returns the critical points of ``p``
 (the real parts of nearly real complex pairs are close to them).
 
-This module imports only the tolerances.
+This module imports only `linalg.materialize` and the tolerances.
 """
 
 import jax
 import jax.numpy as jnp
 
+from .linalg import materialize
 from .tolerances import negligible
 
 
@@ -74,13 +75,6 @@ def _quadratic_roots(c, lo, hi):
     return roots, valid
 
 
-def _stored(x):
-    """``x`` (a pytree) divided by a runtime 1 of its own shape: a value XLA computes once
-    and stores, instead of recomputing it inside each consumer (each carried value of a
-    loop is its own kernel); exactly the identity."""
-    return jax.tree.map(lambda a: a / jnp.where(jnp.isfinite(a), 1 + 0 * jax.lax.stop_gradient(a), 1), x)
-
-
 def _loop(n, body, state):
     return jax.lax.fori_loop(0, n, body, state)
 
@@ -114,12 +108,12 @@ def _solve_pieces(c, pts, iters, tiny):
 
     def bisect(_, state):
         a, b, fa = state
-        x, fx = _stored((lambda x: (x, polyval(c, x)))(gmean(a, b)))
+        x, fx = materialize((lambda x: (x, polyval(c, x)))(gmean(a, b)))
         return shrink(a, b, fa, x, fx)
 
     def newton(_, state):
         a, b, fa, x = state
-        fx, dfx = _stored(polyval_der(c, x))
+        fx, dfx = materialize(polyval_der(c, x))
         a, b, fa = shrink(a, b, fa, x, fx)
         ok = dfx != 0
         xn = x - fx / jnp.where(ok, dfx, 1)

@@ -26,12 +26,11 @@ from jaxtyping import Array, Bool, Float
 from .._core.cameras import camera_for
 from .._core.check import check_points, check_shape, check_weights, float_dtype, sanitize
 from .._core.results import RESULTS, first_failure
-from .._numerics.linalg import barrier, eigh_sym2_parts, eigh_sym3_lists
+from .._numerics.linalg import eigh_sym2_parts, eigh_sym3_lists, materialize
 from .._numerics.lists import (
     l_as_array,
     l_det3,
     l_dot,
-    l_materialize,
     l_matmul,
     l_matvec,
     l_sym_from_upper,
@@ -206,9 +205,8 @@ def _moments(X, Y, w) -> Moments:
     )
     # materialized in both directions: the per-point cotangent pass then reads the
     # moments' cotangents instead of recomputing the solver's pullback for every point
-    one = jnp.where(jnp.isfinite(W), 1 + 0 * jax.lax.stop_gradient(W), 1)
     nc, nk = len(pairs), 2 * k
-    W, xm, ym, C, K, Syy = barrier((W, xm, ym, tuple(mom[:nc]), tuple(mom[nc : nc + nk]), tuple(mom[nc + nk :])), one)
+    W, xm, ym, C, K, Syy = materialize((W, xm, ym, tuple(mom[:nc]), tuple(mom[nc : nc + nk]), tuple(mom[nc + nk :])), W)
     n_eff = jnp.sum(w > 0, axis=-1)
     return Moments(W, xm + [0.0] * (3 - k), ym, C, K, Syy, n_eff, finite)
 
@@ -245,8 +243,7 @@ def plane_frame(Cu, Ku, floor, finite) -> PlaneFrame:
         detU = l_det3(U)
         # materialized: the frame feeds many consumers (in the derivative programs XLA
         # would otherwise recompute the eigen-decomposition inside each of them)
-        one = 1 + 0 * jax.lax.stop_gradient(Cu[0])
-        lam, U, detU = barrier((lam, U, detU), one)
+        lam, U, detU = materialize((lam, U, detU), Cu[0])
     Kl = [list(Ku[:k]), list(Ku[k:])]
     Zraw = l_matmul(Kl, [row[:2] for row in U[:k]])
     sigma = [jnp.sqrt(jnp.maximum(lam[i], 0)) for i in range(2)]
@@ -299,17 +296,16 @@ def implicit_pose(solve, *, known_scale: bool = False, has_d: bool = True):
         dCu, dKu, dd, ds = tangents[:4]
         Rl, gamma, fr = wrapped(*primals)
         k = 3 if len(Cu) == 6 else 2
-        one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
         # materialized: with derivatives, the solutions are read by the implicit map's
         # coefficients as well as by the translation, the costs and the outputs (XLA
         # would recompute them inside each)
-        Rl, gamma = l_materialize((Rl, gamma), one)
+        Rl, gamma = materialize((Rl, gamma), gamma[0])
         Cl, dCl = l_sym_from_upper(Cu, k), l_sym_from_upper(dCu, k)
         Kl, dKl = [list(Ku[:k]), list(Ku[k:])], [list(dKu[:k]), list(dKu[k:])]
         if k == 3:
-            plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
+            plane = PlaneMap(Cl, Kl, fr.U, fr.lam)
             Ct, Kt = plane.Ct, plane.Kt
-            dCt, dKt = l_materialize(plane(dCl, dKl), one)
+            dCt, dKt = materialize(plane(dCl, dKl), gamma[0])
         else:  # points on z = 0: the plane is fixed; Python zeros fold at trace time
             Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
             Kt = [row + [0.0] for row in Kl]

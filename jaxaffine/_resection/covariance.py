@@ -19,18 +19,17 @@ every entry with ``jax.jacfwd`` of the public solver and with Monte Carlo.
 """
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._core.check import check_model_args
 from .._core.jit import public
 from .._core.results import RESULTS
+from .._numerics.linalg import materialize
 from .._numerics.lists import (
     l_add,
     l_dot,
     l_hat,
-    l_materialize,
     l_matmul,
     l_matvec,
     l_mul,
@@ -156,16 +155,15 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     ``dK``. Finally ``ω = Rᵀ φ`` (``R = exp([φ]×) R* = R* exp([ω]×)``). The same formulas
     as ``jax.jacfwd`` of the solver (the tests compare them), at a fraction of the cost.
     """
-    one = 1 + 0 * jax.lax.stop_gradient(gamma[0])
     Cl = l_sym_from_upper(mo.C, k)
     Kl = [list(mo.K[:k]), list(mo.K[k:])]
     if k == 3:
-        plane = PlaneMap(Cl, Kl, fr.U, fr.lam, one)
+        plane = PlaneMap(Cl, Kl, fr.U, fr.lam)
         Ct, Kt = plane.Ct, plane.Kt
     else:
         Ct = [row + [0.0] for row in Cl] + [[0.0, 0.0, 0.0]]
         Kt = [row + [0.0] for row in Kl]
-    Rn = l_materialize([[list(row) for row in Ri] for Ri in Rl], one)
+    Rn = materialize([[list(row) for row in Ri] for Ri in Rl], gamma[0])
     # points on z = 0 (data tangents in the model plane) and d held fixed: the second
     # solution's tangents are the mirror image of the first's, (dφ₋, dγ₋) = (-M dφ₊, dγ₊)
     # (PoseMap; M the reflection along the projection direction (-d, 1)), so
@@ -179,10 +177,8 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     out = []
     for i in range(1 if mirror else 2):
         R = Rn[i]
-        if i == 0:
-            Sth = l_materialize(_slot_cov(pm.slots[0], pm.slots[0]["Sinv"], R, D, g, Ct, known_scale, one), one)
-        else:  # 3D points: slot 1's own map, with S₋ = M S₊ M
-            Sth = l_materialize(_slot_cov(pm.slots[1], pm.slots[1]["Sinv"], R, D, g, Ct, known_scale, one), one)
+        # slot 1 (3D points): its own map, with S₋ = M S₊ M
+        Sth = materialize(_slot_cov(pm.slots[i], pm.slots[i]["Sinv"], R, D, g, Ct, known_scale), g)
         # translation rows: dt = T (dφ, dγ) + dȳ
         pvec = l_matvec(R, mo.x_mean)
         Dp = l_matvec(D, pvec)
@@ -218,7 +214,7 @@ def _covariance_lists(mo, Rl, gamma, fr, d, k, known_scale):
     return jnp.stack([l_to_array(b, g) for b in out], -3)
 
 
-def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
+def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale):
     """``Cov(φ[, γ]) / σ² = A F Aᵀ`` of one solution (see `_covariance_lists`);
     ``sl`` its `PoseMap` slot."""
     # L_ai (4 entries, or 3 with the known scale), a = 0, 1; i = 0..2
@@ -247,9 +243,7 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
     for p_ in range(nb):
         for q in range(p_):
             F[p_][q] = F[q][p_]
-    # materialized: each is read by many consumers (XLA would otherwise duplicate the
-    # scalar graphs that produce them into every one; lists.l_materialize)
-    F = l_materialize(F, one)
+    F = materialize(F, g)  # read by many consumers
     # A = -H⁺ in the Schur form of PoseMap.__call__
     hpg, inv_h = sl["hpg"], sl["inv_h"]
     if known_scale:
@@ -260,6 +254,6 @@ def _slot_cov(sl, Sinv, R, D, g, Ct, known_scale, one):
         hSh = l_dot(hpg, Sh)
         A = [[l_neg(Sinv[r][c]) for c in range(3)] + [Aphig[r]] for r in range(3)]
         A.append(Aphig + [l_neg(l_add(inv_h, l_mul(l_mul(inv_h, inv_h), hSh)))])
-    A = l_materialize(A, one)
+    A = materialize(A, g)
     Sth = l_matmul(l_matmul(A, F), l_transpose(A))  # Cov(φ[, γ]) / σ²
     return Sth

@@ -48,9 +48,9 @@ This module imports only the closed-form linear algebra and the scalar-list alge
 (`jaxaffine._numerics.lists`).
 """
 
-import jax
 import jax.numpy as jnp
 
+from .._numerics.linalg import materialize
 from .._numerics.lists import (
     l_add,
     l_adj_sym3,
@@ -59,7 +59,6 @@ from .._numerics.lists import (
     l_eye,
     l_hat,
     l_lincomb,
-    l_materialize,
     l_matmul,
     l_matvec,
     l_mul,
@@ -116,7 +115,7 @@ def pinv_psd3(S):
     tr = S[0][0] + S[1][1] + S[2][2]
     pos = tr > 0
     inv_tr = jnp.where(pos, 1 / jnp.where(pos, tr, 1), 0)
-    Sn = l_materialize([[x * inv_tr for x in row] for row in S], 1 + 0 * jax.lax.stop_gradient(inv_tr))
+    Sn = materialize([[x * inv_tr for x in row] for row in S], inv_tr)
     adj, det = l_adj_sym3(Sn)
     good = det > mu * (adj[0][0] + adj[1][1] + adj[2][2])
     mu2 = mu**2
@@ -138,15 +137,15 @@ class PlaneMap:
     map ``(dC, dK) -> (dC̃, dK̃)`` (module docstring). ``C`` (3, 3), ``K`` (2, 3),
     ``U`` (3, 3) and ``lam`` (3,) descending, as nested lists / lists."""
 
-    def __init__(self, C, K, U, lam, one):
+    def __init__(self, C, K, U, lam):
         n = [U[i][2] for i in range(3)]
         u = [[U[r][i] for r in range(3)] for i in range(2)]
         inv_gap = [l_recip(lam[i] - lam[2], lam[i]) for i in range(2)]
         P = l_lincomb((1.0, l_eye(3)), (-1.0, l_outer(n, n)))
         Ct = l_lincomb((1.0, C), (l_neg(lam[2]), l_outer(n, n)))
         # the map's coefficients, materialized once (primal values)
-        (self.n, self.u, self.inv_gap, self.P, self.Ct, self.K, self.Kt, self.Kn) = l_materialize(
-            (n, u, inv_gap, P, Ct, K, l_matmul(K, P), l_matvec(K, n)), one
+        (self.n, self.u, self.inv_gap, self.P, self.Ct, self.K, self.Kt, self.Kn) = materialize(
+            (n, u, inv_gap, P, Ct, K, l_matmul(K, P), l_matvec(K, n)), lam[0]
         )
 
     def __call__(self, dC, dK):
@@ -184,7 +183,6 @@ class PoseMap:
         self.free = not known_scale
         g = gamma
         self.g, self.g2 = g, g * g
-        self.one = 1 + 0 * jax.lax.stop_gradient(g)
         self.slots = []
         S_plus = None
         Mm = _mirror(d)
@@ -197,7 +195,7 @@ class PoseMap:
             Ri = R[i]
             RiT = l_transpose(Ri)
             # materialized: read by the gradient, the Hessian and the map
-            Cp, Kp = l_materialize((l_matmul(l_matmul(Ri, Ct), RiT), l_matmul(Kt, RiT)), self.one)
+            Cp, Kp = materialize((l_matmul(l_matmul(Ri, Ct), RiT), l_matmul(Kt, RiT)), g)
             GC = l_matmul(self.G, Cp)
             N = l_matmul(self.Dt, Kp)
             axGC, axN = l_axial(GC), l_axial(N)
@@ -219,11 +217,11 @@ class PoseMap:
                 if self.free:
                     Hpp = l_lincomb((1.0, Hpp), (-inv_h, l_outer(hpg, hpg)))
                 self.H = Hpp  # the reduced Hessian (after the Schur step), for covariances
-                S_plus = l_materialize(pinv_psd3(l_materialize(Hpp, self.one)), self.one)
+                S_plus = materialize(pinv_psd3(materialize(Hpp, g)), g)
                 Sinv = S_plus
             else:
                 Sinv = l_matmul(l_matmul(Mm, S_plus), Mm)
-            hpg, inv_h = l_materialize((hpg, inv_h), self.one)
+            hpg, inv_h = materialize((hpg, inv_h), g)
             self.slots.append(dict(R=Ri, RT=RiT, Cp=Cp, Kp=Kp, hpg=hpg, inv_h=inv_h, Sinv=Sinv))
 
     def __call__(self, dCt, dKt, dd=None, dgamma=None):
@@ -248,7 +246,7 @@ class PoseMap:
             )
             b_phi = [l_sub(l_mul(2 * g2, a), l_mul(2 * g, b)) for a, b in zip(l_axial(dGC), l_axial(dN))]
             b_gam = l_sub(l_mul(2 * g, l_trace(dGC)), l_mul(2.0, l_trace(dN)))
-            b_phi, b_gam = l_materialize((b_phi, b_gam), self.one)
+            b_phi, b_gam = materialize((b_phi, b_gam), g)
             hpg, inv_h, Sinv = sl["hpg"], sl["inv_h"], sl["Sinv"]
             if self.free:
                 rhs = [l_sub(b, l_mul(h, l_mul(b_gam, inv_h))) for b, h in zip(b_phi, hpg)]
@@ -258,7 +256,7 @@ class PoseMap:
                 rhs = b_phi if dgamma is None else [l_add(b, l_mul(h, dgamma)) for b, h in zip(b_phi, hpg)]
                 dphi = [l_neg(x) for x in l_matvec(Sinv, rhs)]
                 dg = 0.0 if dgamma is None else dgamma
-            out.append(l_materialize((dphi, dg), self.one))
+            out.append(materialize((dphi, dg), g))
         if self.mirror:
             dphi, dg = out[0]
             out.append(([l_neg(x) for x in l_matvec(self.M, dphi)], dg))
