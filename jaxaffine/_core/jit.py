@@ -7,15 +7,10 @@ re-tracing hundreds of small operations on every call. Inside a user's ``jax.jit
 ``jax.vmap`` the wrapper is an inner ``jit`` that XLA inlines: it changes nothing there.
 
 A call with concrete arrays (not inside a user's ``jit``, ``vmap`` or ``grad``) is
-compiled for a fast first answer, with `EAGER_COMPILER_OPTIONS`: XLA:CPU's loop
-emitters and one code-generation module instead of the fusion emitters and a split into
-parallel modules, and LLVM's optimization level 0. For the programs of one problem this
-compiles several times faster and maps a fraction of the memory regions
-(docs/performance.md, "Compile time"). One resection or correction runs as fast as
-before (a call is bound by its dispatch); the larger programs (RANSAC, planar SfM,
-bundle adjustment) run 2–4× slower per call, so a loop over many problems belongs in
-a user's ``jax.jit`` / ``jax.vmap``. Inside a user's transformation the plain inner ``jit`` is used, which XLA
-inlines into the user's program: its options are the user's.
+compiled with `EAGER_COMPILER_OPTIONS` (XLA:CPU's loop emitters, one code-generation
+module, LLVM's optimization level 0), for a fast first answer (docs/design.md). Inside a
+user's transformation the plain inner ``jit`` is used, which XLA inlines into the user's
+program: its options are the user's.
 
 Arrays are traced; every other argument (strings, ``None``, ints such as
 ``max_steps``) is static. Arguments named in ``arrays`` are converted from Python
