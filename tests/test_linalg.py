@@ -2,11 +2,15 @@
 
 The programs: tests/_programs/linalg.py (every closed form in one batched program, float64
 and float32; the dense routines at one shape each; their gradients in one check_grads
-program)."""
+program); multi_sum against jnp.sum under every transformation, one program (the
+`sums` fixture here)."""
 
+import jax
 import numpy as np
 import pytest
 from _programs import linalg as LA
+
+from jaxaffine._numerics.sums import multi_sum_p
 
 TOL = 1e-12  # relative to the matrix norm, float64
 
@@ -388,3 +392,44 @@ def test_top_svd_matches_lapack_and_its_gradient_checks(case, gradients):
     np.testing.assert_allclose(U @ U.T, U0[:, :2] @ U0[:, :2].T, atol=1e-12)
     assert float(ritz) < 1e-12  # the accuracy check
     ev.check("top_svd", atol=1e-6, rtol=1e-6, only=[case])
+
+
+# ----------------------------------------------------------------------------------
+# multi_sum: sums over the points in one pass, against jnp.sum
+
+
+@pytest.fixture(scope="module")
+def sums():
+    """multi_sum and jnp.sum under every transformation, one program."""
+    rng = np.random.default_rng(20261212)
+    a, ta = rng.normal(size=(2, LA.SUMS_B, LA.SUMS_M))
+    b, tb = rng.normal(size=(2, LA.SUMS_M))
+    out = LA.sums()(a, b, ta, tb)
+    return out["multi"], out["ref"], (a, b)
+
+
+@pytest.mark.parametrize(
+    "name", ["value", "value axis 1", "jvp", "grad", "jacfwd", "hvp", "custom_jvp grad", "custom_jvp jvp"]
+)
+def test_multi_sum_matches_jnp_sum_under_transformations(sums, name):
+    multi, ref, _ = sums
+    jax.tree.map(lambda p, q: np.testing.assert_allclose(p, q, rtol=1e-13, atol=1e-13), multi[name], ref[name])
+
+
+def test_multi_sum_values(sums):
+    multi, _, (a, b) = sums
+    cols = np.stack(np.broadcast_arrays(a, a * b, b * b, np.sin(b)), 1)  # (B, 4, m)
+    np.testing.assert_allclose(multi["value"], cols.sum(-1), rtol=1e-14)
+
+
+def test_multi_sum_batching_reduces_unbatched_operands_once():
+    """Under vmap the columns of the unbatched operand are summed at their own shape
+    (m,), never broadcast over the batch; the batched ones in one (B, m) reduction."""
+    a, b = np.ones((LA.SUMS_B, LA.SUMS_M)), np.ones(LA.SUMS_M)
+    jaxpr = jax.make_jaxpr(jax.vmap(LA.sums_multi, (0, None)))(a, b).jaxpr
+    shapes = {tuple(v.aval.shape) for e in jaxpr.eqns if e.primitive is multi_sum_p for v in e.invars}
+    assert shapes == {(LA.SUMS_M,), (LA.SUMS_B, LA.SUMS_M)}
+    assert not any(
+        e.primitive.name == "broadcast_in_dim" and tuple(e.outvars[0].aval.shape) == (LA.SUMS_B, LA.SUMS_M)
+        for e in jaxpr.eqns
+    )

@@ -12,9 +12,25 @@ transpose rule, so a custom JVP built on it cannot be differentiated in reverse 
 a primitive that JAX knows to be *linear*: its JVP is itself applied to the tangents (so
 forward mode keeps the single pass) and its transpose broadcasts each cotangent back
 over the points (so reverse mode writes each point's cotangent in one elementwise
-pass). Batching moves the batch axes to the front. It lowers to one variadic
-``stablehlo.reduce``. Public JAX extension API only (``jax.extend``,
-``jax.interpreters``); it changes no global behavior.
+pass). Under ``vmap`` the batched operands (batch axes moved to the front) and the
+unbatched ones are reduced by separate binds: an unbatched operand is summed once and
+its sum stays unbatched, never broadcast over the batch. It lowers to one variadic
+``stablehlo.reduce``; it changes no global behavior.
+
+The primitive is built on ``jax.extend.core.Primitive``, but its rules are registered
+through ``jax.interpreters`` (``ad.deflinear2``, ``batching.primitive_batchers``,
+``mlir.register_lowering`` of ``mlir.lower_fun``), which is outside JAX's stable public
+API and may move in a JAX upgrade. It is kept because the public alternative is slower
+in forward mode: a ``jax.custom_jvp`` whose primal is the same variadic ``lax.reduce``
+and whose tangent is ``jnp.sum`` of each tangent (linear, so reverse mode transposes it)
+gives the same values and derivatives to rounding, but its tangent is one reduction,
+and one pass over the points, per column (XLA:CPU fuses neither sibling reductions nor
+a stacked sum's concatenation into one pass; a variadic ``lax.reduce`` of the tangents
+would have no transpose). Measured in alternating processes (minimum of 15 runs each,
+float64, m = 10, batch 10⁴, 2-core CPU): ``jax.jvp`` under ``jit(vmap(...))`` of the
+weak-perspective resection took 6.1–7.1 ms with this primitive and 7.4–12.0 ms with the
+``custom_jvp``; the paraperspective one and the forward solves were equal within the
+machine's noise.
 
 This module imports nothing of the package.
 """
@@ -54,15 +70,18 @@ def _transpose(cts, *args):
 
 
 def _batch(args, dims):
-    size = next(a.shape[d] for a, d in zip(args, dims) if d is not None)
-    moved = []
-    for a, d in zip(args, dims):
-        if d is None:
-            a = jnp.broadcast_to(a, (size,) + a.shape)
-        else:
-            a = jnp.moveaxis(a, d, 0)
-        moved.append(a)
-    return multi_sum_p.bind(*moved), [0] * len(moved)
+    """The batched operands in one bind (batch axes to the front, sums batched on axis
+    0), the unbatched ones in another (sums unbatched): nothing is broadcast."""
+    outs, out_dims = [None] * len(args), [None] * len(args)
+    batched = [i for i, d in enumerate(dims) if d is not None]
+    unbatched = [i for i, d in enumerate(dims) if d is None]
+    sums = multi_sum_p.bind(*[jnp.moveaxis(args[i], dims[i], 0) for i in batched])
+    for i, s in zip(batched, sums):
+        outs[i], out_dims[i] = s, 0
+    if unbatched:
+        for i, s in zip(unbatched, multi_sum_p.bind(*[args[i] for i in unbatched])):
+            outs[i] = s
+    return outs, out_dims
 
 
 multi_sum_p.def_impl(_variadic_sum)

@@ -15,10 +15,12 @@ group's worker.
 
 import functools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxaffine._numerics import linalg as L
+from jaxaffine._numerics.sums import multi_sum
 from jaxaffine.linalg import top_svd
 
 from . import Batched, GradCheck, Single
@@ -136,3 +138,65 @@ def grads():
     fns = {k: f for k, (f, _) in GRAD_FUNS.items()}
     ex = {k: (np.ones(shape) + np.arange(int(np.prod(shape))).reshape(shape),) for k, (_, shape) in GRAD_FUNS.items()}
     return GradCheck(fns, ex)
+
+
+# ----------------------------------------------------------------------------------
+# multi_sum against jnp.sum
+
+SUMS_B, SUMS_M = 5, 7
+
+
+def _sum_columns(x, y):
+    """Columns of the point axis: two depend on the batched ``x``, two only on the
+    unbatched ``y`` (mixed batching under vmap)."""
+    return [x, x * y, y * y, jnp.sin(y)]
+
+
+def sums_multi(x, y):
+    return jnp.stack(multi_sum(_sum_columns(x, y)))
+
+
+def _sums_ref(x, y):
+    return jnp.stack([jnp.sum(c, -1) for c in _sum_columns(x, y)])
+
+
+def _sums_transforms(F, a, b, ta, tb):
+    """Values and derivatives of ``F`` under vmap over ``a`` (``b`` unbatched): the value
+    (batch axis first and last), jvp (a batched and an unbatched tangent), grad, jacfwd,
+    a Hessian-vector product, and grad and jvp of a custom_jvp whose tangent is
+    ``jax.jvp`` of ``F`` (reverse mode transposes that tangent)."""
+
+    def loss(x, y):
+        return jnp.sum(jnp.cos(F(x, y)))
+
+    @jax.custom_jvp
+    def outer(x, y):
+        return jnp.sum(F(x, y) ** 2)
+
+    @outer.defjvp
+    def _outer_jvp(primals, tangents):
+        value, tangent = jax.jvp(F, primals, tangents)
+        return jnp.sum(value**2), jnp.sum(2 * value * tangent)
+
+    grad = jax.grad(loss, (0, 1))
+    return {
+        "value": jax.vmap(F, (0, None))(a, b),
+        "value axis 1": jax.vmap(F, (1, None))(a.T, b),
+        "jvp": jax.vmap(lambda x, tx: jax.jvp(F, (x, b), (tx, tb)), (0, 0))(a, ta),
+        "grad": jax.vmap(grad, (0, None))(a, b),
+        "jacfwd": jax.vmap(jax.jacfwd(loss, (0, 1)), (0, None))(a, b),
+        "hvp": jax.vmap(lambda x, tx: jax.jvp(grad, (x, b), (tx, tb))[1], (0, 0))(a, ta),
+        "custom_jvp grad": jax.vmap(jax.grad(outer, (0, 1)), (0, None))(a, b),
+        "custom_jvp jvp": jax.vmap(lambda x, tx: jax.jvp(outer, (x, b), (tx, tb)), (0, 0))(a, ta),
+    }
+
+
+def _sums_both(a, b, ta, tb):
+    return {k: _sums_transforms(F, a, b, ta, tb) for k, F in (("multi", sums_multi), ("ref", _sums_ref))}
+
+
+@functools.cache
+def sums():
+    """``(a (B, m), b (m,), ta, tb) -> {"multi": …, "ref": …}``: `_sums_transforms` of
+    multi_sum and of jnp.sum, one program."""
+    return Single(_sums_both)
