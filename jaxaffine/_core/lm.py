@@ -5,10 +5,12 @@ and optimistix's Levenberg–Marquardt with a LAPACK-free linear solver as the r
 refinement, the block-sparse bundle adjustment, the polish of the optimistix solution):
 a caller contributes its cost, its damped normal-equation solve and its parameter
 update; the driver owns the damping policy, the acceptance test, the stopping tests and
-the undamped polish, in one loop body compiled once. (The perspective pose runs its own
-fixed loop of closed-form steps, `jaxaffine._resection.perspective`: written through
-this driver it ran 0.7× as fast under ``vmap``, the carry of one vector and its
-stacked outputs being what keeps XLA:CPU from recomputing the step in every consumer.)
+the undamped polish, in one loop body compiled once (the polish in a second loop where
+the caller's Newton step has another structure than its damped one).
+
+The perspective pose runs its own fixed loop of closed-form steps with its own damping
+schedule (`jaxaffine._resection.perspective`): written through this driver it ran slower
+under ``vmap`` and compiled to a larger program.
 
 `implicit_minimizer` attaches to a minimizer the tangent of the implicit function
 theorem, ``H dθ = -∂_data ∇_θ E · d(data)``, from the caller's stationarity condition
