@@ -122,7 +122,7 @@ def tolerances(dtype, rtol, atol):
 
 
 class LMState(eqx.Module):
-    """The state of the loop of [`levenberg_marquardt`][jaxaffine._core.lm.levenberg_marquardt].
+    """The state of the loop of `levenberg_marquardt`.
 
     **Fields:**
 
@@ -198,7 +198,7 @@ def levenberg_marquardt(
 
     **Returns:**
 
-    The final [`LMState`][jaxaffine._core.lm.LMState].
+    The final `LMState`.
     """
     c0 = cost(x)
     dtype = c0.dtype
