@@ -97,6 +97,21 @@ def main():
     a = ap.parse_args()
     repeats = a.repeats or (5 if a.quick else 9)
 
+    def throughput(solver, n, ta, tb, **extra):
+        """Report a float64 throughput row: ``n`` problems in ``ta`` (ref) and ``tb`` (new) s."""
+        report(
+            dict(
+                kind="throughput",
+                solver=solver,
+                **extra,
+                batch=n,
+                dtype="float64",
+                ref_per_s=n / ta,
+                new_per_s=n / tb,
+                new_over_ref=ta / tb,
+            )
+        )
+
     def wanted(name):
         return any(part in name for part in a.only.split(","))
 
@@ -125,18 +140,7 @@ def main():
             fa = jax.jit(jax.vmap(resection_fns(ref, name)))
             fb = jax.jit(jax.vmap(resection_fns(new, name)))
             ta, tb = interleaved(fa, fb, args, repeats)
-            report(
-                dict(
-                    kind="throughput",
-                    solver=name,
-                    X_dims=dims,
-                    batch=n,
-                    dtype="float64",
-                    ref_per_s=n / ta,
-                    new_per_s=n / tb,
-                    new_over_ref=ta / tb,
-                )
-            )
+            throughput(name, n, ta, tb, X_dims=dims)
     n_corr = 10_000 if a.quick else 100_000
     P = jax.random.normal(jax.random.key(7), (n_corr, 2, 3))
     d = jax.random.normal(jax.random.key(8), (n_corr, 2))
@@ -145,17 +149,7 @@ def main():
             continue
         fa, fb = jax.jit(jax.vmap(correction_fns(ref, name))), jax.jit(jax.vmap(correction_fns(new, name)))
         ta, tb = interleaved(fa, fb, (P, d), repeats)
-        report(
-            dict(
-                kind="throughput",
-                solver=name,
-                batch=n_corr,
-                dtype="float64",
-                ref_per_s=n_corr / ta,
-                new_per_s=n_corr / tb,
-                new_over_ref=ta / tb,
-            )
-        )
+        throughput(name, n_corr, ta, tb)
     # derivative cost (gradients.py)
     for dtype in (jnp.float64, jnp.float32):
         for n in (2_000,) if a.quick else tuple(int(b) for b in a.batches.split(",")):
@@ -209,17 +203,7 @@ def main():
             jax.vmap(lambda R, t, s, X, Y: new.refine_resection(new.WeakPerspectiveCamera(R, t, s), X, Y).cost)
         )
         ta, tb = interleaved(fa, fb, (R0, t0, s0, pbl.X, pbl.Y), max(3, repeats // 3))
-        report(
-            dict(
-                kind="throughput",
-                solver="refine_resection",
-                batch=n,
-                dtype="float64",
-                ref_per_s=n / ta,
-                new_per_s=n / tb,
-                new_over_ref=ta / tb,
-            )
-        )
+        throughput("refine_resection", n, ta, tb)
     # the structured Levenberg–Marquardt refinements
     n_p = 4_000 if a.quick else 20_000
     pp = synth.batch(synth.perspective_resection_problem, jax.random.key(5), n_p, m=10, sigma=1.0)
@@ -255,17 +239,7 @@ def main():
             continue
         fa, fb = jax.jit(jax.vmap(make(ref))), jax.jit(jax.vmap(make(new)))
         ta, tb = interleaved(fa, fb, args, max(3, repeats // 3))
-        report(
-            dict(
-                kind="throughput",
-                solver=name,
-                batch=n,
-                dtype="float64",
-                ref_per_s=n / ta,
-                new_per_s=n / tb,
-                new_over_ref=ta / tb,
-            )
-        )
+        throughput(name, n, ta, tb)
     worst = min(min(v for k, v in r.items() if k.endswith("new_over_ref")) for r in rows)
     print(f"worst new / ref throughput: {worst:.3f}")
     ratios = [
