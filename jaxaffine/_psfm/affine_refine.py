@@ -172,7 +172,7 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         r = residuals(*x, Y, w)
         return jnp.sum(r * r)
 
-    def step(x, dF, dS, dC, dP, floor, gF, gS):
+    def step(dF, dS, dC, dP, floor, gF, gS):
         # δᵀ (diag H + floor) δ for the model's predicted decrease μ δᵀDδ - gᵀδ
         Dd = jnp.sum(dF * dF * (dC[:, None, :] + floor)) + jnp.sum(dS * dS * (dP + floor))
         norm = jnp.sqrt(jnp.sum(dF * dF) + jnp.sum(dS * dS))
@@ -182,13 +182,13 @@ def _lm(F, S, Y, w, max_steps: int, rtol):
         del newton  # the damped steps stay on the Gauss–Newton blocks
         gF, gS, _ = _gradient(*x, Y, w)
         floor = _floor(*x, w)
-        return step(x, *_solve_gn(*x, w, gF, gS, mu, floor, fixed), floor, gF, gS)
+        return step(*_solve_gn(*x, w, gF, gS, mu, floor, fixed), floor, gF, gS)
 
     def newton_solve(x):
         F, S = x
         gF, gS, r = _gradient(F, S, Y, w)
         floor = _floor(F, S, w)
-        return step(x, *_schur_solve(*_blocks(F, S, w, r), gF, gS, 0.0, floor, fixed, w), floor, gF, gS)
+        return step(*_schur_solve(*_blocks(F, S, w, r), gF, gS, 0.0, floor, fixed, w), floor, gF, gS)
 
     def size(x):
         return jnp.sqrt(jnp.sum(x[0] * x[0]) + jnp.sum(x[1] * x[1]))
